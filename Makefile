@@ -1,0 +1,38 @@
+# magnet-bench: `make test` and `make bench` work from a fresh clone; the first
+# run creates .venv and installs the project into it (editable).
+
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+# The CPU build of torch; override on machines that want another build.
+TORCH_SPEC ?= torch==2.13.0
+STAMP := $(VENV)/.installed-stamp
+
+.PHONY: help install test lint bench clean
+
+help:
+	@echo "make test    run the test suite (pytest -n auto)"
+	@echo "make bench   engine speed benchmarks -> results/bench/"
+	@echo "make lint    ruff check"
+
+$(STAMP): pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -c "import torch" 2>/dev/null || $(PY) -m pip install -q "$(TORCH_SPEC)"
+	$(PY) -m pip install -q -e ".[dev]"
+	touch $(STAMP)
+
+install: $(STAMP)
+
+test: $(STAMP)
+	$(PY) -m pytest -n auto -q
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check magnet baselines tests
+
+bench: $(STAMP)
+	$(PY) -m magnet.bench
+
+clean:
+	rm -rf $(VENV) .pytest_cache build *.egg-info
+	find . -name __pycache__ -type d -prune -exec rm -rf {} +

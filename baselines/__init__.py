@@ -1,0 +1,1 @@
+"""Baseline agents of the paper, one file per algorithm."""
