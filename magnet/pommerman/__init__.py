@@ -1,9 +1,9 @@
 """The Pommerman team-mode game: a batched, compiled engine bit-exact with the reference."""
 
 from .batch import BatchedPommerman, Observations, StepResult
-from .rng import game_seed
+from .rng import GameStreams, game_seed
 
-__all__ = ["BatchedPommerman", "Observations", "StepResult", "game_seed", "parallel_env"]
+__all__ = ["BatchedPommerman", "GameStreams", "Observations", "StepResult", "game_seed", "parallel_env"]
 
 
 def parallel_env(**kwargs):

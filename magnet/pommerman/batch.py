@@ -35,7 +35,7 @@ from .constants import (
 )
 from .engine import first_bad_action, reset_batch, step_batch
 from .observe import NUM_MAPS, observe_batch
-from .rng import game_seed, mt_seed, seed_words
+from .rng import GameStreams, game_seed, mt_seed, seed_words
 
 
 @dataclass(frozen=True)
@@ -118,7 +118,8 @@ class BatchedPommerman:
         self.finished = np.ones(B, dtype=np.bool_)  # nothing dealt yet
         self.mt = np.zeros((B, MT_N), dtype=np.uint32)
         self.mt_pos = np.zeros(B, dtype=np.int32)
-        self._obs = np.zeros((B, 4, NUM_MAPS, NUM_CELLS), dtype=np.int8)
+        self.streams = GameStreams(self.mt, self.mt_pos)
+        self._obs = np.zeros((B, 4 * NUM_MAPS * NUM_CELLS), dtype=np.int8)
         maps = self._obs.reshape(B, 4, NUM_MAPS, n, n)
         self.observations = Observations(
             maps,
@@ -208,13 +209,14 @@ class BatchedPommerman:
             self.bombs[g, : self.num_bombs[g]], int(self.step_count[g]),
         )  # fmt: skip
 
-    def set_state(self, game: int, state: dict) -> None:
+    def set_state(self, game: int, state: dict, where: str | None = None) -> None:
         """Load a conformance-format state into slot `game` (validated first).
 
         The game's random stream is kept; the slot counts as unfinished.
+        Errors name `where` (default "game <slot>: state") and the field.
         """
         g = self._game_indices([game])[0]
-        arrays = state_json.from_json(state, max_blast=self.max_blast, where=f"game {g}: state")
+        arrays = state_json.from_json(state, max_blast=self.max_blast, where=where or f"game {g}: state")
         self.board[g], self.items[g], self.agents[g] = arrays.board, arrays.items, arrays.agents
         nb = arrays.bombs.shape[0]
         self.bombs[g, :nb] = arrays.bombs

@@ -24,6 +24,7 @@ from .batch import BatchedPommerman
 from .constants import AGENT0, AGENT_DUMMY, GAME_ENV_NAME, GAME_TYPE_TEAM, RESULT_WIN
 
 OBS_MAPS = ("board", "bomb_blast_strength", "bomb_life", "bomb_moving_direction", "flame_life")
+LINE_FIELDS = ("game_id", "step", "state_before", "actions", "state_after", "rewards", "done", "info", "obs_before")
 CHUNK = 2048  # lines stepped together in one batch
 
 
@@ -62,32 +63,62 @@ def observation_dict(env: BatchedPommerman, game: int, agent: int) -> dict:
     }
 
 
-def iter_lines(path: Path) -> Iterator[dict]:
-    """The JSON objects of a .jsonl or .jsonl.gz file; a bad line names the file and line."""
+def iter_lines(path: str | Path) -> Iterator[dict]:
+    """The transitions of a .jsonl or .jsonl.gz file, each with its "path:line" under `WHERE`.
+
+    A line that is not JSON, not an object, or lacks a transition field is an
+    error naming the file and line.
+    """
+    path = Path(path)
     opener = gzip.open if path.suffix == ".gz" else open
     try:
         with opener(path, "rt") as fh:
             for number, text in enumerate(fh, 1):
                 if not text.strip():
                     continue
+                where = f"{path}:{number}"
                 try:
-                    yield json.loads(text)
+                    line = json.loads(text)
                 except json.JSONDecodeError as exc:
-                    raise ValueError(f"{path}:{number}: not valid JSON ({exc.msg})") from None
+                    raise ValueError(f"{where}: not valid JSON ({exc.msg})") from None
+                _check_line(line, where)
+                line[WHERE] = where
+                yield line
     except (OSError, EOFError) as exc:
         raise ValueError(f"{path}: cannot be read ({exc})") from None
 
 
+WHERE = "_where"  # key iter_lines adds to each transition: its "path:line"
+
+
+def _check_line(line: object, where: str) -> None:
+    if not isinstance(line, dict):
+        raise ValueError(f"{where}: expected a transition object, got {type(line).__name__}")
+    missing = [k for k in LINE_FIELDS if k not in line]
+    if missing:
+        raise ValueError(f"{where}: transition lacks field {missing[0]!r}")
+    actions = line["actions"]
+    if not isinstance(actions, list) or len(actions) != 4 or not all(type(a) is int and 0 <= a <= 5 for a in actions):
+        raise ValueError(f"{where}: actions must be 4 integers 0..5, got {actions!r}")
+    obs = line["obs_before"]
+    if not isinstance(obs, list) or len(obs) != 4 or not all(isinstance(o, dict) for o in obs):
+        raise ValueError(f"{where}: obs_before must be 4 observation objects")
+
+
 def _grid_diff(field: str, got: np.ndarray, want: np.ndarray) -> list[str]:
+    if got.shape == want.shape and np.array_equal(got, want):
+        return []
+    if got.shape != want.shape:
+        return [f"{field}: engine shape {got.shape}, reference shape {want.shape}"]
     cells = np.argwhere(got != want)
     return [f"{field}[{r}][{c}]: engine {got[r, c]}, reference {want[r, c]}" for r, c in cells]
 
 
 def _compare_state(got: dict, want: dict) -> list[tuple[str, str]]:
     diffs: list[tuple[str, str]] = []
-    g_board, w_board = np.array(got["board"]), np.array(want["board"])
-    for line in _grid_diff("board", g_board, w_board):
-        diffs.append(("state_after.board", line))
+    if got["board"] != want["board"]:
+        for line in _grid_diff("board", np.array(got["board"]), np.array(want["board"])):
+            diffs.append(("state_after.board", line))
     for i, (ga, wa) in enumerate(zip(got["agents"], want["agents"], strict=True)):
         for key in ("position", "is_alive", "ammo", "blast_strength", "can_kick"):
             if ga[key] != wa[key]:
@@ -147,7 +178,8 @@ def _check_chunk(lines: list[dict]) -> list[Mismatch]:
     env = BatchedPommerman(len(lines), auto_reset=False)
     out: list[Mismatch] = []
     for g, line in enumerate(lines):
-        env.set_state(g, line["state_before"])
+        where = f"{line.get(WHERE, f'line {g + 1}')} ({line['game_id']} step {line['step']}): state_before"
+        env.set_state(g, line["state_before"], where=where)
     for g, line in enumerate(lines):
         for field, detail in _compare_obs(env, g, line["obs_before"], "obs_before"):
             out.append(Mismatch(line["game_id"], line["step"], field, detail))
@@ -206,13 +238,16 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    if total == 0:
+        print("error: no transitions in " + ", ".join(map(str, files)), file=sys.stderr)
+        return 2
     bad_lines = {(m.game_id, m.step) for m in mismatches}
     print(f"matched {total - len(bad_lines)} of {total} transitions")
     for m in mismatches[: args.show]:
         print(f"  {m}")
     if len(mismatches) > args.show:
         print(f"  ... and {len(mismatches) - args.show} more differing fields")
-    return 0 if not mismatches and total > 0 else 1
+    return 0 if not mismatches else 1
 
 
 if __name__ == "__main__":

@@ -1,12 +1,13 @@
 """Observations (rules §7) for a batch of games, in compiled code.
 
-Array form: one int8[B, 4, 5, 121] block, per game and agent (dead agents
-included, centred on their last position) the five maps of the reference dict
-in `MAP_NAMES` order, cells row-major. The scalar fields (position, ammo, blast
+Array form: one int8[B, 4 * 5 * 121] block holding, per game and agent (dead
+agents included, centred on their last position), the five maps of the
+reference dict in `MAP_NAMES` order, cells row-major; `BatchedPommerman`
+exposes it as int8[B, 4, 5, 11, 11]. The scalar fields (position, ammo, blast
 strength, kick, alive, step count) are views of the state arrays.
 
 Fog is a precomputed visibility mask per agent cell, so filling a map is a
-straight select over 121 bytes that the compiler vectorises.
+straight select over 121 bytes.
 """
 
 from __future__ import annotations
@@ -49,30 +50,30 @@ FULL_VIEW = NUM_CELLS  # the row of _VIS that sees everything
 
 @njit(cache=True)
 def observe_game(g, board, flames, nflames, agents, bombs, nbombs, full, obs):
-    """Fill the four agents' maps of game g; board is int8[B, 121], obs int8[B, 4, 5, 121].
+    """Fill the four agents' maps of game g.
 
-    Indexes the batch arrays directly: per-game views would cost reference
-    counting on the hot path.
+    board is int8[B, 121] and obs int8[B, 4 * 5 * 121] (flat views). The batch
+    arrays are indexed directly: per-game views would cost reference counting
+    on the hot path, and flat contiguous loops let the compiler vectorise.
     """
     n = BOARD_SIZE
     for a in range(4):
         view = FULL_VIEW if full else agents[g, a, A_ROW] * n + agents[g, a, A_COL]
+        base = a * NUM_MAPS * NUM_CELLS
         for i in range(NUM_CELLS):
-            v = _VIS[view, i]
-            obs[g, a, M_BOARD, i] = board[g, i] * v + FOG * (1 - v)
-        for m in range(1, NUM_MAPS):
-            for i in range(NUM_CELLS):
-                obs[g, a, m, i] = 0
+            obs[g, base + i] = board[g, i] if _VIS[view, i] else FOG
+        for i in range(base + NUM_CELLS, base + NUM_MAPS * NUM_CELLS):
+            obs[g, i] = 0
         for j in range(nbombs[g]):
             cell = bombs[g, j, B_ROW] * n + bombs[g, j, B_COL]
             if _VIS[view, cell]:
-                obs[g, a, M_BOMB_BLAST, cell] = bombs[g, j, B_BLAST]
-                obs[g, a, M_BOMB_LIFE, cell] = bombs[g, j, B_LIFE]
-                obs[g, a, M_BOMB_DIR, cell] = bombs[g, j, B_DIR]
+                obs[g, base + M_BOMB_BLAST * NUM_CELLS + cell] = bombs[g, j, B_BLAST]
+                obs[g, base + M_BOMB_LIFE * NUM_CELLS + cell] = bombs[g, j, B_LIFE]
+                obs[g, base + M_BOMB_DIR * NUM_CELLS + cell] = bombs[g, j, B_DIR]
         for f in range(nflames[g]):  # later flames win on a shared cell (quirk Q9)
             cell = flames[g, f, F_ROW] * n + flames[g, f, F_COL]
             if _VIS[view, cell]:
-                obs[g, a, M_FLAME_LIFE, cell] = flames[g, f, F_LIFE] + 1
+                obs[g, base + M_FLAME_LIFE * NUM_CELLS + cell] = flames[g, f, F_LIFE] + 1
 
 
 @njit(cache=True)

@@ -13,10 +13,25 @@ stream itself is MT19937 because that is what makes reference games replayable.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from numba import njit
 
 from .constants import MT_N
+
+
+@dataclass(frozen=True)
+class GameStreams:
+    """The games' own random streams: MT19937 words uint32[B, 624] and positions int32[B].
+
+    Agents whose policy is random draw from these (with `next_float`,
+    `next_below`), so a game's draws belong to the game.
+    """
+
+    mt: np.ndarray
+    pos: np.ndarray
+
 
 _M = 397
 _MASK32 = np.uint64(0xFFFFFFFF)

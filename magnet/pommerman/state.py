@@ -100,21 +100,34 @@ def _list(obj: Any, where: str) -> list:
     return obj
 
 
+def _board(rows: Any, where: str) -> np.ndarray:
+    """An 11x11 grid of board codes (never fog or the dummy agent)."""
+    if not isinstance(rows, list) or len(rows) != BOARD_SIZE or any(
+        not isinstance(r, list) or len(r) != BOARD_SIZE for r in rows
+    ):
+        raise ValueError(f"{where}: expected {BOARD_SIZE} rows of {BOARD_SIZE} cells")
+    grid = np.array(rows, dtype=object)
+    is_int = np.vectorize(lambda v: isinstance(v, (int, np.integer)) and not isinstance(v, bool), otypes=[bool])
+    if grid.shape != (BOARD_SIZE, BOARD_SIZE) or not is_int(grid).all():
+        for r in range(BOARD_SIZE):
+            for c in range(BOARD_SIZE):
+                _int(rows[r][c], f"{where}[{r}][{c}]", 0, AGENT0 + 3)
+    board = grid.astype(np.int64)
+    bad = (board < 0) | (board > AGENT0 + 3) | (board == FOG) | (board == AGENT_DUMMY)
+    if bad.any():
+        r, c = np.argwhere(bad)[0]
+        v = board[r, c]
+        reason = "never appears on a game board" if v in (FOG, AGENT_DUMMY) else f"is not in 0..{AGENT0 + 3}"
+        raise ValueError(f"{where}[{r}][{c}]: code {v} {reason}")
+    return board.astype(np.int8)
+
+
 def from_json(state: Any, max_blast: int = 10, where: str = "state") -> StateArrays:
     """Validate a JSON state and pack it into arrays."""
     _keys(state, STATE_FIELDS, where)
     step_count = _int(state["step_count"], f"{where}.step_count", 0, MAX_STEPS)
 
-    rows = _list(state["board"], f"{where}.board")
-    if len(rows) != BOARD_SIZE or any(not isinstance(r, list) or len(r) != BOARD_SIZE for r in rows):
-        raise ValueError(f"{where}.board: expected {BOARD_SIZE} rows of {BOARD_SIZE} cells")
-    board = np.zeros((BOARD_SIZE, BOARD_SIZE), dtype=np.int8)
-    for r in range(BOARD_SIZE):
-        for c in range(BOARD_SIZE):
-            v = _int(rows[r][c], f"{where}.board[{r}][{c}]", 0, AGENT0 + 3)
-            if v in (FOG, AGENT_DUMMY):
-                raise ValueError(f"{where}.board[{r}][{c}]: code {v} never appears on a game board")
-            board[r, c] = v
+    board = _board(state["board"], f"{where}.board")
 
     agent_list = _list(state["agents"], f"{where}.agents")
     if len(agent_list) != 4:
