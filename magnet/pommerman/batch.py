@@ -32,6 +32,7 @@ from .constants import (
     MAX_FLAMES,
     MT_N,
     NUM_CELLS,
+    NUM_EVENTS,
 )
 from .engine import first_bad_action, reset_batch, step_batch
 from .observe import NUM_MAPS, observe_batch
@@ -78,6 +79,7 @@ class StepResult:
     result: np.ndarray  # int8[B]: RESULT_WIN / RESULT_TIE / RESULT_INCOMPLETE
     winner: np.ndarray  # int8[B]: winning team 0 or 1, NO_WINNER otherwise
     length: np.ndarray  # int16[B]: steps played in the game after this step
+    events: np.ndarray  # int8[B, 4, NUM_EVENTS]: what each agent did in this step (constants.EV_*)
 
 
 class BatchedPommerman:
@@ -178,13 +180,14 @@ class BatchedPommerman:
         result = np.zeros(B, dtype=np.int8)
         winner = np.zeros(B, dtype=np.int8)
         length = np.zeros(B, dtype=np.int16)
+        events = np.zeros((B, 4, NUM_EVENTS), dtype=np.int8)
         step_batch(
             actions, self.board, self.board.reshape(B, NUM_CELLS), self.items, self.flames, self.num_flames,
             self.agents, self.bombs, self.num_bombs, self.step_count, self.finished, self.max_blast,
             self.full_observability, self.auto_reset, self.mt, self.mt_pos, self._obs,
-            rewards, done, result, winner, length,
+            rewards, done, result, winner, length, events,
         )  # fmt: skip
-        return StepResult(rewards, done, result, winner, length)
+        return StepResult(rewards, done, result, winner, length, events)
 
     def observe(self, games: Sequence[int] | None = None) -> Observations:
         """Recompute the observations (of all games, or of the given ones)."""

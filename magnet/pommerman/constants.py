@@ -108,5 +108,19 @@ F_LIFE = 2
 FLAME_FIELDS = 3
 MAX_FLAMES = 3 * NUM_CELLS
 
+# What each agent did in a step (StepResult.events, int8[B, 4, NUM_EVENTS]).
+EV_LAID_BOMB = 0
+EV_KICKED_BOMB = 1  # moved into a bomb's cell and sent it rolling
+EV_PICKED_EXTRA_BOMB = 2
+EV_PICKED_INCR_RANGE = 3
+EV_PICKED_KICK = 4
+EV_DIED_IN_BLAST = 5  # inside an explosion of this step
+EV_DIED_IN_FLAMES = 6  # ended the step on a flame that was already burning
+NUM_EVENTS = 7
+EVENT_NAMES = (
+    "laid_bomb", "kicked_bomb", "picked_extra_bomb", "picked_incr_range", "picked_kick", "died_in_blast",
+    "died_in_flames",
+)  # fmt: skip
+
 # Mersenne Twister state per game (CPython's `random`, see rng.py).
 MT_N = 624

@@ -30,6 +30,13 @@ from .constants import (
     BOMB,
     BOMB_FIELDS,
     BOMB_LIFE,
+    EV_DIED_IN_BLAST,
+    EV_DIED_IN_FLAMES,
+    EV_KICKED_BOMB,
+    EV_LAID_BOMB,
+    EV_PICKED_EXTRA_BOMB,
+    EV_PICKED_INCR_RANGE,
+    EV_PICKED_KICK,
     EXTRA_BOMB,
     F_COL,
     F_LIFE,
@@ -81,8 +88,10 @@ SCRATCH_ROWS = 11
 
 
 @njit(cache=True)
-def _step_game(g, board, items, flames, nflames, agents, bombs, nbombs, actions, max_blast, occ_a, occ_b, blast, scr):
-    """One step of game g (phases 1-10), in place.
+def _step_game(
+    g, board, items, flames, nflames, agents, bombs, nbombs, actions, max_blast, events, occ_a, occ_b, blast, scr
+):
+    """One step of game g (phases 1-10), in place; events[g] (int8[4, NUM_EVENTS]) says what each agent did.
 
     Everything is indexed from the batch arrays directly (no per-game views,
     which would cost reference counting on the hot path). occ_a, occ_b
@@ -92,6 +101,7 @@ def _step_game(g, board, items, flames, nflames, agents, bombs, nbombs, actions,
     n = BOARD_SIZE
     nb = nbombs[g]
     nf = nflames[g]
+    events[g, :, :] = 0
 
     # Phase 1: flames age; a dying flame reveals its hidden item, survivors repaint.
     w = 0
@@ -135,6 +145,7 @@ def _step_game(g, board, items, flames, nflames, agents, bombs, nbombs, actions,
                     break
             if not occupied and agents[g, a, A_AMMO] > 0:
                 agents[g, a, A_AMMO] -= 1
+                events[g, a, EV_LAID_BOMB] = 1
                 bombs[g, nb, B_ROW] = r
                 bombs[g, nb, B_COL] = c
                 bombs[g, nb, B_BOMBER] = a
@@ -353,10 +364,15 @@ def _step_game(g, board, items, flames, nflames, agents, bombs, nbombs, actions,
             v = board[g, r, c]
             if v == EXTRA_BOMB:
                 agents[g, a, A_AMMO] = min(agents[g, a, A_AMMO] + 1, MAX_AMMO)
+                events[g, a, EV_PICKED_EXTRA_BOMB] = 1
             elif v == INCR_RANGE:
                 agents[g, a, A_BLAST] = min(agents[g, a, A_BLAST] + 1, max_blast)
+                events[g, a, EV_PICKED_INCR_RANGE] = 1
             elif v == KICK:
                 agents[g, a, A_KICK] = 1
+                events[g, a, EV_PICKED_KICK] = 1
+            if scr[S_KICK_OF, k] >= 0:
+                events[g, a, EV_KICKED_BOMB] = 1
 
     # Phase 9: explosions and chains; the board is not updated during the chain.
     any_exploded = False
@@ -423,7 +439,6 @@ def _step_game(g, board, items, flames, nflames, agents, bombs, nbombs, actions,
         scr[S_MARKED, k + 1] = cell
     for i in range(n_marked):
         cell = scr[S_MARKED, i]
-        blast[cell] = False
         flames[g, nf, F_ROW] = cell // n
         flames[g, nf, F_COL] = cell % n
         flames[g, nf, F_LIFE] = FLAME_LIFE
@@ -436,8 +451,11 @@ def _step_game(g, board, items, flames, nflames, agents, bombs, nbombs, actions,
         c = agents[g, a, A_COL]
         if board[g, r, c] == FLAMES:
             agents[g, a, A_ALIVE] = 0
+            events[g, a, EV_DIED_IN_BLAST if blast[r * n + c] else EV_DIED_IN_FLAMES] = 1
         else:
             board[g, r, c] = AGENT0 + a
+    for i in range(n_marked):
+        blast[scr[S_MARKED, i]] = False
     nbombs[g] = nb
     nflames[g] = nf
 
@@ -495,12 +513,13 @@ def reset_batch(mask, board, items, nflames, agents, nbombs, step_count, mt, pos
 @njit(cache=True)
 def step_batch(
     actions, board, board_flat, items, flames, nflames, agents, bombs, nbombs, step_count, finished,
-    max_blast, full_view, auto_reset, mt, pos, obs, rewards, done, result, winner, length,
+    max_blast, full_view, auto_reset, mt, pos, obs, rewards, done, result, winner, length, events,
 ):  # fmt: skip
     """Step every unfinished game and refill its observations.
 
     Finished games are left as they are. Writes rewards, done (ended at this
-    step), result, winner and length (steps played after this step) per game.
+    step), result, winner, length (steps played after this step) and events
+    (int8[B, 4, NUM_EVENTS], what each agent did in this step) per game.
     With auto_reset an ended game is dealt a new board from its own stream at
     once (its observations show the new game); otherwise it is marked finished.
     board_flat is board viewed as int8[B, 121].
@@ -515,11 +534,13 @@ def step_batch(
     for g in range(board.shape[0]):
         if finished[g]:
             rewards[g, :] = 0
+            events[g, :, :] = 0
             done[g] = False
             continue
         _step_game(
-            g, board, items, flames, nflames, agents, bombs, nbombs, actions, max_blast, occ_a, occ_b, blast, scr
-        )
+            g, board, items, flames, nflames, agents, bombs, nbombs, actions, max_blast, events, occ_a, occ_b, blast,
+            scr,
+        )  # fmt: skip
         step_count[g] += 1
         is_done, res, win = game_outcome(g, agents, step_count[g], rewards)
         done[g] = is_done

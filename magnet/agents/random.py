@@ -1,0 +1,33 @@
+"""The uniformly random agent, drawing from each game's own stream."""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from ..pommerman import GameStreams, Observations
+from ..pommerman.constants import NUM_ACTIONS
+from ..pommerman.rng import next_below
+from .base import Agent
+
+
+@njit(cache=True)
+def _random_actions(acting, mt, pos, out):
+    for g in range(acting.shape[0]):
+        p = pos[g]
+        for j in range(acting.shape[1]):
+            if acting[g, j]:
+                out[g, j], p = next_below(mt, g, p, NUM_ACTIONS)
+        pos[g] = p
+
+
+class RandomAgent(Agent):
+    """Uniformly random actions (0..5) for every seat that acts."""
+
+    description = "uniformly random actions, drawn from each game's own stream"
+    uses_game_stream = True
+
+    def act(self, obs: Observations, seats: np.ndarray, acting: np.ndarray, streams: GameStreams) -> np.ndarray:
+        out = np.zeros(acting.shape, dtype=np.int64)
+        _random_actions(np.ascontiguousarray(acting, dtype=np.bool_), streams.mt, streams.pos, out)
+        return out

@@ -1,0 +1,90 @@
+"""Agents by name: `make("heuristic")`, `register("mine")`, `magnet-bench agents`.
+
+Built-in agents are named by import path and loaded on first use, so the
+registry (and the harness above it) never imports `baselines` eagerly. A
+user's own agent registers with the `register` decorator, or from another
+package through the `magnet_bench.agents` entry-point group
+(`name = "package.module:Factory"`), without editing this project.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable
+from dataclasses import dataclass
+from importlib import metadata
+from typing import Any
+
+from .base import Agent
+
+ENTRY_POINT_GROUP = "magnet_bench.agents"
+
+
+@dataclass
+class _Entry:
+    target: str | Callable[..., Agent]  # "module:attribute" or the factory itself
+    description: str | None = None
+
+    def factory(self) -> Callable[..., Agent]:
+        if callable(self.target):
+            return self.target
+        module, _, attribute = self.target.partition(":")
+        return getattr(importlib.import_module(module), attribute)
+
+
+_BUILTIN = {
+    "heuristic": "baselines.heuristic:HeuristicAgent",
+    "random": "magnet.agents.random:RandomAgent",
+}
+_REGISTRY: dict[str, _Entry] = {name: _Entry(path) for name, path in _BUILTIN.items()}
+_entry_points_loaded = False
+
+
+def register(name: str, factory: Callable[..., Agent] | str | None = None, *, description: str | None = None):
+    """Register an agent factory under `name`; use as `@register("name")` or call directly."""
+
+    def add(target):
+        if name in _REGISTRY and _REGISTRY[name].target != target:
+            raise ValueError(f"an agent named {name!r} is already registered")
+        _REGISTRY[name] = _Entry(target, description)
+        return target
+
+    return add if factory is None else add(factory)
+
+
+def _load_entry_points() -> None:
+    global _entry_points_loaded
+    if _entry_points_loaded:
+        return
+    _entry_points_loaded = True
+    for ep in metadata.entry_points(group=ENTRY_POINT_GROUP):
+        _REGISTRY.setdefault(ep.name, _Entry(ep.value))
+
+
+def names() -> list[str]:
+    """Every registered agent name, sorted."""
+    _load_entry_points()
+    return sorted(_REGISTRY)
+
+
+def make(name: str, **config: Any) -> Agent:
+    """A new agent of the registered kind `name`, built with `config`."""
+    _load_entry_points()
+    if name not in _REGISTRY:
+        raise ValueError(f"unknown agent {name!r}; known agents: {', '.join(names())}")
+    agent = _REGISTRY[name].factory()(**config)
+    if not isinstance(agent, Agent):
+        raise TypeError(f"agent {name!r} was built as {type(agent).__name__}, which is not a magnet.agents.Agent")
+    return agent
+
+
+def describe(name: str) -> str:
+    """The agent's one-line description."""
+    _load_entry_points()
+    if name not in _REGISTRY:
+        raise ValueError(f"unknown agent {name!r}; known agents: {', '.join(names())}")
+    entry = _REGISTRY[name]
+    if entry.description is None:
+        factory = entry.factory()
+        entry.description = getattr(factory, "description", "") or (factory.__doc__ or "").strip().split("\n")[0]
+    return entry.description
