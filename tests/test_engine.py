@@ -489,3 +489,18 @@ def test_observations_match_state(full):
         res = env.step(a)
         assert (res.result[~res.done] == RESULT_INCOMPLETE).all()
     assert seen_bombs and seen_flames and seen_dead  # the check saw more than empty boards
+
+
+def test_stepped_observations_equal_a_full_recomputation():
+    """The step kernel updates the maps in place; after every step (auto-resets included)
+    they must equal the observations computed from scratch for the same state."""
+    for full in (False, True):
+        env = BatchedPommerman(64, seed=11, full_observability=full)
+        env.reset()
+        rng = np.random.default_rng(5)
+        fresh = BatchedPommerman(64, seed=11, full_observability=full)
+        for _ in range(120):
+            env.step(rng.integers(0, 6, size=(64, 4)))
+            for g in range(64):
+                fresh.set_state(g, env.get_state(g))
+            assert np.array_equal(env.observations.maps, fresh.observations.maps)

@@ -46,8 +46,8 @@ class Observations:
     `maps` is int8[B, 4, 5, 11, 11] (the five maps in `MAP_NAMES` order); the
     named maps are views of it, int8[B, 4, 11, 11]. `position` int8[B, 4, 2]; `ammo`,
     `blast_strength`, `can_kick` int8[B, 4]; `alive` int8[B, 4] (1 = alive);
-    `step_count` int16[B]. The arrays belong to the env and are overwritten by
-    the next step or reset: copy what you keep.
+    `step_count` int16[B]. The arrays are read-only views of the env's state,
+    updated by every step and reset: copy what you keep.
     """
 
     maps: np.ndarray
@@ -131,8 +131,10 @@ class BatchedPommerman:
             blast_strength=self.agents[:, :, A_BLAST],
             can_kick=self.agents[:, :, A_KICK],
             alive=self.agents[:, :, A_ALIVE],
-            step_count=self.step_count,
+            step_count=self.step_count[:],
         )
+        for view in vars(self.observations).values():  # the kernels update the maps in place
+            view.flags.writeable = False
         if seeds is None:
             seeds = [game_seed(seed, i) for i in range(B)]
         self.seed_games(np.arange(B), seeds)

@@ -61,7 +61,7 @@ from .constants import (
     START_POSITIONS,
     WOOD,
 )
-from .observe import observe_game
+from .observe import clear_bombs_and_flames, observe_game
 
 _DR = np.array([0, -1, 1, 0, 0], dtype=np.int64)  # by action / direction 0..4
 _DC = np.array([0, 0, 0, -1, 1], dtype=np.int64)
@@ -522,7 +522,8 @@ def step_batch(
     (int8[B, 4, NUM_EVENTS], what each agent did in this step) per game.
     With auto_reset an ended game is dealt a new board from its own stream at
     once (its observations show the new game); otherwise it is marked finished.
-    board_flat is board viewed as int8[B, 121].
+    board_flat is board viewed as int8[B, 121]; obs must hold the
+    observations of the current state (the maps are updated, not rebuilt).
     """
     occ_a = np.empty(NUM_CELLS, dtype=np.int16)
     occ_b = np.empty(NUM_CELLS, dtype=np.int16)
@@ -537,6 +538,7 @@ def step_batch(
             events[g, :, :] = 0
             done[g] = False
             continue
+        clear_bombs_and_flames(g, flames, nflames, bombs, nbombs, obs)
         _step_game(
             g, board, items, flames, nflames, agents, bombs, nbombs, actions, max_blast, events, occ_a, occ_b, blast,
             scr,
@@ -552,7 +554,7 @@ def step_batch(
                 reset_game(g, board, items, nflames, agents, nbombs, step_count, mt, pos, pool, stack, seen)
             else:
                 finished[g] = True
-        observe_game(g, board_flat, flames, nflames, agents, bombs, nbombs, full_view, obs)
+        observe_game(g, board_flat, flames, nflames, agents, bombs, nbombs, full_view, obs, True)
 
 
 @njit(cache=True)

@@ -49,12 +49,35 @@ FULL_VIEW = NUM_CELLS  # the row of _VIS that sees everything
 
 
 @njit(cache=True)
-def observe_game(g, board, flames, nflames, agents, bombs, nbombs, full, obs):
+def clear_bombs_and_flames(g, flames, nflames, bombs, nbombs, obs):
+    """Zero game g's bomb and flame map entries at its current bombs and flames.
+
+    The stepping kernel calls this before a step, while the observations still
+    show that state, so after the step only the new entries need writing: the
+    maps are mostly zeros, and rewriting 2 KB of zeros per game would cost
+    more than the step itself.
+    """
+    n = BOARD_SIZE
+    for a in range(4):
+        base = a * NUM_MAPS * NUM_CELLS
+        for j in range(nbombs[g]):
+            cell = bombs[g, j, B_ROW] * n + bombs[g, j, B_COL]
+            obs[g, base + M_BOMB_BLAST * NUM_CELLS + cell] = 0
+            obs[g, base + M_BOMB_LIFE * NUM_CELLS + cell] = 0
+            obs[g, base + M_BOMB_DIR * NUM_CELLS + cell] = 0
+        for f in range(nflames[g]):
+            obs[g, base + M_FLAME_LIFE * NUM_CELLS + flames[g, f, F_ROW] * n + flames[g, f, F_COL]] = 0
+
+
+@njit(cache=True)
+def observe_game(g, board, flames, nflames, agents, bombs, nbombs, full, obs, maps_clear):
     """Fill the four agents' maps of game g.
 
-    board is int8[B, 121] and obs int8[B, 4 * 5 * 121] (flat views). The batch
+    board is int8[B, 121] and obs int8[B, 4 * 5 * 121] (flat views). With
+    maps_clear the bomb and flame maps are known to be zero already (see
+    `clear_bombs_and_flames`); otherwise they are zeroed first. The batch
     arrays are indexed directly: per-game views would cost reference counting
-    on the hot path, and flat contiguous loops let the compiler vectorise.
+    on the hot path.
     """
     n = BOARD_SIZE
     for a in range(4):
@@ -62,8 +85,9 @@ def observe_game(g, board, flames, nflames, agents, bombs, nbombs, full, obs):
         base = a * NUM_MAPS * NUM_CELLS
         for i in range(NUM_CELLS):
             obs[g, base + i] = board[g, i] if _VIS[view, i] else FOG
-        for i in range(base + NUM_CELLS, base + NUM_MAPS * NUM_CELLS):
-            obs[g, i] = 0
+        if not maps_clear:
+            for i in range(base + NUM_CELLS, base + NUM_MAPS * NUM_CELLS):
+                obs[g, i] = 0
         for j in range(nbombs[g]):
             cell = bombs[g, j, B_ROW] * n + bombs[g, j, B_COL]
             if _VIS[view, cell]:
@@ -81,4 +105,4 @@ def observe_batch(mask, board, flames, nflames, agents, bombs, nbombs, full, obs
     """Fill the maps of every game with mask[g] set."""
     for g in range(board.shape[0]):
         if mask[g]:
-            observe_game(g, board, flames, nflames, agents, bombs, nbombs, full, obs)
+            observe_game(g, board, flames, nflames, agents, bombs, nbombs, full, obs, False)
