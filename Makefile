@@ -33,6 +33,16 @@ lint: $(STAMP)
 bench: $(STAMP)
 	$(PY) -m magnet.bench
 
+# The README's main command: two 1,000-game tournaments on every core, each printing its table.
+# Each run starts afresh in its own folder under results/tournaments/demo-*.
+DEMO := results/tournaments/demo
+.PHONY: demo
+demo: $(STAMP)
+	rm -rf $(DEMO)-heuristic-vs-random $(DEMO)-heuristic-vs-heuristic
+	$(PY) -m magnet.cli tournament heuristic random --games 1000 --seed 0 --out $(DEMO)-heuristic-vs-random
+	@echo
+	$(PY) -m magnet.cli tournament heuristic heuristic --games 1000 --seed 0 --out $(DEMO)-heuristic-vs-heuristic
+
 clean:
 	rm -rf $(VENV) .pytest_cache build *.egg-info
 	find . -name __pycache__ -type d -prune -exec rm -rf {} +

@@ -169,6 +169,10 @@ class BatchedPommerman:
         self.finished[mask] = False
         return self.observe(games)
 
+    def end_games(self, games: Sequence[int]) -> None:
+        """Stop the given games where they stand (e.g. forfeited); they wait for `reset_games`."""
+        self.finished[self._game_indices(games)] = True
+
     # -- stepping -----------------------------------------------------------
 
     def step(self, actions: Any) -> StepResult:

@@ -165,6 +165,23 @@ def next_float(mt, g, p):
 
 
 @njit(cache=True)
+def skip_outputs(mt, g, p, k):
+    """The position after k more 32-bit outputs of game g, without tempering them.
+
+    For draws whose values are never read but must still be consumed, as in
+    the reference's code paths; twists lazily, as next_uint32 does.
+    """
+    while k > 0:
+        if p >= MT_N:
+            _mt_twist(mt, g)
+            p = 0
+        take = min(k, MT_N - p)
+        p += take
+        k -= take
+    return p
+
+
+@njit(cache=True)
 def genrand_uint32(mt, pos, g):
     """Next 32-bit output of game g's stream; pos (int32[B]) holds the positions."""
     y, pos[g] = next_uint32(mt, g, pos[g])

@@ -1,0 +1,839 @@
+"""The reference SimpleAgent (the "default Pommerman AI"), re-implemented exactly, batched and compiled.
+
+The decision procedure is `shared/spec/simple-agent.md`: a depth-10 BFS with
+random predecessor tie-breaks, then rules A-G, with the agent's two pieces of
+memory (`recent` cells of rule G, `prev_dir` of rule C). Every random draw
+comes from the game's own stream in the reference's order (spec §3), so four of
+these agents in a game seeded with a reference seed replay the reference game
+draw for draw.
+
+One compiled function, `decide`, makes one decision from plain arrays; the
+batched `act` kernel and the conformance checker both call it, so what the
+checker validates is what the agent plays:
+
+    python -m baselines.heuristic FILE...              # recorded decisions: support check
+    python -m baselines.heuristic FILE... --samples S  # and the pooled frequency test
+    python -m baselines.heuristic --speed 1024         # game-steps/s, 4 agents + engine
+"""
+
+from __future__ import annotations
+
+import argparse
+import gzip
+import json
+import sys
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numba import njit
+from scipy import stats
+
+from magnet.agents.base import Agent
+from magnet.pommerman import BatchedPommerman, GameStreams, Observations
+from magnet.pommerman.constants import (
+    AGENT0,
+    AGENT_DUMMY,
+    BOARD_SIZE,
+    DOWN,
+    EXTRA_BOMB,
+    FLAMES,
+    FOG,
+    INCR_RANGE,
+    KICK,
+    LAY_BOMB,
+    LEFT,
+    MT_N,
+    NUM_ACTIONS,
+    NUM_CELLS,
+    RIGHT,
+    RIGID,
+    STOP,
+    UP,
+    WOOD,
+)
+from magnet.pommerman.rng import mt_seed, next_below, next_float, skip_outputs
+
+DEPTH = 10  # the reference's BFS depth
+RECENT = 6  # cells rule G remembers
+NO_DIR = 0  # prev_dir before rule C ever fired
+N = BOARD_SIZE
+OFF = NUM_CELLS  # the cell index _STEP gives for a step off the board (a sentinel slot in the work arrays)
+
+
+def _tables() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Cell tables, so the hot loops never divide: row, column, the cell each action leads to, BFS candidates."""
+    rr, cc = np.divmod(np.arange(NUM_CELLS), N)
+    step = np.full((NUM_CELLS, 5), OFF, dtype=np.int64)  # by action Stop, Up, Down, Left, Right
+    for a, (dr, dc) in enumerate(((0, 0), (-1, 0), (1, 0), (0, -1), (0, 1))):
+        ok = (rr + dr >= 0) & (rr + dr < N) & (cc + dc >= 0) & (cc + dc < N)
+        step[ok, a] = ((rr + dr) * N + cc + dc)[ok]
+    # The reference's candidate cells around `me`: rows max(0, r - 10) .. min(11, r + 10) - 1 (half-open, so
+    # row 0 never sees row 10), same for columns, and Manhattan distance <= 10.
+    dr = rr[None, :] - rr[:, None]
+    dc = cc[None, :] - cc[:, None]
+    in_range = (dr < DEPTH) & (dc < DEPTH) & (np.abs(dr) + np.abs(dc) <= DEPTH)
+    return rr.astype(np.int64), cc.astype(np.int64), step, in_range
+
+
+_ROW, _COL, _STEP, _IN_RANGE = _tables()
+# Rule G's starting list: Stop, Left, Right, Up, Down.
+_WANDER = np.array([STOP, LEFT, RIGHT, UP, DOWN], dtype=np.int64)
+# Rule A when standing on a bomb: Right, Left, Up, Down, in this insertion order.
+_ON_BOMB = np.array([RIGHT, LEFT, UP, DOWN], dtype=np.int64)
+# Layout of the small per-decision table (int64[SMALL]).
+T_PASS = 0  # [16]: board value -> passable for this agent
+T_ENEMY = 16  # [16]: board value -> enemy
+T_THREAT = 32  # [5]: direction -> largest threatening blast strength (0 = none)
+SMALL = 40
+# Predecessors are only followed from targets within 3 (rules C, D, F), so only ties at distance <= 3 need
+# their coin's value; deeper ties only need their draws consumed.
+USED_PREV = 3
+SCRATCH = 5  # rows of the int64 work space: dist, prev, queue, bomb cells, bomb strengths
+
+
+# -- the decision ------------------------------------------------------------
+
+
+@njit(cache=True, inline="always")
+def _on_bomb_line(cell, nbombs, bomb_cell, bomb_str):
+    """The "bomb line" filter: the cell shares a row or column with a bomb within its strength (walls ignored)."""
+    r = _ROW[cell]
+    c = _COL[cell]
+    for b in range(nbombs):
+        br = _ROW[bomb_cell[b]]
+        bc = _COL[bomb_cell[b]]
+        s = bomb_str[b]
+        if (r == br and abs(bc - c) <= s) or (c == bc and abs(br - r) <= s):
+            return True
+    return False
+
+
+@njit(cache=True, inline="always")
+def _nearest(board, dist, queue, reached, radius, t0, t1, t2, ntypes):
+    """Nearest cell of the types within radius, as the reference picks it; -1 if none.
+
+    The reference scans the types in order and each type's cells row-major, taking
+    every cell with d <= radius and d <= the best so far: the last candidate among
+    those at the smallest distance wins. The BFS queue holds every reached cell in
+    nondecreasing distance, so the first match fixes that distance and the winner is
+    the match at that distance with the largest (type index, cell).
+    """
+    best = -1
+    bestkey = -1
+    bestd = -1
+    for i in range(reached):
+        cell = queue[i]
+        d = dist[cell]
+        if d > radius or (bestd >= 0 and d > bestd):
+            break
+        v = board[cell]
+        if v == t0:
+            k = 0
+        elif v == t1 and ntypes > 1:
+            k = 1
+        elif v == t2 and ntypes > 2:
+            k = 2
+        else:
+            continue
+        key = k * NUM_CELLS + cell
+        if key > bestkey:
+            best = cell
+            bestkey = key
+            bestd = d
+    return best
+
+
+@njit(cache=True, inline="always")
+def _direction_towards(cell, me, prev):
+    """Follow prev back from cell to the step next to me; the action that takes that step."""
+    while prev[cell] != me:
+        cell = prev[cell]
+    if _ROW[me] == _ROW[cell]:
+        return RIGHT if _COL[me] < _COL[cell] else LEFT
+    return DOWN if _ROW[me] < _ROW[cell] else UP
+
+
+@njit(cache=True, inline="always")
+def _bombing_is_safe(board, dist, queue, reached, row, col, ammo, blast):
+    """The reference's _maybe_bomb: ammo and a reachable passage out of the blast's row/column or range.
+
+    Only the answer matters, not which passage, so scanning the reached cells is exact.
+    (The reference would raise on a view without any passage; here that is simply False.)
+    """
+    if ammo < 1:
+        return False
+    for i in range(reached):
+        cell = queue[i]
+        if board[cell] != 0:
+            continue
+        if dist[cell] > blast or (_ROW[cell] != row and _COL[cell] != col):
+            return True
+    return False
+
+
+@njit(cache=True, inline="always")
+def _is_stuck(start, strength, me, board, small, seen, queue):
+    """Rule A's dead-end test from the next cell `start` on the board with me marked as a bomb.
+
+    The reference's best-first search stops (not stuck) at the first popped cell off
+    start's row and column or farther than `strength`; otherwise it exhausts the
+    passable component. So the answer is: no cell of that component is off the cross
+    or beyond strength, whatever the pop order; a plain BFS decides it.
+    """
+    nr = _ROW[start]
+    nc = _COL[start]
+    for i in range(NUM_CELLS + 1):
+        seen[i] = False
+    seen[start] = True
+    queue[0] = start
+    head = 0
+    tail = 1
+    while head < tail:
+        cell = queue[head]
+        head += 1
+        pr = _ROW[cell]
+        pc = _COL[cell]
+        if pr != nr and pc != nc:
+            return False
+        if abs(pr - nr) + abs(pc - nc) > strength:
+            return False
+        for a in range(1, 5):
+            q = _STEP[cell, a]
+            if q == OFF or seen[q] or q == me:  # me is a bomb on the copy: not passable
+                continue
+            if not small[T_PASS + board[q]]:
+                continue
+            seen[q] = True
+            queue[tail] = q
+            tail += 1
+    return True
+
+
+@njit(cache=True)
+def new_scratch():
+    """Work space for `decide`, reusable for any number of decisions (one slot more than the board: OFF)."""
+    return (
+        np.zeros((SCRATCH, NUM_CELLS + 1), dtype=np.int64),
+        np.zeros(SMALL, dtype=np.int64),
+        np.zeros((2, NUM_CELLS + 1), dtype=np.bool_),
+    )
+
+
+@njit(cache=True)
+def decide(board, bbs, row, col, ammo, blast, e0, e1, e2, recent, nrecent, prev_dir, mt, g, p, scratch, small, flags):
+    """One SimpleAgent decision; returns (action, stream position, nrecent, prev_dir).
+
+    board, bbs: the agent's observed board and bomb_blast_strength, flat int8[121]
+    (row-major); e0..e2 the enemy codes; recent (int64[6], cell indices oldest
+    first, nrecent used) is updated in place. Draws come from game g's stream `mt`
+    starting at position p. scratch, small and flags (from `new_scratch`) are
+    caller-owned work space, so a decision allocates nothing.
+    """
+    dist = scratch[0]
+    prev = scratch[1]
+    queue = scratch[2]
+    bomb_cell = scratch[3]
+    bomb_str = scratch[4]
+    cand = flags[0]
+    row = np.int64(row)
+    col = np.int64(col)
+    me = row * N + col
+
+    # Passability (agent, power-up or passage, not an enemy) and enemies, by board value.
+    for v in range(16):
+        small[T_PASS + v] = 1 if (v == 0 or EXTRA_BOMB <= v <= KICK or AGENT0 <= v <= AGENT0 + 3) else 0
+        small[T_ENEMY + v] = 0
+    for e in (e0, e1, e2):
+        small[T_PASS + e] = 0
+        small[T_ENEMY + e] = 1
+
+    # Visible bombs, row-major.
+    nbombs = 0
+    for cell in range(NUM_CELLS):
+        if bbs[cell] > 0:
+            bomb_cell[nbombs] = cell
+            bomb_str[nbombs] = bbs[cell]
+            nbombs += 1
+
+    # 1. BFS over the candidate cells (in range, not fog/rigid/flames). dist = -1 marks an unreached
+    # cell: a candidate the BFS never reaches fails every later test exactly like a non-candidate
+    # (the reference's inf and "not in dist"). `cand` drops a cell once reached. Both fills vectorise.
+    in_range = _IN_RANGE[me]
+    for cell in range(NUM_CELLS):
+        v = board[cell]
+        cand[cell] = in_range[cell] & (v != FOG) & (v != RIGID) & (v != FLAMES)
+        dist[cell] = -1
+    cand[OFF] = False  # the off-board sentinel: never a candidate, never at a tie distance
+    dist[OFF] = -1
+    head = 0
+    tail = 0
+    skipped = 0
+    if cand[me]:
+        cand[me] = False
+        dist[me] = 0
+        prev[me] = -1
+        queue[0] = me
+        tail = 1
+    while head < tail:
+        cell = queue[head]
+        head += 1
+        if not small[T_PASS + board[cell]]:
+            continue  # reached as an end point, never expanded
+        val = dist[cell] + 1
+        for a in range(1, 5):  # Up, Down, Left, Right
+            q = _STEP[cell, a]
+            if cand[q]:
+                cand[q] = False
+                dist[q] = val
+                prev[q] = cell
+                queue[tail] = q
+                tail += 1
+            elif dist[q] == val:  # FIFO order: a reached neighbour has dist <= val, so only ties remain
+                if val <= USED_PREV:
+                    x, p = next_float(mt, g, p)
+                    prev[q] = cell if x < 0.5 else prev[q]  # a select: a coin-flip branch always mispredicts
+                else:
+                    skipped += 1
+    reached = tail  # queue[:reached]: every reached cell, in nondecreasing distance
+    # The deeper ties' coins decide predecessors nothing reads: consume their draws without computing them.
+    # (FIFO pops the shallow layers first, so the deeper draws are the last ones of the BFS, as in the reference.)
+    p = skip_outputs(mt, g, p, 2 * skipped)
+
+    # Rule A: escape when a bomb threatens (path distance <= its strength).
+    for k in range(5):
+        small[T_THREAT + k] = 0
+    thr_order = 0  # threatened directions in first-threatened order, 3 bits each
+    thr_n = 0
+    for b in range(nbombs):
+        bc = bomb_cell[b]
+        if dist[bc] < 0:
+            continue  # not a candidate, or unreached (inf)
+        s = bomb_str[b]
+        if dist[bc] > s:
+            continue
+        br = _ROW[bc]
+        bcol = _COL[bc]
+        for k in range(4):
+            if bc == me:
+                direction = _ON_BOMB[k]
+            elif k > 0:
+                break
+            elif row == br:
+                direction = RIGHT if col < bcol else LEFT
+            elif col == bcol:
+                direction = DOWN if row < br else UP
+            else:
+                break
+            if small[T_THREAT + direction] == 0:
+                thr_order |= direction << (3 * thr_n)
+                thr_n += 1
+            if s > small[T_THREAT + direction]:
+                small[T_THREAT + direction] = s
+    if thr_n > 0:
+        if thr_n == 4:
+            action = STOP
+            for k in range(4):
+                direction = (thr_order >> (3 * k)) & 7
+                q = _STEP[me, direction]
+                if q == OFF or not small[T_PASS + board[q]]:
+                    continue
+                if not _is_stuck(q, small[T_THREAT + direction], me, board, small, flags[1], queue):
+                    action = direction
+                    break
+            _, p = next_below(mt, g, p, 1)  # random.choice of a one-element list still draws
+            return action, p, nrecent, prev_dir
+        safe = 0  # candidate list, 3 bits per action
+        nsafe = 0
+        disallowed = 0  # bit per direction
+        for direction in range(1, 5):  # Up, Down, Left, Right
+            q = _STEP[me, direction]
+            if q == OFF:
+                disallowed |= 1 << direction
+                continue
+            if small[T_THREAT + direction] > 0:
+                continue
+            if small[T_PASS + board[q]] or board[q] == FOG:
+                safe |= direction << (3 * nsafe)
+                nsafe += 1
+        if nsafe == 0:
+            for k in range(thr_n):
+                direction = (thr_order >> (3 * k)) & 7
+                if not (disallowed >> direction) & 1:
+                    safe |= direction << (3 * nsafe)
+                    nsafe += 1
+        if nsafe == 0:
+            safe = STOP
+            nsafe = 1
+        i, p = next_below(mt, g, p, nsafe)
+        return (safe >> (3 * i)) & 7, p, nrecent, prev_dir
+
+    # Rule B: an enemy at distance 1 and bombing is safe.
+    for i in range(reached):
+        q = queue[i]
+        if dist[q] > 1:
+            break
+        if dist[q] == 1 and small[T_ENEMY + board[q]]:
+            if _bombing_is_safe(board, dist, queue, reached, row, col, ammo, blast):
+                return LAY_BOMB, p, nrecent, prev_dir
+            break
+
+    # Rule C: approach the nearest enemy within 3; a repeated direction only on a coin flip.
+    target = _nearest(board, dist, queue, reached, 3, e0, e1, e2, 3)
+    if target >= 0:
+        direction = _direction_towards(target, me, prev)
+        if direction != prev_dir:
+            return direction, p, nrecent, direction
+        x, p = next_float(mt, g, p)
+        if x < 0.5:
+            return direction, p, nrecent, prev_dir
+
+    # Rule D: a power-up within 2.
+    target = _nearest(board, dist, queue, reached, 2, EXTRA_BOMB, INCR_RANGE, KICK, 3)
+    if target >= 0:
+        return _direction_towards(target, me, prev), p, nrecent, prev_dir
+
+    # Rule E: next to wood, bomb if safe, else wait.
+    if _nearest(board, dist, queue, reached, 1, WOOD, WOOD, WOOD, 1) >= 0:
+        if _bombing_is_safe(board, dist, queue, reached, row, col, ammo, blast):
+            return LAY_BOMB, p, nrecent, prev_dir
+        return STOP, p, nrecent, prev_dir
+
+    # Rule F: walk to wood within 2 unless the next cell is on a bomb line.
+    target = _nearest(board, dist, queue, reached, 2, WOOD, WOOD, WOOD, 1)
+    if target >= 0:
+        direction = _direction_towards(target, me, prev)
+        if not _on_bomb_line(_STEP[me, direction], nbombs, bomb_cell, bomb_str):
+            return direction, p, nrecent, prev_dir
+
+    # Rule G: wander, avoiding bomb lines and the recently visited cells.
+    valid = 0  # after steps 2-3, 3 bits per action
+    nvalid = 0
+    fresh = 0  # after step 4
+    nfresh = 0
+    for k in range(5):
+        a = _WANDER[k]
+        q = _STEP[me, a]
+        if q == OFF or not small[T_PASS + board[q]]:
+            continue
+        if _on_bomb_line(q, nbombs, bomb_cell, bomb_str):
+            continue
+        valid |= a << (3 * nvalid)
+        nvalid += 1
+        visited = False
+        for i in range(nrecent):
+            if recent[i] == q:
+                visited = True
+        if not visited:
+            fresh |= a << (3 * nfresh)
+            nfresh += 1
+    if nfresh == 0:
+        fresh = valid
+        nfresh = nvalid
+    if nfresh > 1:  # drop Stop
+        keep = 0
+        nkeep = 0
+        for i in range(nfresh):
+            a = (fresh >> (3 * i)) & 7
+            if a != STOP:
+                keep |= a << (3 * nkeep)
+                nkeep += 1
+        fresh = keep
+        nfresh = nkeep
+    if nfresh == 0:
+        fresh = STOP
+        nfresh = 1
+    if nrecent < RECENT:
+        recent[nrecent] = me
+        nrecent += 1
+    else:
+        for i in range(RECENT - 1):
+            recent[i] = recent[i + 1]
+        recent[RECENT - 1] = me
+    i, p = next_below(mt, g, p, nfresh)
+    return (fresh >> (3 * i)) & 7, p, nrecent, prev_dir
+
+
+@njit(cache=True, inline="always")
+def _enemies(seat):
+    """The two agents of the other team (ascending id) and AgentDummy, as in obs['enemies']."""
+    a = (seat + 1) % 4
+    b = (seat + 3) % 4
+    if a > b:
+        a, b = b, a
+    return AGENT0 + a, AGENT0 + b, np.int64(AGENT_DUMMY)
+
+
+@njit(cache=True)
+def _act_batch(board, bbs, position, ammo, blast, seats, acting, mt, pos, recent, nrecent, prev_dir, out):
+    """Every acting (game, seat) in game order, seats in order; each game's stream position stored once.
+
+    board, bbs: the observations' maps as int8[B, 4, 121].
+    """
+    scratch, small, flags = new_scratch()
+    B, k = seats.shape
+    for g in range(B):
+        p = np.int64(pos[g])
+        for j in range(k):
+            out[g, j] = STOP
+            if not acting[g, j]:
+                continue
+            s = seats[g, j]
+            e0, e1, e2 = _enemies(s)
+            a, p, n, d = decide(
+                board[g, s], bbs[g, s], position[g, s, 0], position[g, s, 1], ammo[g, s], blast[g, s],
+                e0, e1, e2, recent[g, s], nrecent[g, s], prev_dir[g, s], mt, g, p, scratch, small, flags,
+            )  # fmt: skip
+            out[g, j] = a
+            nrecent[g, s] = n
+            prev_dir[g, s] = d
+        pos[g] = p
+
+
+# -- the agent ---------------------------------------------------------------
+
+
+class HeuristicAgent(Agent):
+    """The reference SimpleAgent for any seats of a batch, drawing from each game's own stream.
+
+    Memory (rule G's last 6 cells, rule C's last direction) is kept per game slot
+    and seat and starts empty every episode: `reset(games)` clears it. (The
+    reference keeps it across episodes when agent objects are reused; the
+    conformance games used fresh agents per game, which is what this does.) The
+    memory is sized to the batch at construction (`num_games`) or on first use;
+    acting on a batch of another size is an error (`resize` starts over), since
+    silently re-sizing would lose or misattribute memory mid-episode.
+    """
+
+    description = "the reference SimpleAgent (default Pommerman AI), exact re-implementation"
+    uses_game_stream = True
+
+    def __init__(self, num_games: int | None = None) -> None:
+        self.num_games: int | None = None
+        if num_games is not None:
+            self.resize(num_games)
+
+    def resize(self, num_games: int) -> None:
+        """Size the memory for batches of num_games and clear all of it."""
+        if int(num_games) < 1:
+            raise ValueError(f"num_games must be at least 1, got {num_games}")
+        self.num_games = B = int(num_games)
+        self.recent = np.zeros((B, 4, RECENT), dtype=np.int64)
+        self.nrecent = np.zeros((B, 4), dtype=np.int64)
+        self.prev_dir = np.zeros((B, 4), dtype=np.int64)
+
+    def reset(self, games: np.ndarray) -> None:
+        """Forget the memory of these game slots (indices or a bool mask), all seats."""
+        if self.num_games is None:
+            return  # nothing remembered yet
+        idx = np.asarray(games)
+        if idx.dtype == np.bool_:
+            if idx.shape != (self.num_games,):
+                raise ValueError(f"a game mask must have shape ({self.num_games},), got {idx.shape}")
+            idx = np.flatnonzero(idx)
+        idx = np.atleast_1d(idx).astype(np.int64)
+        if idx.size and (idx.min() < 0 or idx.max() >= self.num_games):
+            raise ValueError(f"game slots {idx.tolist()} out of range for memory of {self.num_games} games")
+        self.recent[idx] = 0
+        self.nrecent[idx] = 0
+        self.prev_dir[idx] = NO_DIR
+
+    def act(self, obs: Observations, seats: np.ndarray, acting: np.ndarray, streams: GameStreams) -> np.ndarray:
+        """Actions int64[B, k]; draws from streams.mt[g] in game order, seats in the given order."""
+        B = obs.board.shape[0]
+        if self.num_games is None:
+            self.resize(B)
+        elif B != self.num_games:
+            raise ValueError(
+                f"HeuristicAgent memory is sized for {self.num_games} games but the batch has {B}; "
+                "use one agent per batch size, or call resize() to start over"
+            )
+        seats = np.ascontiguousarray(seats, dtype=np.int64)  # one compiled kernel for every caller
+        acting = np.ascontiguousarray(acting, dtype=np.bool_)
+        if seats.ndim != 2 or seats.shape[0] != B or acting.shape != seats.shape:
+            raise ValueError(f"seats and acting must both have shape ({B}, k), got {seats.shape} and {acting.shape}")
+        if seats.size and (seats.min() < 0 or seats.max() > 3):
+            raise ValueError("seats must be in 0..3")
+        if streams.mt.shape != (B, MT_N) or streams.pos.shape != (B,):
+            raise ValueError(f"streams must hold {B} games, got mt {streams.mt.shape}")
+        out = np.empty(seats.shape, dtype=np.int64)
+        board = obs.board.reshape(B, 4, NUM_CELLS)  # views: each 11x11 map is contiguous
+        bbs = obs.bomb_blast_strength.reshape(B, 4, NUM_CELLS)
+        _act_batch(
+            board, bbs, obs.position, obs.ammo, obs.blast_strength, seats, acting,
+            streams.mt, streams.pos, self.recent, self.nrecent, self.prev_dir, out,
+        )  # fmt: skip
+        return out
+
+
+# -- conformance checker -----------------------------------------------------
+
+#: third key word of the checker's streams: decision i, sample s uses random.seed(i + (s << 32) + (SALT << 64))
+SALT = 0x5EED
+
+
+@dataclass(frozen=True)
+class Decisions:
+    """Recorded SimpleAgent decisions as arrays (one row per decision) plus the reference's counts."""
+
+    board: np.ndarray  # int8[M, 121], row-major
+    bomb_blast_strength: np.ndarray  # int8[M, 121]
+    position: np.ndarray  # int8[M, 2]
+    ammo: np.ndarray  # int8[M]
+    blast_strength: np.ndarray  # int8[M]
+    enemies: np.ndarray  # int64[M, 3]
+    recent: np.ndarray  # int64[M, 6] cell indices, oldest first
+    nrecent: np.ndarray  # int64[M]
+    prev_dir: np.ndarray  # int64[M], 0 = none
+    counts: np.ndarray  # int64[M, 6]: the reference's action counts
+    keys: list  # (game_id, step, agent_id) per decision
+
+    def __len__(self) -> int:
+        return len(self.keys)
+
+    @property
+    def deterministic(self) -> np.ndarray:
+        """bool[M]: one action got every sample."""
+        return (self.counts == self.counts.sum(axis=1, keepdims=True)).any(axis=1)
+
+
+def _open(path: Path):
+    with open(path, "rb") as f:
+        gz = f.read(2) == b"\x1f\x8b"
+    return gzip.open(path, "rt") if gz else open(path)
+
+
+def load_decisions(paths: Iterable[str | Path]) -> Decisions:
+    """Read decision files (JSON Lines, plain or gzipped) into arrays."""
+    rows = []
+    for path in paths:
+        with _open(Path(path)) as f:
+            rows.extend(json.loads(line) for line in f if line.strip())
+    M = len(rows)
+    board = np.zeros((M, NUM_CELLS), dtype=np.int8)
+    bbs = np.zeros((M, NUM_CELLS), dtype=np.int8)
+    position = np.zeros((M, 2), dtype=np.int8)  # int8 like the observations: one compiled `decide` for both
+    ammo = np.zeros(M, dtype=np.int8)
+    blast = np.zeros(M, dtype=np.int8)
+    enemies = np.zeros((M, 3), dtype=np.int64)
+    recent = np.zeros((M, RECENT), dtype=np.int64)
+    nrecent = np.zeros(M, dtype=np.int64)
+    prev_dir = np.zeros(M, dtype=np.int64)
+    counts = np.zeros((M, NUM_ACTIONS), dtype=np.int64)
+    keys = []
+    for i, d in enumerate(rows):
+        o = d["obs"]
+        board[i] = np.asarray(o["board"], dtype=np.int8).reshape(NUM_CELLS)
+        bbs[i] = np.asarray(o["bomb_blast_strength"], dtype=np.float64).astype(np.int8).reshape(NUM_CELLS)
+        position[i] = o["position"]
+        ammo[i] = o["ammo"]
+        blast[i] = o["blast_strength"]
+        enemies[i] = o["enemies"]
+        cells = [r * N + c for r, c in d["recently_visited_positions"]][-RECENT:]
+        recent[i, : len(cells)] = cells
+        nrecent[i] = len(cells)
+        prev_dir[i] = d["prev_direction"] or NO_DIR
+        counts[i] = d["action_counts"]
+        keys.append((d["game_id"], d["step"], d["agent_id"]))
+    return Decisions(board, bbs, position, ammo, blast, enemies, recent, nrecent, prev_dir, counts, keys)
+
+
+@njit(cache=True)
+def _decide_many(
+    ids, board, bbs, position, ammo, blast, enemies, recent, nrecent, prev_dir, samples, salt, counts, first
+):
+    """For each decision i and sample s, decide from a fresh stream keyed (ids[i], s, salt); count the actions."""
+    scratch, small, flags = new_scratch()
+    mt = np.empty((1, MT_N), dtype=np.uint32)
+    key = np.empty(3, dtype=np.uint32)
+    rec = np.empty(RECENT, dtype=np.int64)
+    g = np.int64(mt.shape[0] - 1)  # game 0 and position MT_N, as values typed like the agent's (not literals)
+    fresh = np.int64(mt.shape[1])
+    for i in range(board.shape[0]):
+        for s in range(samples):
+            key[0] = ids[i]
+            key[1] = s
+            key[2] = salt
+            mt_seed(mt[0], key)
+            rec[:] = recent[i]
+            a, _, _, _ = decide(
+                board[i], bbs[i], position[i, 0], position[i, 1], ammo[i], blast[i], enemies[i, 0], enemies[i, 1],
+                enemies[i, 2], rec, nrecent[i], prev_dir[i], mt, g, fresh, scratch, small, flags,
+            )  # fmt: skip
+            counts[i, a] += 1
+            if s == 0:
+                first[i] = a
+
+
+def _strided(maps: np.ndarray) -> np.ndarray:
+    """The maps [m, 121] as a non-contiguous view, typed like the observations' maps, so that numba
+    compiles `decide` once for the agent and the checker (compiling it takes most of a cold start)."""
+    out = np.empty((maps.shape[0], 2, NUM_CELLS), dtype=maps.dtype)[:, 0]
+    out[:] = maps
+    out.flags.writeable = False  # like the observations
+    return out
+
+
+def our_counts(
+    dec: Decisions, samples: int = 1, rows: np.ndarray | None = None, salt: int = SALT
+) -> tuple[np.ndarray, np.ndarray]:
+    """Our action counts int64[m, 6] over `samples` streams per decision, and the first sample's action int64[m].
+
+    Decision i (its index in `dec`), sample s is decided on a fresh stream,
+    `random.seed(i + (s << 32) + (salt << 64))`, so every sample is independent and reproducible.
+    """
+    idx = np.arange(len(dec)) if rows is None else np.asarray(rows, dtype=np.int64)
+    counts = np.zeros((idx.size, NUM_ACTIONS), dtype=np.int64)
+    first = np.zeros(idx.size, dtype=np.int64)
+    _decide_many(
+        idx, _strided(dec.board[idx]), _strided(dec.bomb_blast_strength[idx]),
+        dec.position[idx], dec.ammo[idx], dec.blast_strength[idx], dec.enemies[idx],
+        dec.recent[idx], dec.nrecent[idx], dec.prev_dir[idx], int(samples), int(salt), counts, first,
+    )  # fmt: skip
+    return counts, first
+
+
+@dataclass(frozen=True)
+class CheckResult:
+    """What the checker found: matches, support misses, and the rows that failed."""
+
+    det_matched: int
+    det_total: int
+    rnd_in_support: int
+    rnd_total: int
+    det_failures: list  # (key, our action, reference counts)
+    rnd_outside: list  # (key, our action, reference counts)
+
+    @property
+    def ok(self) -> bool:
+        """All deterministic decisions match and at most 0.5% of random ones fall outside the support."""
+        return self.det_matched == self.det_total and (self.rnd_total - self.rnd_in_support) <= 0.005 * self.rnd_total
+
+    def summary(self) -> str:
+        lines = [
+            f"deterministic: matched {self.det_matched} of {self.det_total}",
+            f"random: in support {self.rnd_in_support} of {self.rnd_total}",
+        ]
+        for key, a, c in self.det_failures[:20]:
+            lines.append(f"  deterministic mismatch {key}: ours {a}, reference counts {c}")
+        for key, a, c in self.rnd_outside[:20]:
+            lines.append(f"  outside support {key}: ours {a}, reference counts {c}")
+        return "\n".join(lines)
+
+
+def check_decisions(dec: Decisions) -> CheckResult:
+    """One action per decision (stream seeded from the decision's index) against the recorded counts."""
+    _, ours = our_counts(dec, 1)
+    det = dec.deterministic
+    hit = dec.counts[np.arange(len(dec)), ours] > 0
+    det_fail = [(dec.keys[i], int(ours[i]), dec.counts[i].tolist()) for i in np.flatnonzero(det & ~hit)]
+    rnd_out = [(dec.keys[i], int(ours[i]), dec.counts[i].tolist()) for i in np.flatnonzero(~det & ~hit)]
+    return CheckResult(
+        int((det & hit).sum()), int(det.sum()), int((~det & hit).sum()), int((~det).sum()), det_fail, rnd_out
+    )
+
+
+@dataclass(frozen=True)
+class FrequencyResult:
+    """Pooled chi-square test of homogeneity between our and the reference's action counts."""
+
+    statistic: float
+    dof: int
+    p_value: float
+    decisions: int
+    samples: int
+    rows: np.ndarray  # the random decisions' indices
+    ours: np.ndarray  # int64[m, 6]: our counts over `samples` streams
+    theirs: np.ndarray  # int64[m, 6]: the recorded counts
+
+    @property
+    def mean_l1(self) -> float:
+        """Mean L1 distance between our and the reference's action frequencies."""
+        f = self.ours / self.ours.sum(axis=1, keepdims=True)
+        g = self.theirs / self.theirs.sum(axis=1, keepdims=True)
+        return float(np.abs(f - g).sum(axis=1).mean())
+
+
+def frequency_test(dec: Decisions, samples: int) -> FrequencyResult:
+    """Pearson chi-square homogeneity test per random decision (2 x K table over the actions either side
+    took), statistics and degrees of freedom summed over decisions, p from chi2(sum dof).
+
+    Pearson rather than G: with 64-sample rows many expected cells are tiny, where G's
+    mean drifts above its degrees of freedom and a pooled sum over thousands of tables
+    turns that drift into a false rejection; Pearson's mean stays at the dof.
+    """
+    rows = np.flatnonzero(~dec.deterministic)
+    ours, _ = our_counts(dec, samples, rows)
+    theirs = dec.counts[rows]
+    table = np.stack([ours, theirs], axis=1).astype(np.float64)  # [m, 2, 6]
+    col = table.sum(axis=1, keepdims=True)
+    row = table.sum(axis=2, keepdims=True)
+    expected = row * col / table.sum(axis=(1, 2), keepdims=True)
+    used = col > 0  # actions either side took
+    safe = np.where(expected > 0, expected, 1.0)
+    stat = float(np.where(expected > 0, (table - expected) ** 2 / safe, 0.0).sum())
+    dof = int((used.sum(axis=(1, 2)) - 1).sum())
+    return FrequencyResult(stat, dof, float(stats.chi2.sf(stat, dof)), int(rows.size), int(samples), rows, ours, theirs)
+
+
+# -- speed -------------------------------------------------------------------
+
+
+def speed(num_games: int = 1024, seconds: float = 3.0) -> float:
+    """Game-steps/s of num_games games played by 4 HeuristicAgents, engine included (one core)."""
+    env = BatchedPommerman(num_games, seed=0)
+    obs = env.reset()
+    agents = [HeuristicAgent(num_games) for _ in range(4)]
+    seats = [np.full((num_games, 1), s, dtype=np.int64) for s in range(4)]
+    actions = np.zeros((num_games, 4), dtype=np.int64)
+
+    def one_step() -> None:
+        alive = obs.alive != 0
+        for s in range(4):
+            actions[:, s] = agents[s].act(obs, seats[s], alive[:, s : s + 1], env.streams)[:, 0]
+        done = env.step(actions).done
+        if done.any():
+            for a in agents:
+                a.reset(done)
+
+    one_step()  # compile / warm up
+    steps = 0
+    start = time.process_time()  # CPU time: the figure is per core, whatever else runs on the machine
+    while time.process_time() - start < seconds:
+        one_step()
+        steps += num_games
+    return steps / (time.process_time() - start)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """CLI: check decision files; optionally the frequency test; or measure speed."""
+    ap = argparse.ArgumentParser(prog="python -m baselines.heuristic", description=__doc__.splitlines()[0])
+    ap.add_argument("files", nargs="*", help="decision files (JSON Lines, plain or .gz)")
+    ap.add_argument("--samples", type=int, default=0, help="also run the frequency test with this many samples")
+    ap.add_argument("--speed", type=int, metavar="B", default=0, help="measure game-steps/s on a batch of B games")
+    args = ap.parse_args(argv)
+    if args.speed:
+        print(f"4 HeuristicAgents + engine, B={args.speed}: {speed(args.speed):,.0f} game-steps/s")
+        if not args.files:
+            return 0
+    if not args.files:
+        ap.error("give decision files to check (or --speed B)")
+    dec = load_decisions(args.files)
+    result = check_decisions(dec)
+    print(result.summary())
+    ok = result.ok
+    if args.samples:
+        f = frequency_test(dec, args.samples)
+        print(
+            f"frequency: chi-square {f.statistic:.1f} on {f.dof} dof, p = {f.p_value:.4g} "
+            f"({f.decisions} random decisions, {f.samples} samples each vs the reference's counts); "
+            f"mean L1 distance {f.mean_l1:.3f}"
+        )
+        ok = ok and f.p_value > 0.001
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,283 @@
+"""The one batched game loop: two teams, many games, one `BatchedPommerman`, one record per game.
+
+Tournaments use it now and training evaluation later. Games are played on a
+batch of slots without auto-reset; a slot whose game ends is dealt the next
+game of the list (`reset_games` with that game's seed, then `reset` of both
+agents). The engine keeps per-game state and both agents keep per-slot state,
+and agents that draw from the game's own stream are called one seat at a time
+in seat order 0..3 (see `magnet.agents.base`), so every game's record depends
+only on its seed and seat assignment: never on the batch size, the slot it
+ran in or the order slots were refilled.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Sized
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from ..agents import Agent
+from ..pommerman import BatchedPommerman
+from ..pommerman.constants import (
+    EV_DIED_IN_BLAST,
+    EV_DIED_IN_FLAMES,
+    EV_KICKED_BOMB,
+    EV_LAID_BOMB,
+    EV_PICKED_EXTRA_BOMB,
+    EV_PICKED_INCR_RANGE,
+    EV_PICKED_KICK,
+    NO_WINNER,
+    NUM_ACTIONS,
+    RESULT_WIN,
+)
+
+SEATS = {"02": (0, 2), "13": (1, 3)}
+TEAMS = ("A", "B")
+CAUSES = {1: "died_in_blast", 2: "died_in_flames"}
+
+
+@dataclass(frozen=True)
+class GameSpec:
+    """One game to play: its index in the tournament, its seed, and team A's seats ("02" or "13")."""
+
+    index: int
+    seed: int
+    seats_a: str
+
+
+class _AgentError(Exception):
+    """An agent raised, or returned something that is not a valid action array."""
+
+    def __init__(self, team: int, text: str) -> None:
+        super().__init__(text)
+        self.team = team
+        self.text = text
+
+
+def _call(agent: Agent, team: int, obs, seats: np.ndarray, acting: np.ndarray, streams) -> np.ndarray:
+    """The agent's actions int[B, k]; an exception or a malformed array becomes an _AgentError naming the team.
+
+    Action values are checked once per step for the whole batch (`_check_values`).
+    """
+    try:
+        out = np.asarray(agent.act(obs, seats, acting, streams))
+        if out.shape != seats.shape or out.dtype.kind not in "iu":
+            raise ValueError(f"act returned {out.dtype}{list(out.shape)}, expected integers of shape {seats.shape}")
+    except Exception as e:  # noqa: BLE001 - any fault of an agent is that agent's loss
+        raise _AgentError(team, f"{type(e).__name__}: {e}") from e
+    return out
+
+
+def _check_values(actions: np.ndarray, owner: np.ndarray) -> None:
+    """Actions outside 0..5 are the fault of the team that chose them."""
+    bad = (actions < 0) | (actions >= NUM_ACTIONS)
+    if bad.any():
+        g, s = np.argwhere(bad)[0]
+        raise _AgentError(int(owner[g, s]), f"ValueError: act returned action {int(actions[g, s])} for seat {s}")
+
+
+@njit(cache=True)
+def _seat_acting(may_act, owner, seat, team, acting) -> bool:
+    """acting[g, seat // 2] = may_act[g, seat] where `team` holds `seat` (bool[B, 2], zeroed first); any set?"""
+    j = seat // 2
+    found = False
+    for g in range(may_act.shape[0]):
+        acting[g, 0] = False
+        acting[g, 1] = False
+        if may_act[g, seat] and owner[g, seat] == team:
+            acting[g, j] = True
+            found = True
+    return found
+
+
+@njit(cache=True)
+def _scatter(actions, out, acting, seats) -> None:
+    """actions[g, seats[g, j]] = out[g, j] wherever acting[g, j]."""
+    for g in range(acting.shape[0]):
+        for j in range(acting.shape[1]):
+            if acting[g, j]:
+                actions[g, seats[g, j]] = out[g, j]
+
+
+@njit(cache=True)
+def _tally(events, running, step_count, bombs, kicks, powerups, death_step, death_cause) -> None:
+    """Add one step's events of the running games to the per-slot counts; note each first death and its cause."""
+    for g in range(events.shape[0]):
+        if not running[g]:
+            continue
+        for s in range(4):
+            e = events[g, s]
+            bombs[g, s] += e[EV_LAID_BOMB]
+            kicks[g, s] += e[EV_KICKED_BOMB]
+            powerups[g, s] += e[EV_PICKED_EXTRA_BOMB] + e[EV_PICKED_INCR_RANGE] + e[EV_PICKED_KICK]
+            if death_step[g, s] < 0 and (e[EV_DIED_IN_BLAST] > 0 or e[EV_DIED_IN_FLAMES] > 0):
+                death_step[g, s] = step_count[g]
+                death_cause[g, s] = 1 if e[EV_DIED_IN_BLAST] > 0 else 2
+
+
+def warm_up() -> None:
+    """Load (or compile) the loop's kernels and the engine's step now: before forking workers, so they inherit them."""
+    B = 1
+    may_act = np.zeros((B, 4), dtype=np.bool_)
+    owner = np.zeros((B, 4), dtype=np.int64)
+    acting = np.zeros((B, 2), dtype=np.bool_)
+    seats = np.zeros((B, 2), dtype=np.int64)
+    counts = [np.zeros((B, 4), dtype=np.int64) for _ in range(5)]
+    _seat_acting(may_act, owner, 0, 0, acting)
+    _scatter(np.zeros((B, 4), dtype=np.int64), seats, acting, seats)
+    env = BatchedPommerman(B, auto_reset=False, seeds=[0])
+    env.reset()
+    res = env.step(np.zeros((B, 4), dtype=np.int64))
+    _tally(res.events, ~env.finished, env.step_count, *counts)
+
+
+def play_games(
+    agent_a: Agent,
+    agent_b: Agent,
+    games: Iterable[GameSpec],
+    batch_size: int = 64,
+    *,
+    root_seed: int | None = None,
+    team_names: tuple[str, str] = ("A", "B"),
+    on_game: Callable[[dict], None] | None = None,
+) -> list[dict]:
+    """Play `games` between team A (`agent_a`) and team B on one batch; one record per game, sorted by game.
+
+    `games` is consumed lazily, one game each time a slot frees (so workers can
+    share one queue of games). An agent that raises (or returns invalid
+    actions) loses every game then in the batch, with the error text in those
+    records (the Pommerman competition's rule); those games end and the next
+    games go on. Which games are "then in the batch" depends on the batch, so
+    only a fault-free tournament is independent of batch size and workers.
+    `on_game(record)` is called as each game ends (progress, incremental commits).
+    """
+    if int(batch_size) < 1:
+        raise ValueError(f"batch_size must be at least 1, got {batch_size}")
+    B = int(batch_size)
+    if isinstance(games, Sized):
+        B = min(B, len(games))
+    if B == 0:
+        return []
+    queue = iter(games)
+    agents = (agent_a, agent_b)
+    env = BatchedPommerman(B, auto_reset=False)
+
+    slot_spec: list[GameSpec | None] = [None] * B
+    team_seats = np.zeros((2, B, 2), dtype=np.int64)  # team_seats[t, slot] = that team's two seats
+    owner = np.zeros((B, 4), dtype=np.int64)  # owner[slot, seat] = team 0 (A) or 1 (B)
+    death_step = np.full((B, 4), -1, dtype=np.int64)
+    death_cause = np.zeros((B, 4), dtype=np.int64)
+    bombs = np.zeros((B, 4), dtype=np.int64)
+    kicks = np.zeros((B, 4), dtype=np.int64)
+    powerups = np.zeros((B, 4), dtype=np.int64)
+    records: list[dict] = []
+
+    def deal(slots: Iterable[int]) -> np.ndarray:
+        """The next games into these slots (as many as are left); the slots dealt."""
+        take, specs = [], []
+        for slot in slots:
+            spec = next(queue, None)
+            if spec is None:
+                break
+            if spec.seats_a not in SEATS:
+                raise ValueError(f"game {spec.index}: team A's seats must be '02' or '13', got {spec.seats_a!r}")
+            a, b = SEATS[spec.seats_a], SEATS["13" if spec.seats_a == "02" else "02"]
+            slot_spec[slot] = spec
+            team_seats[0, slot], team_seats[1, slot] = a, b
+            owner[slot, list(a)], owner[slot, list(b)] = 0, 1
+            take.append(slot)
+            specs.append(spec)
+        idx = np.array(take, dtype=np.int64)
+        if take:
+            death_step[idx] = -1
+            death_cause[idx] = 0
+            bombs[idx] = kicks[idx] = powerups[idx] = 0
+            env.reset_games(idx, [spec.seed for spec in specs])
+        return idx
+
+    def fill(slots: Iterable[int]) -> None:
+        """Deal the next games into free slots and reset both agents there; a failing reset forfeits those games."""
+        idx = deal(slots)
+        while idx.size:
+            try:
+                for t, agent in enumerate(agents):
+                    try:
+                        agent.reset(idx)
+                    except Exception as e:  # noqa: BLE001 - any fault of an agent is that agent's loss
+                        raise _AgentError(t, f"{type(e).__name__} in reset: {e}") from e
+                return
+            except _AgentError as err:
+                for slot in idx:
+                    finish(slot, RESULT_WIN, 1 - err.team, 0, err.text, err.team)
+                env.end_games(idx)
+                idx = deal(idx)
+
+    def finish(slot: int, result: int, winner: int | None, length: int, error=None, error_team=None) -> None:
+        # winner and error_team: harness team 0 (A) or 1 (B), or None
+        spec = slot_spec[slot]
+        record = {
+            "root_seed": root_seed,
+            "game": int(spec.index),
+            "game_seed": int(spec.seed),
+            "seats_a": spec.seats_a,
+            "team_a": team_names[0],
+            "team_b": team_names[1],
+            "result": "win" if result == RESULT_WIN else "tie",
+            "winner": None if winner is None else TEAMS[winner],
+            "length": int(length),
+        }
+        for s in range(4):
+            record[f"death_step_{s}"] = int(death_step[slot, s])
+            record[f"death_cause_{s}"] = CAUSES.get(int(death_cause[slot, s]))
+            record[f"bombs_{s}"] = int(bombs[slot, s])
+            record[f"kicks_{s}"] = int(kicks[slot, s])
+            record[f"powerups_{s}"] = int(powerups[slot, s])
+        record["error"] = error
+        record["error_team"] = None if error_team is None else TEAMS[error_team]
+        records.append(record)
+        slot_spec[slot] = None
+        if on_game is not None:
+            on_game(record)
+
+    fill(range(B))
+    stream_order = [t for t in (0, 1) if agents[t].uses_game_stream]
+    free_order = [t for t in (0, 1) if not agents[t].uses_game_stream]
+    while not env.finished.all():
+        obs = env.observations
+        running = ~env.finished
+        may_act = running[:, None] & (obs.alive == 1)  # [B, 4]
+        actions = np.zeros((B, 4), dtype=np.int64)
+        try:
+            for t in free_order:  # agents with their own generators: all their seats at once
+                seats = team_seats[t]
+                acting = np.take_along_axis(may_act, seats, axis=1)
+                if acting.any():
+                    out = _call(agents[t], t, obs, seats, acting, env.streams)
+                    _scatter(actions, out.astype(np.int64, copy=False), acting, seats)
+            for s in range(4):  # agents on the games' streams: one seat at a time, in seat order
+                for t in stream_order:
+                    acting = np.empty((B, 2), dtype=np.bool_)
+                    if _seat_acting(may_act, owner, s, t, acting):
+                        out = _call(agents[t], t, obs, team_seats[t], acting, env.streams)
+                        _scatter(actions, out.astype(np.int64, copy=False), acting, team_seats[t])
+            _check_values(actions, owner)
+        except _AgentError as err:
+            # The competition's rule: the faulty team loses every game in progress.
+            faulty = np.flatnonzero(running)
+            for slot in faulty:
+                finish(slot, RESULT_WIN, 1 - err.team, int(env.step_count[slot]), err.text, err.team)
+            env.end_games(faulty)
+            fill(faulty)
+            continue
+        res = env.step(actions)
+        _tally(res.events, running, env.step_count, bombs, kicks, powerups, death_step, death_cause)
+        ended = np.flatnonzero(res.done)
+        if ended.size:
+            for slot in ended:
+                w = int(res.winner[slot])  # the engine's team: 0 = seats 0/2, 1 = seats 1/3
+                finish(slot, int(res.result[slot]), None if w == NO_WINNER else int(owner[slot, w]), res.length[slot])
+            fill(ended)
+    records.sort(key=lambda r: r["game"])
+    return records

@@ -1,0 +1,396 @@
+"""Fixed-seed tournaments between two teams, spread over worker processes and batched inside each.
+
+Game i of a tournament with root seed `seed` is seeded with
+`SeedSequence(seed, spawn_key=(TOURNAMENT, pairing, i))`. The pairing is 0 by
+default for every match-up: with one root seed every pair of teams plays the
+same boards (common random numbers, which makes comparisons between match-ups
+paired and sharper); a suite that wants unrelated boards per match-up passes
+its own `pairing` number. Nothing else (worker, batch, slot, clock) enters a
+game, so the records are identical for any number of workers and any batch
+size; tests check it.
+
+Teams are given as registry names with optional config (`TeamSpec`, parsed by
+`parse_team` from `name` or `name:key=value,...`), which pickle, and each
+worker builds its own agents.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import multiprocessing as mp
+import os
+import signal
+import sys
+from collections.abc import Callable
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from .. import agents as registry
+from ..pommerman import BatchedPommerman
+from ..provenance import provenance
+from ..stats import summarize
+from .play import GameSpec, play_games, warm_up
+from .seeding import TOURNAMENT, game_seeds
+from .store import FORMAT, TournamentStore, records_frame
+
+SEAT_MODES = ("alternate", "02", "13")
+DEFAULT_BATCH = 128
+MAX_ROOT_SEED = 2**63 - 1
+
+
+# -- teams -----------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class TeamSpec:
+    """A team: a registered agent name and its config (sorted key/value pairs, so it hashes and pickles)."""
+
+    name: str
+    config: tuple[tuple[str, Any], ...] = field(default=())
+
+    def build(self) -> registry.Agent:
+        return registry.make(self.name, **dict(self.config))
+
+    def to_json(self) -> dict:
+        return {"name": self.name, "config": dict(self.config)}
+
+    def __str__(self) -> str:
+        if not self.config:
+            return self.name
+        return self.name + ":" + ",".join(f"{k}={json.dumps(v) if isinstance(v, str) else v}" for k, v in self.config)
+
+
+def _value(text: str) -> Any:
+    """A config value: JSON when it parses (numbers, true/false, null, quoted strings), else the raw text."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def parse_team(spec: str | TeamSpec | dict) -> TeamSpec:
+    """`name` or `name:key=value,key=value` (or a TeamSpec, or {"name", "config"}) -> a checked TeamSpec.
+
+    Unknown names are an error listing the registered ones, raised before anything runs.
+    """
+    if isinstance(spec, TeamSpec):
+        name, config = spec.name, dict(spec.config)
+    elif isinstance(spec, dict):
+        name, config = spec["name"], dict(spec.get("config") or {})
+    else:
+        name, _, rest = str(spec).strip().partition(":")
+        config = {}
+        for item in filter(None, (p.strip() for p in rest.split(","))):
+            key, eq, value = item.partition("=")
+            if not eq or not key.strip():
+                raise ValueError(f"team {spec!r}: config item {item!r} is not key=value")
+            config[key.strip()] = _value(value.strip())
+    known = registry.names()
+    if name not in known:
+        raise ValueError(f"unknown agent {name!r}; known agents: {', '.join(known)}")
+    return TeamSpec(name, tuple(sorted(config.items())))
+
+
+# -- the games of a tournament ---------------------------------------------------
+
+
+def seats_of(index: int, seats: str) -> str:
+    """Team A's seats in game `index`: {0,2} on even games and {1,3} on odd ones when alternating."""
+    if seats == "alternate":
+        return "02" if index % 2 == 0 else "13"
+    if seats in ("02", "13"):
+        return seats
+    raise ValueError(f"seats must be one of {SEAT_MODES}, got {seats!r}")
+
+
+def tournament_games(seed: int, games: int, seats: str = "alternate", pairing: int = 0) -> list[GameSpec]:
+    """Every game of the tournament: index, seed (root, TOURNAMENT, pairing, index) and team A's seats."""
+    seeds = game_seeds(seed, TOURNAMENT, pairing, range(games))
+    return [GameSpec(i, s, seats_of(i, seats)) for i, s in enumerate(seeds)]
+
+
+def default_name(team_a: TeamSpec, team_b: TeamSpec, seed: int) -> str:
+    """The store folder's default name: teams and seed, safe as a file name."""
+    raw = f"{team_a}-vs-{team_b}-seed{seed}"
+    return "".join(c if c.isalnum() or c in "-_.=" else "_" for c in raw)
+
+
+def available_cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+# -- worker side -------------------------------------------------------------------
+
+
+@dataclass
+class _Shared:
+    """What every worker shares: the games still to play, the next one to hand out, the count finished."""
+
+    games: list[GameSpec]
+    next: Any  # multiprocessing Value("q"): index into games of the next game to hand out
+    finished: Any  # multiprocessing Value("q"): games finished (progress)
+
+    def __iter__(self):
+        while True:
+            with self.next.get_lock():
+                i = self.next.value
+                if i >= len(self.games):
+                    return
+                self.next.value = i + 1
+            yield self.games[i]
+
+
+_shared: _Shared | None = None  # set in each worker (and in-process for one worker)
+
+
+def _init_worker(shared: _Shared) -> None:
+    """Worker start: the shared queue; Ctrl-C is left to the parent; die with the parent (Linux)."""
+    global _shared
+    _shared = shared
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(Exception):
+            import ctypes
+
+            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+
+
+def _work(
+    team_a: TeamSpec,
+    team_b: TeamSpec,
+    batch_size: int,
+    seed: int,
+    names: tuple[str, str],
+    store_path: str | None,
+    commit_every: int,
+    tick: Callable[[int], Any] | None = None,
+) -> list[dict]:
+    """One worker: take games from the shared queue into one batch until none are left.
+
+    Finished games are committed to the store in blocks of `commit_every` (and
+    the rest at the end), so an interruption loses at most the uncommitted ones.
+    """
+    shared = _shared
+    store = TournamentStore(store_path) if store_path is not None else None
+    block: list[dict] = []
+
+    def on_game(record: dict) -> None:
+        with shared.finished.get_lock():
+            shared.finished.value += 1
+        if tick is not None:  # in-process: move the progress bar directly
+            tick(1)
+        if store is not None:
+            block.append(record)
+            if len(block) >= commit_every:
+                store.commit(block)
+                block.clear()
+
+    records = play_games(
+        team_a.build(), team_b.build(), shared, batch_size, root_seed=seed, team_names=names, on_game=on_game
+    )
+    if store is not None and block:
+        store.commit(block)
+    return records
+
+
+# -- the tournament ------------------------------------------------------------------
+
+
+@dataclass
+class TournamentResult:
+    """What a tournament returns: every record (a DataFrame sorted by game), the summary, the store folder."""
+
+    records: pd.DataFrame
+    summary: dict
+    path: Path | None
+    played: int  # games played by this call (the others were already recorded)
+
+
+def tournament(
+    team_a: str | TeamSpec,
+    team_b: str | TeamSpec,
+    games: int,
+    seed: int,
+    workers: int | None = None,
+    batch_size: int = DEFAULT_BATCH,
+    seats: str = "alternate",
+    out: str | Path | None = None,
+    resume: bool = False,
+    progress: bool = True,
+    *,
+    pairing: int = 0,
+    commit_every: int | None = None,
+    max_new_games: int | None = None,
+    command: str | None = None,
+) -> TournamentResult:
+    """Play `games` games of team A against team B from root seed `seed` and summarise them for team A.
+
+    `workers` processes (default: every core) each keep one batch of
+    `batch_size` games full from a shared queue of the games to play. With
+    `out` the records go to that results folder in blocks of `commit_every`
+    finished games per worker (default: max(batch_size, 100)), and
+    `resume=True` plays only the games not yet recorded there; without `out`
+    nothing is written. `max_new_games` plays at most that many of the missing
+    games in this call (a long tournament in several sittings).
+    """
+    team_a, team_b = parse_team(team_a), parse_team(team_b)
+    games, seed, pairing = int(games), int(seed), int(pairing)
+    if games < 0:
+        raise ValueError(f"games must be >= 0, got {games}")
+    if not 0 <= seed <= MAX_ROOT_SEED:
+        raise ValueError(f"seed must be in 0..2**63-1, got {seed}")
+    if seats not in SEAT_MODES:
+        raise ValueError(f"seats must be one of {SEAT_MODES}, got {seats!r}")
+    if int(batch_size) < 1:
+        raise ValueError(f"batch_size must be at least 1, got {batch_size}")
+    workers = available_cores() if workers is None else int(workers)
+    if workers < 1:
+        raise ValueError(f"workers must be at least 1, got {workers}")
+    if resume and out is None:
+        raise ValueError("resume needs the results folder (out)")
+    for team in (team_a, team_b):  # a bad config fails here, before anything runs or is written
+        try:
+            team.build()
+        except TypeError as e:
+            raise ValueError(f"team {team}: cannot build the agent ({e})") from e
+    names = (str(team_a), str(team_b))
+    specs = tournament_games(seed, games, seats, pairing)
+
+    store = None
+    recorded = records_frame([])
+    if out is not None:
+        store = TournamentStore(out)
+        config = {
+            "team_a": team_a.to_json(),
+            "team_b": team_b.to_json(),
+            "games": games,
+            "seed": seed,
+            "seats": seats,
+            "pairing": pairing,
+            "seed_purpose": TOURNAMENT,
+        }
+        run = {"command": command, "workers": workers, "batch_size": int(batch_size), **provenance()}
+        manifest = {
+            "format": FORMAT,
+            "config": config,
+            "seeds": {
+                "root": seed,
+                "rule": "game i: numpy SeedSequence(root, spawn_key=(seed_purpose, pairing, i)), 64-bit state word",
+                "seed_purpose": TOURNAMENT,
+                "pairing": pairing,
+            },
+            "runs": [run],
+        }
+        store.lock()
+        try:
+            resuming = resume and store.manifest_path.exists()
+            store.open(manifest, resume)
+            recorded = store.load(specs, seed)  # checks every recorded file before anything is written
+            store.remove_stale_temporaries()
+            if resuming:
+                store.add_run(run)
+        except BaseException:
+            store.unlock()
+            raise
+    done = set(int(g) for g in recorded["game"])
+    missing = [g for g in specs if g.index not in done]  # in game order
+    if max_new_games is not None:
+        missing = missing[: max(0, int(max_new_games))]
+    commit_every = int(commit_every) if commit_every else max(int(batch_size), 100)
+
+    bar = _progress_bar(games, len(done), progress, f"{names[0]} vs {names[1]}")
+    try:
+        new = _run(missing, team_a, team_b, int(batch_size), seed, names, workers, store, commit_every, bar)
+        if store is not None:
+            records = store.load(specs, seed)  # what is on disk is what counts
+        else:
+            records = records_frame(new)
+        summary = summarize(records)
+        if store is not None and len(records) == games:
+            store.write_summary(summary)
+    finally:
+        bar.close()
+        if store is not None:
+            store.unlock()
+    return TournamentResult(records, summary, store.path if store else None, len(new))
+
+
+def _progress_bar(total: int, initial: int, enabled: bool, desc: str):
+    from tqdm import tqdm
+
+    return tqdm(
+        total=total, initial=initial, unit="game", desc=desc, disable=not enabled, smoothing=0.05,
+        mininterval=0.5, dynamic_ncols=True, file=sys.stderr,
+    )  # fmt: skip
+
+
+def _run(missing, team_a, team_b, batch_size, seed, names, workers, store, commit_every, bar) -> list[dict]:
+    """Play the missing games in-process (one worker) or on a process pool sharing one queue of games."""
+    global _shared
+    if not missing:
+        return []
+    workers = min(workers, len(missing))
+    batch = min(batch_size, math.ceil(len(missing) / workers))  # no empty slots when games are few
+    ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else None)
+    shared = _Shared(missing, ctx.Value("q", 0), ctx.Value("q", 0))
+    args = (team_a, team_b, batch, seed, names, None if store is None else str(store.path), commit_every)
+    base = bar.n
+    if workers == 1:
+        _shared = shared
+        try:
+            return _work(*args, tick=bar.update)
+        finally:
+            _shared = None
+    _warm_up(team_a, team_b)  # compiled code loads once here and is inherited by the forked workers
+    executor = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker, initargs=(shared,))
+    new: list[dict] = []
+    try:
+        pending = {executor.submit(_work, *args) for _ in range(workers)}
+        while pending:
+            finished, pending = wait(pending, timeout=0.25, return_when=FIRST_COMPLETED)
+            for future in finished:
+                new.extend(future.result())
+            bar.update(base + shared.finished.value - bar.n)
+    except BaseException:
+        _terminate(executor)
+        raise
+    executor.shutdown(wait=True)
+    return new
+
+
+def _warm_up(team_a: TeamSpec, team_b: TeamSpec) -> None:
+    """Load compiled code (the loop's, the engine's, each agent's first act) once, before the workers fork.
+
+    Agent faults are ignored here; the real games record them.
+    """
+    warm_up()
+    env = BatchedPommerman(1, auto_reset=False, seeds=[0])
+    env.reset()
+    acting = np.array([[True, False]])
+    for team, seats in ((team_a, np.array([[0, 2]])), (team_b, np.array([[1, 3]]))):
+        with contextlib.suppress(Exception):
+            agent = team.build()
+            agent.reset(np.array([0]))
+            agent.act(env.observations, seats, acting, env.streams)
+
+
+def _terminate(executor: ProcessPoolExecutor) -> None:
+    """Stop a pool at once (Ctrl-C, a failing block): cancel what waits, kill what runs."""
+    executor.shutdown(wait=False, cancel_futures=True)
+    terminate = getattr(executor, "terminate_workers", None)  # Python >= 3.14
+    if terminate is not None:
+        terminate()
+        return
+    for process in list((getattr(executor, "_processes", None) or {}).values()):
+        with contextlib.suppress(Exception):
+            process.terminate()

@@ -1,0 +1,136 @@
+"""Statistics with stated intervals: every number the benchmark reports comes with its 95% interval.
+
+Which unit is replicated decides which interval applies:
+
+- **fixed agents** (heuristic, random, a frozen checkpoint): the *game* is the
+  unit. Games with distinct seeds are independent trials, so win, tie and loss
+  rates get Wilson score intervals over games (`wilson`, `proportion`,
+  `summarize`).
+- **learners**: the *training seed* is the unit. Games played by one trained
+  agent are not independent draws of the algorithm's performance (they share
+  one training run), so a learner's figure is first reduced to one number per
+  seed, then a Student-t interval is taken over seeds (`t_interval`), or, for
+  aggregates over several strata (tasks, opponents) with few seeds each, a
+  stratified bootstrap that resamples seeds within each stratum
+  (`stratified_bootstrap`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterable, Sequence
+
+import numpy as np
+import pandas as pd
+from scipy import stats as _stats
+
+CONFIDENCE = 0.95
+
+
+def wilson(k: int, n: int, confidence: float = CONFIDENCE) -> tuple[float, float]:
+    """Wilson score interval for k successes in n independent trials (games of fixed agents)."""
+    k, n = int(k), int(n)
+    if n <= 0:
+        raise ValueError("a proportion needs at least one trial")
+    if not 0 <= k <= n:
+        raise ValueError(f"k must be in 0..{n}, got {k}")
+    ci = _stats.binomtest(k, n).proportion_ci(confidence, method="wilson")
+    return float(ci.low), float(ci.high)
+
+
+def proportion(k: int, n: int, confidence: float = CONFIDENCE) -> tuple[float | None, list[float] | None]:
+    """(k / n, [low, high]) with the Wilson interval; (None, None) when there are no trials."""
+    if int(n) == 0:
+        return None, None
+    return int(k) / int(n), list(wilson(k, n, confidence))
+
+
+def t_interval(values: Iterable[float], confidence: float = CONFIDENCE) -> dict:
+    """Mean and Student-t interval over independent runs (one value per training seed for learners).
+
+    Returns `mean`, `ci` ([low, high]; None with fewer than two runs), `sd`
+    (sample standard deviation) and `n`.
+    """
+    x = np.asarray(list(values), dtype=np.float64)
+    n = x.size
+    if n == 0:
+        raise ValueError("a t interval needs at least one value")
+    mean = float(x.mean())
+    if n < 2:
+        return {"mean": mean, "ci": None, "sd": None, "n": 1}
+    sd = float(x.std(ddof=1))
+    half = float(_stats.t.ppf(0.5 + confidence / 2, n - 1)) * sd / math.sqrt(n)
+    return {"mean": mean, "ci": [mean - half, mean + half], "sd": sd, "n": n}
+
+
+def _mean_of_means(samples: Sequence[np.ndarray]) -> np.ndarray:
+    return np.mean([s.mean(axis=-1) for s in samples], axis=0)
+
+
+def stratified_bootstrap(
+    strata: Sequence[Iterable[float]],
+    statistic: Callable[[Sequence[np.ndarray]], float] | None = None,
+    n_resamples: int = 10_000,
+    confidence: float = CONFIDENCE,
+    seed: int = 0,
+) -> dict:
+    """Percentile bootstrap interval of an aggregate over strata, resampling seeds within each stratum.
+
+    `strata[i]` holds one value per training seed for stratum i (a task, an
+    opponent): seeds are the unit of replication, so each resample draws, for
+    every stratum independently, as many seeds as it has, with replacement.
+    `statistic(samples)` maps one list of per-stratum arrays to a number
+    (default: the mean over strata of each stratum's mean). The generator is
+    `numpy.random.default_rng(seed)`, so the interval is a function of its inputs.
+    Returns `estimate` (the statistic of the data), `ci` and `n_resamples`.
+    """
+    data = [np.asarray(list(s), dtype=np.float64) for s in strata]
+    if not data or any(d.size == 0 for d in data):
+        raise ValueError("every stratum needs at least one value")
+    rng = np.random.default_rng(seed)
+    if statistic is None:
+        estimate = float(_mean_of_means(data))
+        resampled = [d[rng.integers(0, d.size, size=(n_resamples, d.size))] for d in data]
+        dist = _mean_of_means(resampled)
+    else:
+        estimate = float(statistic(data))
+        dist = np.empty(n_resamples)
+        for r in range(n_resamples):
+            dist[r] = statistic([d[rng.integers(0, d.size, size=d.size)] for d in data])
+    alpha = 1.0 - confidence
+    low, high = np.quantile(dist, [alpha / 2, 1 - alpha / 2])
+    return {"estimate": estimate, "ci": [float(low), float(high)], "n_resamples": int(n_resamples)}
+
+
+# -- tournament summaries -------------------------------------------------------
+
+SEAT_ASSIGNMENTS = ("02", "13")
+
+
+def _counts(df: pd.DataFrame) -> dict:
+    n = len(df)
+    wins = int((df["winner"] == "A").sum())
+    losses = int((df["winner"] == "B").sum())
+    ties = n - wins - losses
+    out: dict = {"games": n, "wins": wins, "ties": ties, "losses": losses}
+    for key, k in (("win", wins), ("tie", ties), ("loss", losses)):
+        out[f"{key}_rate"], out[f"{key}_ci"] = proportion(k, n)
+    out["mean_length"] = float(df["length"].mean()) if n else None
+    out["errors"] = int(df["error"].notna().sum()) if "error" in df else 0
+    return out
+
+
+def summarize(records: pd.DataFrame | Iterable[dict]) -> dict:
+    """Team A's games, wins, ties, losses, rates with Wilson 95% intervals, mean length and errors.
+
+    The unit is the game (fixed agents). The same figures follow per seat
+    assignment under `by_seats` ("02": team A on seats 0 and 2; "13": on 1 and
+    3), since the game is not symmetric between the two. Games lost through
+    an agent error count as losses (or wins) and are also counted in `errors`.
+    """
+    df = records if isinstance(records, pd.DataFrame) else pd.DataFrame(list(records))
+    if df.empty:
+        df = pd.DataFrame({"winner": [], "length": [], "seats_a": [], "error": []})
+    out = _counts(df)
+    out["by_seats"] = {k: _counts(df[df["seats_a"] == k]) for k in SEAT_ASSIGNMENTS}
+    return out
