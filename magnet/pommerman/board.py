@@ -100,39 +100,61 @@ def _tree_select(tree, j):
 
 
 @njit(cache=True)
-def _unreachable_passages(board, g, stack, seen):
-    """Passages a flood fill from (9, 9) through non-rigid cells does not reach."""
-    seen[:] = False
-    stack[0] = 9 * BOARD_SIZE + 9
-    seen[stack[0]] = True
-    top = 1
-    while top > 0:
-        top -= 1
-        cell = stack[top]
-        r = cell // BOARD_SIZE
-        c = cell % BOARD_SIZE
-        for k in range(4):
-            nr = r + (1, -1, 0, 0)[k]
-            nc = c + (0, 0, 1, -1)[k]
-            if 0 <= nr < BOARD_SIZE and 0 <= nc < BOARD_SIZE:
-                nxt = nr * BOARD_SIZE + nc
-                if not seen[nxt] and board[g, nr, nc] != RIGID:
-                    seen[nxt] = True
-                    stack[top] = nxt
-                    top += 1
+def _unreachable_passages(board, g):
+    """Passages a flood fill from (9, 9) through non-rigid cells does not reach.
+
+    Rows are 11-bit masks: the fill spreads along a row by shifts and between
+    rows by sweeps down and up until nothing changes, a few hundred register
+    operations instead of a queue of cells.
+    """
+    open_rows = np.zeros(BOARD_SIZE, dtype=np.int64)
+    passage_rows = np.zeros(BOARD_SIZE, dtype=np.int64)
+    for r in range(BOARD_SIZE):
+        o = 0
+        q = 0
+        for c in range(BOARD_SIZE):
+            v = board[g, r, c]
+            if v != RIGID:
+                o |= 1 << c
+            if v == PASSAGE:
+                q |= 1 << c
+        open_rows[r] = o
+        passage_rows[r] = q
+    reach = np.zeros(BOARD_SIZE, dtype=np.int64)
+    reach[9] = 1 << 9
+    changed = True
+    while changed:
+        changed = False
+        for sweep in range(2 * BOARD_SIZE):
+            r = sweep if sweep < BOARD_SIZE else 2 * BOARD_SIZE - 1 - sweep
+            x = reach[r]
+            if r > 0:
+                x |= reach[r - 1]
+            if r < BOARD_SIZE - 1:
+                x |= reach[r + 1]
+            x &= open_rows[r]
+            while True:  # spread along the row
+                y = (x | (x << 1) | (x >> 1)) & open_rows[r]
+                if y == x:
+                    break
+                x = y
+            if x != reach[r]:
+                reach[r] = x
+                changed = True
     missed = 0
     for r in range(BOARD_SIZE):
-        for c in range(BOARD_SIZE):
-            if board[g, r, c] == PASSAGE and not seen[r * BOARD_SIZE + c]:
-                missed += 1
+        m = passage_rows[r] & ~reach[r]
+        while m:
+            m &= m - 1
+            missed += 1
     return missed
 
 
 @njit(cache=True)
-def generate_board(board, items, mt, pos, g, tree, stack, seen):
+def generate_board(board, items, mt, pos, g, tree):
     """Deal game g's board and hidden items (§4.1-§4.4) from its stream.
 
-    tree (int16[129]), stack (int16[121]) and seen (bool[121]) are scratch.
+    tree (int16[BOARD_TREE_SIZE]) is scratch.
     """
     p = pos[g]
     while True:
@@ -154,7 +176,7 @@ def generate_board(board, items, mt, pos, g, tree, stack, seen):
             value = RIGID if wall < NUM_RIGID // 2 else WOOD
             board[g, r, c] = value
             board[g, c, r] = value
-        if _unreachable_passages(board, g, stack, seen) <= MAX_UNREACHABLE:
+        if _unreachable_passages(board, g) <= MAX_UNREACHABLE:
             break
     items[g, :, :] = 0
     placed = 0

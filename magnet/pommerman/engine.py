@@ -484,9 +484,9 @@ def game_outcome(g, agents, step_count, rewards):
 
 
 @njit(cache=True)
-def reset_game(g, board, items, nflames, agents, nbombs, step_count, mt, pos, pool, stack, seen):
+def reset_game(g, board, items, nflames, agents, nbombs, step_count, mt, pos, tree):
     """Deal a fresh game into slot g from its stream (§4.5)."""
-    generate_board(board, items, mt, pos, g, pool, stack, seen)
+    generate_board(board, items, mt, pos, g, tree)
     nflames[g] = 0
     nbombs[g] = 0
     step_count[g] = 0
@@ -502,12 +502,10 @@ def reset_game(g, board, items, nflames, agents, nbombs, step_count, mt, pos, po
 @njit(cache=True)
 def reset_batch(mask, board, items, nflames, agents, nbombs, step_count, mt, pos):
     """Deal fresh games into every slot with mask[g] set."""
-    pool = np.empty(BOARD_TREE_SIZE, dtype=np.int16)
-    stack = np.empty(NUM_CELLS, dtype=np.int16)
-    seen = np.empty(NUM_CELLS, dtype=np.bool_)
+    tree = np.empty(BOARD_TREE_SIZE, dtype=np.int16)
     for g in range(mask.shape[0]):
         if mask[g]:
-            reset_game(g, board, items, nflames, agents, nbombs, step_count, mt, pos, pool, stack, seen)
+            reset_game(g, board, items, nflames, agents, nbombs, step_count, mt, pos, tree)
 
 
 @njit(cache=True)
@@ -529,9 +527,7 @@ def step_batch(
     occ_b = np.empty(NUM_CELLS, dtype=np.int16)
     blast = np.zeros(NUM_CELLS, dtype=np.bool_)
     scr = np.empty((SCRATCH_ROWS, NUM_CELLS), dtype=np.int64)
-    pool = np.empty(BOARD_TREE_SIZE, dtype=np.int16)
-    stack = np.empty(NUM_CELLS, dtype=np.int16)
-    seen = np.empty(NUM_CELLS, dtype=np.bool_)
+    tree = np.empty(BOARD_TREE_SIZE, dtype=np.int16)
     for g in range(board.shape[0]):
         if finished[g]:
             rewards[g, :] = 0
@@ -551,7 +547,7 @@ def step_batch(
         length[g] = step_count[g]
         if is_done:
             if auto_reset:
-                reset_game(g, board, items, nflames, agents, nbombs, step_count, mt, pos, pool, stack, seen)
+                reset_game(g, board, items, nflames, agents, nbombs, step_count, mt, pos, tree)
             else:
                 finished[g] = True
         observe_game(g, board_flat, flames, nflames, agents, bombs, nbombs, full_view, obs, True)
