@@ -57,6 +57,7 @@ MAX_UNREACHABLE = 4
 # surviving cell and removing a cell are O(log n), and the survivors keep their
 # order, exactly like the reference's set.
 _TREE_SIZE = 128
+BOARD_TREE_SIZE = _TREE_SIZE + 1  # scratch size of generate_board's tree
 _ORDER_INDEX = np.full(11 * 11, -1, dtype=np.int16)
 _ORDER_INDEX[_POOL_ORDER] = np.arange(_POOL_ORDER.size, dtype=np.int16)
 
@@ -158,12 +159,15 @@ def generate_board(board, items, mt, pos, g, tree):
     """
     p = pos[g]
     while True:
-        board[g, :, :] = PASSAGE
+        for r in range(BOARD_SIZE):
+            for c in range(BOARD_SIZE):
+                board[g, r, c] = PASSAGE
         for a in range(4):
             board[g, _START[a, 0], _START[a, 1]] = AGENT0 + a
         for k in range(CORRIDORS.shape[0]):
             board[g, CORRIDORS[k, 0], CORRIDORS[k, 1]] = WOOD
-        tree[:] = _START_TREE
+        for i in range(BOARD_TREE_SIZE):
+            tree[i] = _START_TREE[i]
         left = _START_POOL_SIZE
         for wall in range((NUM_RIGID + NUM_WOOD - CORRIDORS.shape[0]) // 2):
             j, p = next_below(mt, g, p, left)
@@ -178,7 +182,9 @@ def generate_board(board, items, mt, pos, g, tree):
             board[g, c, r] = value
         if _unreachable_passages(board, g) <= MAX_UNREACHABLE:
             break
-    items[g, :, :] = 0
+    for r in range(BOARD_SIZE):
+        for c in range(BOARD_SIZE):
+            items[g, r, c] = 0
     placed = 0
     while placed < NUM_ITEMS:
         r, p = next_below(mt, g, p, BOARD_SIZE)
@@ -189,6 +195,3 @@ def generate_board(board, items, mt, pos, g, tree):
         items[g, r, c] = EXTRA_BOMB + kind
         placed += 1
     pos[g] = p
-
-
-BOARD_TREE_SIZE = _TREE_SIZE + 1  # scratch size of generate_board's tree

@@ -51,6 +51,7 @@ from .constants import (
     NO_WINNER,
     NUM_ACTIONS,
     NUM_CELLS,
+    NUM_EVENTS,
     PASSAGE,
     RESULT_INCOMPLETE,
     RESULT_TIE,
@@ -71,6 +72,13 @@ _START = np.array(START_POSITIONS, dtype=np.int8)
 @njit(cache=True, inline="always")
 def _is_powerup(v):
     return v == EXTRA_BOMB or v == INCR_RANGE or v == KICK
+
+
+@njit(cache=True, inline="always")
+def _clear_events(g, events):
+    for a in range(4):
+        for e in range(NUM_EVENTS):
+            events[g, a, e] = 0
 
 
 S_ALIVE = 0
@@ -101,7 +109,7 @@ def _step_game(
     n = BOARD_SIZE
     nb = nbombs[g]
     nf = nflames[g]
-    events[g, :, :] = 0
+    _clear_events(g, events)
 
     # Phase 1: flames age; a dying flame reveals its hidden item, survivors repaint.
     w = 0
@@ -216,8 +224,9 @@ def _step_game(
                 n_claims += 1
 
     # Phase 5: first conflict pass over monotone occupancy counters.
-    occ_a[:] = 0
-    occ_b[:] = 0
+    for i in range(NUM_CELLS):  # (loops, not slices: a slice is a view, and views cost reference counting)
+        occ_a[i] = 0
+        occ_b[i] = 0
     for k in range(n_alive):
         occ_a[scr[S_A_DES, k]] += 1
     for j in range(nb):
@@ -477,9 +486,11 @@ def game_outcome(g, agents, step_count, rewards):
             rewards[g, a] = sign if a % 2 == 0 else -sign
         return True, RESULT_WIN, 0 if team0_wins else 1
     if step_count >= MAX_STEPS or mask == 0:
-        rewards[g, :] = -1
+        for a in range(4):
+            rewards[g, a] = -1
         return True, RESULT_TIE, NO_WINNER
-    rewards[g, :] = 0
+    for a in range(4):
+        rewards[g, a] = 0
     return done, RESULT_INCOMPLETE, NO_WINNER
 
 
@@ -530,8 +541,9 @@ def step_batch(
     tree = np.empty(BOARD_TREE_SIZE, dtype=np.int16)
     for g in range(board.shape[0]):
         if finished[g]:
-            rewards[g, :] = 0
-            events[g, :, :] = 0
+            for a in range(4):
+                rewards[g, a] = 0
+            _clear_events(g, events)
             done[g] = False
             continue
         clear_bombs_and_flames(g, flames, nflames, bombs, nbombs, obs)
