@@ -178,21 +178,21 @@ class BatchedPommerman:
     def step(self, actions: Any) -> StepResult:
         """Play one step of every unfinished game with actions int[B, 4] (0..5)."""
         actions = self._check_actions(actions)
-        if self.finished.all() and not self.auto_reset:
-            raise RuntimeError("every game of the batch has finished: call reset() or reset_games()")
         B = self.num_games
-        rewards = np.zeros((B, 4), dtype=np.int8)
-        done = np.zeros(B, dtype=np.bool_)
-        result = np.zeros(B, dtype=np.int8)
-        winner = np.zeros(B, dtype=np.int8)
-        length = np.zeros(B, dtype=np.int16)
-        events = np.zeros((B, 4, NUM_EVENTS), dtype=np.int8)
-        step_batch(
+        rewards = np.empty((B, 4), dtype=np.int8)  # the kernel writes every entry
+        done = np.empty(B, dtype=np.bool_)
+        result = np.empty(B, dtype=np.int8)
+        winner = np.empty(B, dtype=np.int8)
+        length = np.empty(B, dtype=np.int16)
+        events = np.empty((B, 4, NUM_EVENTS), dtype=np.int8)
+        stepped = step_batch(
             actions, self.board, self.board.reshape(B, NUM_CELLS), self.items, self.flames, self.num_flames,
             self.agents, self.bombs, self.num_bombs, self.step_count, self.finished, self.max_blast,
             self.full_observability, self.auto_reset, self.mt, self.mt_pos, self._obs,
             rewards, done, result, winner, length, events,
         )  # fmt: skip
+        if stepped == 0:
+            raise RuntimeError("every game of the batch has finished: call reset() or reset_games()")
         return StepResult(rewards, done, result, winner, length, events)
 
     def observe(self, games: Sequence[int] | None = None) -> Observations:

@@ -533,19 +533,25 @@ def step_batch(
     once (its observations show the new game); otherwise it is marked finished.
     board_flat is board viewed as int8[B, 121]; obs must hold the
     observations of the current state (the maps are updated, not rebuilt).
+    Returns the number of games stepped.
     """
     occ_a = np.empty(NUM_CELLS, dtype=np.int16)
     occ_b = np.empty(NUM_CELLS, dtype=np.int16)
     blast = np.zeros(NUM_CELLS, dtype=np.bool_)
     scr = np.empty((SCRATCH_ROWS, NUM_CELLS), dtype=np.int64)
     tree = np.empty(BOARD_TREE_SIZE, dtype=np.int16)
+    stepped = 0
     for g in range(board.shape[0]):
-        if finished[g]:
+        if finished[g]:  # frozen: no reward, no event, no new result
             for a in range(4):
                 rewards[g, a] = 0
             _clear_events(g, events)
             done[g] = False
+            result[g] = RESULT_INCOMPLETE
+            winner[g] = NO_WINNER
+            length[g] = step_count[g]
             continue
+        stepped += 1
         clear_bombs_and_flames(g, flames, nflames, bombs, nbombs, obs)
         _step_game(
             g, board, items, flames, nflames, agents, bombs, nbombs, actions, max_blast, events, occ_a, occ_b, blast,
@@ -563,6 +569,7 @@ def step_batch(
             else:
                 finished[g] = True
         observe_game(g, board_flat, flames, nflames, agents, bombs, nbombs, full_view, obs, True)
+    return stepped
 
 
 @njit(cache=True)

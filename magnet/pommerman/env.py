@@ -221,23 +221,23 @@ class PommermanParallelEnv(ParallelEnv):
         copy per block rather than one per key, since the step is short enough
         for per-array overhead to dominate.
         """
-        maps = self._maps.copy()  # int8[4, 5, 11, 11]
-        positions = self._agent_flat[_POSITION_INDEX]  # int8[4, 2]
-        alive_flags = self._agent_flat[_ALIVE_INDEX]  # int8[4, 4]: each agent its own copy
-        enemies = ENEMIES.copy()
+        maps = list(self._maps.copy().reshape(20, BOARD_SIZE, BOARD_SIZE))  # 4 agents x 5 maps, one copy
+        positions = list(self._agent_flat[_POSITION_INDEX])  # int8[2] each
+        alive_flags = list(self._agent_flat[_ALIVE_INDEX])  # int8[4] each: every agent its own copy
+        enemies = list(ENEMIES.copy())
         table = self._agent_table.tolist()
         step_count = self._step_count.item()
         obs = {}
         for i, name in enumerate(AGENTS):
             row = table[i]
-            m = maps[i]
+            k = 5 * i
             obs[name] = {
                 "alive": alive_flags[i],
-                "board": m[0],
-                "bomb_blast_strength": m[1],
-                "bomb_life": m[2],
-                "bomb_moving_direction": m[3],
-                "flame_life": m[4],
+                "board": maps[k],
+                "bomb_blast_strength": maps[k + 1],
+                "bomb_life": maps[k + 2],
+                "bomb_moving_direction": maps[k + 3],
+                "flame_life": maps[k + 4],
                 "position": positions[i],
                 "blast_strength": row[A_BLAST],
                 "can_kick": row[A_KICK],
