@@ -81,6 +81,20 @@ def _clear_events(g, events):
             events[g, a, e] = 0
 
 
+@njit(cache=True, inline="always")
+def _edge_key(cur, des):
+    """A move's edge: its lower cell and its axis, the same for both directions."""
+    return 2 * min(cur, des) + (1 if abs(des - cur) == 1 else 0)
+
+
+@njit(cache=True, inline="always")
+def _find_claim(scr, n_claims, key):
+    for q in range(n_claims):
+        if scr[S_CLAIM_KEY, q] == key:
+            return q
+    return -1
+
+
 S_ALIVE = 0
 S_A_DES = 1
 S_KICK_OF = 2
@@ -189,12 +203,8 @@ def _step_game(
         cur = agents[g, a, A_ROW] * n + agents[g, a, A_COL]
         des = scr[S_A_DES, k]
         if des != cur:
-            key = 2 * min(cur, des) + (1 if abs(des - cur) == 1 else 0)
-            found = -1
-            for q in range(n_claims):
-                if scr[S_CLAIM_KEY, q] == key:
-                    found = q
-                    break
+            key = _edge_key(cur, des)
+            found = _find_claim(scr, n_claims, key)
             if found >= 0:
                 scr[S_A_DES, k] = cur
                 other = scr[S_ALIVE, scr[S_CLAIM_IDX, found]]
@@ -207,12 +217,8 @@ def _step_game(
         cur = bombs[g, j, B_ROW] * n + bombs[g, j, B_COL]
         des = scr[S_B_DES, j]
         if des != cur:
-            key = 2 * min(cur, des) + (1 if abs(des - cur) == 1 else 0)
-            found = -1
-            for q in range(n_claims):
-                if scr[S_CLAIM_KEY, q] == key:
-                    found = q
-                    break
+            key = _edge_key(cur, des)
+            found = _find_claim(scr, n_claims, key)
             if found >= 0:
                 scr[S_B_DES, j] = cur
                 if scr[S_CLAIM_IDX, found] >= 4:
