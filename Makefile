@@ -11,6 +11,7 @@ STAMP := $(VENV)/.installed-stamp
 .PHONY: help install test lint bench clean
 
 help:
+	@echo "make demo    heuristic vs random and vs heuristic, 1,000 games each"
 	@echo "make test    run the test suite (pytest -n auto)"
 	@echo "make bench   engine speed benchmarks -> results/bench/"
 	@echo "make lint    ruff check"
