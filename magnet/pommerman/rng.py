@@ -2,8 +2,8 @@
 
 Every game owns one MT19937 state (624 words and a position). Board generation
 and, later, the heuristic agent draw from it exactly as the reference draws from
-Python's `random` module: `randbelow` is `random._randbelow` (getrandbits with
-rejection), `random_float` is `random.random()`, and `seed_words` reproduces
+Python's `random` module: `next_below` is `random._randbelow` (getrandbits with
+rejection), `next_float` is `random.random()`, and `seed_words` reproduces
 `random.seed(int)`. So a game seeded with a reference seed deals the reference's
 board, and a game's draws never depend on the other games of its batch.
 
@@ -179,24 +179,3 @@ def skip_outputs(mt, g, p, k):
         p += take
         k -= take
     return p
-
-
-@njit(cache=True)
-def genrand_uint32(mt, pos, g):
-    """Next 32-bit output of game g's stream; pos (int32[B]) holds the positions."""
-    y, pos[g] = next_uint32(mt, g, pos[g])
-    return y
-
-
-@njit(cache=True)
-def randbelow(mt, pos, g, n):
-    """random._randbelow(n) on game g's stream."""
-    r, pos[g] = next_below(mt, g, pos[g], n)
-    return r
-
-
-@njit(cache=True)
-def random_float(mt, pos, g):
-    """random.random() on game g's stream."""
-    x, pos[g] = next_float(mt, g, pos[g])
-    return x
