@@ -470,10 +470,15 @@ def _enemies(seat):
 def _act_batch(board, bbs, position, ammo, blast, seats, acting, mt, pos, recent, nrecent, prev_dir, out):
     """Every acting (game, seat) in game order, seats in order; each game's stream position stored once.
 
-    board, bbs: the observations' maps as int8[B, 4, 121].
+    board, bbs: the observations' maps as int8[B, 4, 121]. Returns -1, or the
+    flat index of the first seat outside 0..3 (then nothing is drawn or decided).
     """
-    scratch, small, flags = new_scratch()
     B, k = seats.shape
+    for g in range(B):
+        for j in range(k):
+            if seats[g, j] < 0 or seats[g, j] > 3:
+                return g * k + j
+    scratch, small, flags = new_scratch()
     for g in range(B):
         p = np.int64(pos[g])
         for j in range(k):
@@ -490,6 +495,7 @@ def _act_batch(board, bbs, position, ammo, blast, seats, acting, mt, pos, recent
             nrecent[g, s] = n
             prev_dir[g, s] = d
         pos[g] = p
+    return -1
 
 
 # -- the agent ---------------------------------------------------------------
@@ -554,17 +560,18 @@ class HeuristicAgent(Agent):
         acting = np.ascontiguousarray(acting, dtype=np.bool_)
         if seats.ndim != 2 or seats.shape[0] != B or acting.shape != seats.shape:
             raise ValueError(f"seats and acting must both have shape ({B}, k), got {seats.shape} and {acting.shape}")
-        if seats.size and (seats.min() < 0 or seats.max() > 3):
-            raise ValueError("seats must be in 0..3")
         if streams.mt.shape != (B, MT_N) or streams.pos.shape != (B,):
             raise ValueError(f"streams must hold {B} games, got mt {streams.mt.shape}")
         out = np.empty(seats.shape, dtype=np.int64)
         board = obs.board.reshape(B, 4, NUM_CELLS)  # views: each 11x11 map is contiguous
         bbs = obs.bomb_blast_strength.reshape(B, 4, NUM_CELLS)
-        _act_batch(
+        bad = _act_batch(
             board, bbs, obs.position, obs.ammo, obs.blast_strength, seats, acting,
             streams.mt, streams.pos, self.recent, self.nrecent, self.prev_dir, out,
         )  # fmt: skip
+        if bad >= 0:
+            g, j = divmod(bad, seats.shape[1])
+            raise ValueError(f"seats must be in 0..3, got {seats[g, j]} for game {g}")
         return out
 
 
