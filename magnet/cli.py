@@ -83,6 +83,87 @@ def _tournament(args: argparse.Namespace, parser: argparse.ArgumentParser, argv:
     return 0
 
 
+RUNS_DIR = Path("results") / "runs"
+
+
+def _key_values(pairs: list[str], parser: argparse.ArgumentParser) -> dict:
+    """--set key=value (repeatable) -> {key: JSON value or raw text}."""
+    out = {}
+    for pair in pairs:
+        key, sep, text = pair.partition("=")
+        if not sep or not key:
+            parser.error(f"--set takes key=value, got {pair!r}")
+        try:
+            out[key] = json.loads(text)
+        except json.JSONDecodeError:
+            out[key] = text
+    return out
+
+
+def _train(args: argparse.Namespace, parser: argparse.ArgumentParser, argv: list[str]) -> int:
+    from .harness.checkpoint import CheckpointError
+    from .harness.training import train
+
+    out = Path(args.out) if args.out else RUNS_DIR / f"{args.agent}-{args.profile}-seed{args.seed}"
+    try:
+        result = train(
+            args.agent, episodes=args.episodes, profile=args.profile, seed=args.seed, out=out,
+            batch_games=args.batch_games, eval_every=args.eval_every, eval_games=args.eval_games,
+            eval_seed=args.eval_seed, opponent=args.opponent, overrides=_key_values(args.set, parser),
+            device=args.device, resume=args.resume, progress=not args.no_progress,
+            command=shlex.join(["magnet-bench", *argv]),
+        )  # fmt: skip
+    except CheckpointError as e:
+        print(f"magnet-bench train: error: {e}", file=sys.stderr)
+        return 1
+    except ValueError as e:
+        parser.error(str(e))
+    except KeyboardInterrupt:
+        print(f"\ninterrupted; rerun with --resume to continue from the last checkpoint in {out}", file=sys.stderr)
+        return 130
+    last = result.curve.iloc[-1]
+    win = _pct(last["win_rate"], [last["win_lo"], last["win_hi"]])
+    print(
+        f"{args.agent} ({args.profile} profile, seed {args.seed}): {int(last['episodes'])} episodes; greedy vs "
+        f"{args.opponent} over {int(last['games'])} games: win % {win.strip()}"
+    )
+    print(f"run: {out} (curve.csv, episodes.parquet, checkpoints/, manifest.json)")
+    return 0
+
+
+def _evaluate(args: argparse.Namespace, parser: argparse.ArgumentParser, argv: list[str]) -> int:
+    from .harness.checkpoint import CheckpointError, list_checkpoints, load_checkpoint
+    from .harness.store import StoreError
+    from .harness.tournament import TeamSpec, parse_team, tournament
+
+    path = Path(args.checkpoint)
+    if path.is_dir():
+        found = list_checkpoints(path / "checkpoints") or list_checkpoints(path)
+        if not found:
+            print(f"magnet-bench evaluate: error: {path}: no checkpoint in this folder", file=sys.stderr)
+            return 1
+        path = found[-1]
+    try:
+        agent = load_checkpoint(path)["settings"]["agent"]
+    except CheckpointError as e:
+        print(f"magnet-bench evaluate: error: {e}", file=sys.stderr)
+        return 1
+    team_a = TeamSpec("checkpoint", (("path", str(path)),))
+    team_b = parse_team(args.opponent)
+    out = Path(args.out) if args.out else path.parent.parent / "evaluations" / f"{path.stem}-vs-{args.opponent}"
+    try:
+        result = tournament(
+            team_a, team_b, args.games, args.seed, workers=args.workers, batch_size=args.batch, out=out,
+            resume=args.resume, progress=not args.no_progress, command=shlex.join(["magnet-bench", *argv]),
+        )  # fmt: skip
+    except (StoreError, CheckpointError) as e:
+        print(f"magnet-bench evaluate: error: {e}", file=sys.stderr)
+        return 1
+    print(tournament_table(result.summary, f"{agent} ({path.name})", str(team_b), args.seed))
+    print(f"records: {result.path / 'games.parquet'}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = argparse.ArgumentParser(prog="magnet-bench", description="Pommerman MARL reproducibility benchmark")
@@ -114,6 +195,31 @@ def main(argv: list[str] | None = None) -> int:
     tour.add_argument("--resume", action="store_true", help="finish an interrupted tournament in --out")
     tour.add_argument("--json", action="store_true", help="print the summary as one JSON object (no progress bar)")
     tour.add_argument("--no-progress", action="store_true", help="no progress bar")
+    tr = sub.add_parser("train", help="train a learner against the heuristic team, with evaluation and checkpoints")
+    tr.add_argument("agent", help="a registered learner (see `magnet-bench agents`)")
+    tr.add_argument("--profile", choices=("cpu", "paper"), default="cpu", help="hyper-parameter profile (default cpu)")
+    tr.add_argument("--episodes", type=int, required=True, help="training episodes")
+    tr.add_argument("--seed", type=int, default=0, help="root seed of the run (default 0)")
+    tr.add_argument("--out", default=None, help=f"run folder (default {RUNS_DIR}/<agent>-<profile>-seed<seed>)")
+    tr.add_argument("--batch-games", type=int, default=16, help="games played side by side (default 16)")
+    tr.add_argument("--eval-every", type=int, default=None, help="episodes between evaluations (default episodes/20)")
+    tr.add_argument("--eval-games", type=int, default=100, help="greedy games per evaluation (default 100)")
+    tr.add_argument("--eval-seed", type=int, default=0, help="root of the fixed evaluation seeds (default 0)")
+    tr.add_argument("--opponent", default="heuristic", help="the fixed team (default heuristic)")
+    tr.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config value")
+    tr.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto", help="torch device (default auto)")
+    tr.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+    tr.add_argument("--no-progress", action="store_true", help="no progress bar")
+    ev = sub.add_parser("evaluate", help="play a saved learner (greedy) against a fixed team")
+    ev.add_argument("checkpoint", help="a checkpoint file, or a run folder (its newest checkpoint)")
+    ev.add_argument("--games", type=int, default=1000, help="number of games (default 1000)")
+    ev.add_argument("--seed", type=int, default=0, help="root seed of the games (default 0)")
+    ev.add_argument("--opponent", default="heuristic", help="the other team (default heuristic)")
+    ev.add_argument("--workers", type=int, default=None, help="worker processes (default: every core)")
+    ev.add_argument("--batch", type=int, default=64, help="games per batch in each worker (default 64)")
+    ev.add_argument("--out", default=None, help="results folder (default <run>/evaluations/<checkpoint>-vs-<opponent>)")
+    ev.add_argument("--resume", action="store_true", help="finish an interrupted evaluation in --out")
+    ev.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
     if args.command == "conformance":
         from .pommerman.conformance import main as conformance_main
@@ -127,6 +233,10 @@ def main(argv: list[str] | None = None) -> int:
         return _agents(args)
     if args.command == "tournament":
         return _tournament(args, tour, argv)
+    if args.command == "train":
+        return _train(args, tr, argv)
+    if args.command == "evaluate":
+        return _evaluate(args, ev, argv)
     parser.error(f"unknown command {args.command}")
     return 2
 

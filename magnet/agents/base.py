@@ -18,6 +18,7 @@ generators.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -41,8 +42,46 @@ class Agent(ABC):
         """Actions int64[B, k] for the seats[g, j] of every game g (Stop where not acting)."""
 
 
+@dataclass(frozen=True)
+class TrainStep:
+    """One step of the training games, as a learner sees it right after the engine stepped.
+
+    A transition of learner column j in slot g runs from the state where that
+    seat last acted to `obs`. It `complete`s at the next step for a living
+    agent; an agent that dies before its game ends takes no more actions and
+    its transition completes only when the game ends, terminal, with the
+    team's final reward (the dead-agent rule of agents.md §1.3). So a learner
+    stores (its remembered state and action of (g, j), reward, terminal,
+    encoding of `obs` for (g, j)) wherever `complete` is set, and nothing else.
+    """
+
+    obs: Any  # Observations after the step: read-only views, copy what you keep
+    seats: np.ndarray  # int64[B, 2]: the learners' seats in each slot, lower seat first
+    running: np.ndarray  # bool[B]: the slot's game was running before this step
+    acted: np.ndarray  # bool[B, 2]: that seat was alive and acted at this step
+    actions: np.ndarray  # int64[B, 4]: the actions executed by all four seats
+    complete: np.ndarray  # bool[B, 2]: a transition of that seat completes now
+    reward: np.ndarray  # float32[B, 2]: its reward (0 unless terminal: the team's final +1 / -1)
+    terminal: np.ndarray  # bool[B, 2]: it ends the seat's episode
+    game_done: np.ndarray  # bool[B]: the game ended at this step
+    episode: np.ndarray  # int64[B]: the training episode index of each slot's game
+    events: np.ndarray  # int8[B, 4, NUM_EVENTS]: what each seat did at this step (pommerman.constants.EV_*)
+
+
 class Learner(Agent):
-    """An agent that trains: the hooks the training harness drives."""
+    """An agent that trains: the hooks the training harness (`magnet.harness.training`) drives.
+
+    Built by the registry as `make(name, profile="cpu", seed=S, device="cpu", **overrides)`;
+    `config` is its hyper-parameter dataclass (recorded with the run). Training
+    runs in rounds: `start_round(first, n)` announces episodes first..first+n-1
+    in slots 0..n-1, then per step the harness calls `act` (training
+    behaviour), steps the engine, calls `observe` and `update`. `behaviour()`
+    may name a registered agent that plays the learners' seats this round
+    instead (MAGnet's stage 1 lets the heuristic act): `act` is still called,
+    its actions are ignored, and `observe` shows what was executed.
+    """
+
+    config: Any = None
 
     def train(self) -> None:  # noqa: B027
         """Switch to training behaviour (exploration, dropout)."""
@@ -50,17 +89,30 @@ class Learner(Agent):
     def eval(self) -> None:  # noqa: B027
         """Switch to greedy evaluation behaviour."""
 
+    def start_round(self, first_episode: int, num_episodes: int) -> None:  # noqa: B027
+        """Episodes first_episode .. first_episode + num_episodes - 1 start now, in slots 0 .. num_episodes - 1."""
+
+    def behaviour(self) -> str | None:
+        """A registered agent name that acts for the learners' seats this round, or None: the learner acts."""
+        return None
+
     @abstractmethod
-    def observe(self, transition: Any) -> None:
-        """Take a batch of transitions (observations, actions, rewards, done) the agent acted in."""
+    def observe(self, step: TrainStep) -> None:
+        """Take one step of the training games (see `TrainStep`): store the transitions that completed."""
 
     @abstractmethod
     def update(self) -> dict:
-        """One learning step; returns its losses and statistics."""
+        """Whatever learning is due after the steps observed so far (often nothing); its losses and statistics."""
+
+    @abstractmethod
+    def greedy_agent(self) -> Agent:
+        """An evaluation player with the current weights: greedy, with its own per-slot state for any batch size,
+        and drawing nothing from the learner's training generators (evaluating must not change training)."""
 
     @abstractmethod
     def state_dict(self) -> dict:
-        """Everything needed to resume: weights, optimiser, buffers, random generator states."""
+        """Everything needed to resume bit for bit: weights, optimisers, target networks, replay, generator
+        states, counters (torch tensors, numpy arrays and plain Python values)."""
 
     @abstractmethod
     def load_state_dict(self, state: dict) -> None:

@@ -35,6 +35,7 @@ class _Entry:
 _BUILTIN = {
     "heuristic": "baselines.heuristic:HeuristicAgent",
     "random": "magnet.agents.random:RandomAgent",
+    "checkpoint": "magnet.harness.training:checkpoint_agent",
 }
 _REGISTRY: dict[str, _Entry] = {name: _Entry(path) for name, path in _BUILTIN.items()}
 _entry_points_loaded = False
@@ -67,12 +68,17 @@ def names() -> list[str]:
     return sorted(_REGISTRY)
 
 
-def make(name: str, **config: Any) -> Agent:
-    """A new agent of the registered kind `name`, built with `config`."""
+def factory(name: str) -> Callable[..., Agent]:
+    """The class or function registered as `name` (not called)."""
     _load_entry_points()
     if name not in _REGISTRY:
         raise ValueError(f"unknown agent {name!r}; known agents: {', '.join(names())}")
-    agent = _REGISTRY[name].factory()(**config)
+    return _REGISTRY[name].factory()
+
+
+def make(name: str, **config: Any) -> Agent:
+    """A new agent of the registered kind `name`, built with `config`."""
+    agent = factory(name)(**config)
     if not isinstance(agent, Agent):
         raise TypeError(f"agent {name!r} was built as {type(agent).__name__}, which is not a magnet.agents.Agent")
     return agent

@@ -163,6 +163,9 @@ def play_games(
     queue = iter(games)
     agents = (agent_a, agent_b)
     env = BatchedPommerman(B, auto_reset=False)
+    for agent in agents:  # model-based agents (MCTSNet) search on copies of the true state
+        if hasattr(agent, "bind_env"):
+            agent.bind_env(env)
 
     slot_spec: list[GameSpec | None] = [None] * B
     team_seats = np.zeros((2, B, 2), dtype=np.int64)  # team_seats[t, slot] = that team's two seats

@@ -1,0 +1,168 @@
+"""What every learning agent needs and should not write again: profiles, seeded generators, replay, targets.
+
+Each learner keeps its hyper-parameters in one dataclass with a `paper` and a
+`cpu` profile (agents.md: "two profiles exist for each agent");
+`make_config` picks one and applies overrides, refusing unknown keys. Its
+randomness (initialisation, exploration, replay sampling, dropout, Gumbel
+noise) comes from generators made here from the run's seed through
+`SeedSequence`, never from global state, so a run is a function of its seed.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+from collections.abc import Iterator, Mapping
+from typing import Any
+
+import numpy as np
+import torch
+
+# Spawn-key purpose of a learner's own generators (game seeds use 1..3, see magnet.harness.seeding).
+LEARNER_STREAM = 10
+
+
+def make_config(profiles: Mapping[str, Any], profile: str, overrides: Mapping[str, Any]) -> Any:
+    """The named profile's config dataclass with `overrides` applied; unknown profiles and keys are errors.
+
+    `profiles` maps "paper" and "cpu" to config instances; each config has a `profile` field naming itself,
+    so a run records which one it used."""
+    if profile not in profiles:
+        raise ValueError(f"unknown profile {profile!r}; known profiles: {', '.join(profiles)}")
+    base = profiles[profile]
+    names = {f.name for f in dataclasses.fields(base)}
+    unknown = sorted(set(overrides) - names)
+    if unknown:
+        known = ", ".join(sorted(names))
+        raise ValueError(f"unknown config key(s) {', '.join(unknown)} for {type(base).__name__}; known: {known}")
+    return dataclasses.replace(base, **dict(overrides))
+
+
+def seed_sequence(seed: int, *key: int) -> np.random.SeedSequence:
+    """The learner's SeedSequence child `key` of the run's root seed."""
+    return np.random.SeedSequence(int(seed), spawn_key=(LEARNER_STREAM, *map(int, key)))
+
+
+def numpy_generator(seed: int, *key: int) -> np.random.Generator:
+    return np.random.Generator(np.random.PCG64(seed_sequence(seed, *key)))
+
+
+def torch_generator(seed: int, *key: int, device: torch.device | str = "cpu") -> torch.Generator:
+    g = torch.Generator(device=device)
+    g.manual_seed(int(seed_sequence(seed, *key).generate_state(1, dtype=np.uint64)[0]) & (2**63 - 1))
+    return g
+
+
+@contextlib.contextmanager
+def seeded_init(seed: int, *key: int) -> Iterator[None]:
+    """Build networks inside this block: PyTorch's default initialisation draws from the global generator,
+    which is forked, seeded from (seed, key) and restored afterwards, so nothing outside is disturbed."""
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(int(seed_sequence(seed, *key).generate_state(1, dtype=np.uint64)[0]) & (2**63 - 1))
+        yield
+
+
+def resolve_device(device: str | torch.device) -> torch.device:
+    """'auto' -> CUDA when present, else CPU; 'cuda' without CUDA is an error that says so."""
+    name = str(device)
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise ValueError(f"device {name!r} asked for, but this machine has no CUDA device (use 'auto' or 'cpu')")
+    if name != "cpu" and not name.startswith("cuda"):
+        raise ValueError(f"unknown device {name!r}; use auto, cpu or cuda")
+    return torch.device(name)
+
+
+def deterministic_torch() -> None:
+    """Same seed, same machine: same numbers (deterministic kernels where torch has a choice)."""
+    torch.use_deterministic_algorithms(True, warn_only=True)
+
+
+def generator_state(g: np.random.Generator | torch.Generator) -> Any:
+    return g.bit_generator.state if isinstance(g, np.random.Generator) else g.get_state()
+
+
+def set_generator_state(g: np.random.Generator | torch.Generator, state: Any) -> None:
+    if isinstance(g, np.random.Generator):
+        g.bit_generator.state = state
+    else:
+        g.set_state(state)
+
+
+class ReplayBuffer:
+    """A FIFO ring of fixed-capacity numpy columns, e.g. {"obs": ((5, 11, 11), np.int8), "reward": ((), np.float32)}.
+
+    Stores compact arrays (byte maps, not encoded planes) so a paper-sized
+    buffer fits in memory; learners encode what they sample.
+    """
+
+    def __init__(self, capacity: int, fields: Mapping[str, tuple[tuple[int, ...], Any]]) -> None:
+        if int(capacity) < 1:
+            raise ValueError(f"replay capacity must be at least 1, got {capacity}")
+        self.capacity = int(capacity)
+        self.fields = {name: (tuple(shape), np.dtype(dtype)) for name, (shape, dtype) in fields.items()}
+        self.data = {name: np.zeros((self.capacity, *shape), dtype) for name, (shape, dtype) in self.fields.items()}
+        self.size = 0
+        self.next = 0  # where the next entry goes
+        self.added = 0  # entries ever added
+
+    def __len__(self) -> int:
+        return self.size
+
+    def add(self, **columns: np.ndarray) -> np.ndarray:
+        """Append n entries (every field, arrays of leading size n); their positions in the ring."""
+        if set(columns) != set(self.fields):
+            raise ValueError(f"replay add needs exactly the fields {sorted(self.fields)}, got {sorted(columns)}")
+        n = len(next(iter(columns.values())))
+        idx = (self.next + np.arange(n)) % self.capacity
+        for name, values in columns.items():
+            self.data[name][idx] = values
+        self.next = int((self.next + n) % self.capacity)
+        self.size = min(self.capacity, self.size + n)
+        self.added += n
+        return idx
+
+    def sample(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        """n positions drawn uniformly, with replacement, from what is stored."""
+        if self.size == 0:
+            raise ValueError("cannot sample from an empty replay buffer")
+        return rng.integers(0, self.size, size=int(n))
+
+    def get(self, idx: np.ndarray) -> dict[str, np.ndarray]:
+        return {name: column[idx] for name, column in self.data.items()}
+
+    def state_dict(self) -> dict:
+        return {
+            "capacity": self.capacity,
+            "size": self.size,
+            "next": self.next,
+            "added": self.added,
+            "data": {name: column[: self.size].copy() for name, column in self.data.items()},
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        if int(state["capacity"]) != self.capacity or set(state["data"]) != set(self.fields):
+            raise ValueError(
+                f"replay buffer mismatch: stored capacity {state['capacity']} with fields {sorted(state['data'])}, "
+                f"this learner has capacity {self.capacity} with fields {sorted(self.fields)}"
+            )
+        self.size, self.next, self.added = int(state["size"]), int(state["next"]), int(state["added"])
+        for name, column in state["data"].items():
+            self.data[name][: self.size] = column
+
+
+def gumbel_softmax(logits: torch.Tensor, generator: torch.Generator | None, tau: float = 1.0) -> torch.Tensor:
+    """The soft relaxed sample softmax((l + g) / tau), g ~ Gumbel(0, 1) (agents.md §3.6; MADDPG's device)."""
+    u = torch.rand(logits.shape, generator=generator, device=logits.device, dtype=logits.dtype)
+    g = -torch.log(-torch.log(u.clamp_min(1e-20)).clamp_min(1e-20))
+    return torch.softmax((logits + g) / tau, dim=-1)
+
+
+@torch.no_grad()
+def polyak(target: torch.nn.Module, source: torch.nn.Module, tau: float) -> None:
+    """target <- (1 - tau) target + tau source, parameters and buffers."""
+    for t, s in zip(target.parameters(), source.parameters(), strict=True):
+        t.mul_(1 - tau).add_(s, alpha=tau)
+    for t, s in zip(target.buffers(), source.buffers(), strict=True):
+        t.copy_(s)

@@ -1,0 +1,431 @@
+"""The one training loop for every learner: the learners' team against a fixed team on the batched engine.
+
+A run plays rounds of `batch_games` episodes side by side on one
+`BatchedPommerman` (agents.md §1, §7): episode e is seeded with
+`SeedSequence(seed, spawn_key=(TRAINING, 0, e))` and the learners sit on seats
+0 and 2 when e is even and on 1 and 3 when it is odd. Each step the learner
+acts for both its seats in every game in one call, the fixed team acts, the
+engine steps, and the learner `observe`s the step and `update`s. The reward
+is the game's (+1 / -1 for the team at the end, a tie -1 to all), with the
+dead-agent rule of §1.3 applied here once for every learner: a learner that
+dies before its game ends completes its last transition at the end, terminal,
+with the team's final reward.
+
+Every `eval_every` episodes (and before the first and after the last) the
+learner's greedy agent plays `eval_games` games against the fixed team on a
+fixed list of evaluation seeds, `SeedSequence(eval_seed, spawn_key=
+(EVALUATION, 0, i))`, the same for every agent and checkpoint (common random
+numbers); the curve stores win / tie / loss % with Wilson 95% intervals.
+
+Checkpoints are taken at round boundaries, where no game is in flight, so a
+run killed and resumed from its last checkpoint ends with the same weights
+and curve, bit for bit, as the run that was never interrupted.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from .. import agents as registry
+from ..agents import Agent, Learner, TrainStep
+from ..agents.learning import deterministic_torch, resolve_device
+from ..pommerman import BatchedPommerman
+from ..provenance import provenance
+from ..stats import summarize
+from .checkpoint import CheckpointError, compare, list_checkpoints, load_checkpoint, save_checkpoint
+from .play import GameSpec, _scatter, _seat_acting, play_games
+from .seeding import EVALUATION, TRAINING, game_seeds
+from .store import atomic_write_bytes, atomic_write_json
+
+PROFILES = ("paper", "cpu")
+LEARNER_SEATS = np.array([[0, 2], [1, 3]], dtype=np.int64)  # by episode parity
+
+
+@dataclass(frozen=True)
+class TrainSettings:
+    """What a run is: with the same settings a run gives the same weights, curve and records."""
+
+    agent: str
+    episodes: int
+    profile: str = "cpu"
+    seed: int = 0
+    batch_games: int = 16
+    eval_every: int | None = None  # None: episodes / 20 (agents.md §7.1, cpu profile), rounded to whole rounds
+    eval_games: int = 100
+    eval_seed: int = 0
+    eval_batch: int = 64
+    opponent: str = "heuristic"
+    overrides: dict = field(default_factory=dict)
+
+    def check(self) -> TrainSettings:
+        if self.profile not in PROFILES:
+            raise ValueError(f"unknown profile {self.profile!r}; use one of {', '.join(PROFILES)}")
+        for name in ("episodes", "batch_games", "eval_games", "eval_batch"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+        if self.eval_every is not None and int(self.eval_every) < 1:
+            raise ValueError(f"eval_every must be at least 1, got {self.eval_every}")
+        return self
+
+    @property
+    def eval_interval(self) -> int:
+        """Episodes between evaluations: a whole number of rounds."""
+        every = self.eval_every if self.eval_every is not None else max(1, self.episodes // 20)
+        return max(self.batch_games, math.ceil(every / self.batch_games) * self.batch_games)
+
+    def to_json(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+@dataclass
+class TrainResult:
+    learner: Learner
+    curve: pd.DataFrame  # one row per evaluation
+    episodes: pd.DataFrame  # one row per training episode
+    path: Path | None
+    steps: int  # team steps played in this call
+    seconds: float
+
+
+def build_learner(agent: str, profile: str, seed: int, device: str, overrides: dict) -> Learner:
+    built_by = registry.factory(agent)
+    if isinstance(built_by, type) and not issubclass(built_by, Learner):
+        raise ValueError(f"agent {agent!r} does not learn (it is a {built_by.__name__}); pick a learner")
+    learner = registry.make(agent, profile=profile, seed=seed, device=device, **overrides)
+    if not isinstance(learner, Learner):
+        raise ValueError(f"agent {agent!r} does not learn (it is a {type(learner).__name__}); pick a learner")
+    return learner
+
+
+def _config_json(learner: Learner) -> dict:
+    config = getattr(learner, "config", None)
+    return json.loads(json.dumps(dataclasses.asdict(config), default=str)) if config is not None else {}
+
+
+def learner_for(settings: TrainSettings, device: str = "cpu") -> Learner:
+    """The run's learner; one whose config has `total_episodes` (exploration schedules) is told the run length."""
+    learner = build_learner(settings.agent, settings.profile, settings.seed, device, settings.overrides)
+    fields = {f.name for f in dataclasses.fields(learner.config)} if learner.config is not None else set()
+    if "total_episodes" in fields and "total_episodes" not in settings.overrides:
+        overrides = {**settings.overrides, "total_episodes": settings.episodes}
+        learner = build_learner(settings.agent, settings.profile, settings.seed, device, overrides)
+    return learner
+
+
+def load_learner(path: str | Path, device: str = "cpu") -> tuple[Learner, dict]:
+    """The learner saved in checkpoint `path`, rebuilt from its settings, and the checkpoint's payload."""
+    payload = load_checkpoint(Path(path))
+    try:
+        settings = TrainSettings(**payload["settings"]).check()
+    except (TypeError, ValueError) as e:
+        raise CheckpointError(f"{path}: the stored settings are not valid ({e})") from e
+    learner = learner_for(settings, str(resolve_device(device)))
+    compare(Path(path), payload["config"], _config_json(learner), f"the {settings.agent} config")
+    try:
+        learner.load_state_dict(payload["learner"])
+    except Exception as e:  # noqa: BLE001
+        raise CheckpointError(f"{path}: the learner state does not load ({type(e).__name__}: {e})") from e
+    learner.eval()
+    return learner, payload
+
+
+def checkpoint_agent(path: str, device: str = "cpu") -> Agent:
+    """The greedy player of a saved learner (registry name `checkpoint`, e.g. `checkpoint:path=run/x.pt`)."""
+    if Path(path).is_dir():  # a run folder or its checkpoints folder: the newest checkpoint in it
+        found = list_checkpoints(Path(path) / "checkpoints") or list_checkpoints(Path(path))
+        if not found:
+            raise CheckpointError(f"{path}: no checkpoint in this folder")
+        path = str(found[-1])
+    learner, _ = load_learner(path, device)
+    return learner.greedy_agent()
+
+
+# -- evaluation -----------------------------------------------------------------
+
+
+def evaluation_games(eval_seed: int, games: int) -> list[GameSpec]:
+    """The fixed evaluation list: game i on seeds (EVALUATION, 0, i), learners on 0/2 for even i, 1/3 for odd."""
+    seeds = game_seeds(eval_seed, EVALUATION, 0, range(games))
+    return [GameSpec(i, s, "02" if i % 2 == 0 else "13") for i, s in enumerate(seeds)]
+
+
+def evaluate_agent(agent: Agent, opponent: Agent, games: int, eval_seed: int = 0, batch: int = 64) -> dict:
+    """Greedy games of `agent` (team A) against `opponent`: the tournament summary with Wilson intervals."""
+    records = play_games(agent, opponent, evaluation_games(eval_seed, games), batch_size=batch, root_seed=eval_seed)
+    return summarize(records)
+
+
+def _curve_row(episodes: int, summary: dict, seconds: float) -> dict:
+    row: dict[str, Any] = {"episodes": int(episodes), "games": summary["games"]}
+    for key, count in (("win", "wins"), ("tie", "ties"), ("loss", "losses")):
+        row[count] = summary[count]
+        row[f"{key}_rate"] = summary[f"{key}_rate"]
+        row[f"{key}_lo"], row[f"{key}_hi"] = summary[f"{key}_ci"]
+    row["mean_length"] = summary["mean_length"]
+    row["train_seconds"] = round(float(seconds), 3)
+    return row
+
+
+# -- one round of training episodes ----------------------------------------------
+
+
+class _Round:
+    """Plays one round of episodes on the run's batch; the per-slot bookkeeping lives here."""
+
+    def __init__(self, env: BatchedPommerman, learner: Learner, opponent: Agent, behaviour: Agent | None) -> None:
+        self.env, self.learner, self.opponent, self.behaviour = env, learner, opponent, behaviour
+
+    def play(self, first: int, n: int, seeds: list[int], on_step=None) -> tuple[list[dict], int]:
+        env, learner, opponent, behaviour = self.env, self.learner, self.opponent, self.behaviour
+        B = env.num_games
+        slots = np.arange(n, dtype=np.int64)
+        episode = np.full(B, -1, dtype=np.int64)
+        episode[:n] = first + slots
+        seats = np.zeros((B, 2), dtype=np.int64)
+        seats[:] = LEARNER_SEATS[np.maximum(episode, 0) % 2]
+        opp_seats = LEARNER_SEATS[1 - np.maximum(episode, 0) % 2]
+        owner = np.zeros((B, 4), dtype=np.int64)  # 0 = learners, 1 = fixed team
+        np.put_along_axis(owner, opp_seats, 1, axis=1)
+        env.end_games(np.arange(B))
+        env.reset_games(slots, seeds)
+        if hasattr(learner, "bind_env"):
+            learner.bind_env(env)
+        for agent in (learner, opponent, behaviour):
+            if agent is not None:
+                agent.reset(slots)
+        # who acts for which seat: the learner's own actions, or its behaviour policy's this round
+        stream_agents = [(t, a) for t, a in ((0, behaviour), (1, opponent)) if a is not None and a.uses_game_stream]
+        free_agents = [(t, a) for t, a in ((0, behaviour), (1, opponent)) if a is not None and not a.uses_game_stream]
+        team_seats = (seats, opp_seats)
+        pending = np.zeros((B, 2), dtype=np.bool_)
+        records: list[dict] = []
+        steps = 0
+        acting_buf = np.empty((B, 2), dtype=np.bool_)
+        while not env.finished.all():
+            obs = env.observations
+            running = ~env.finished
+            may_act = running[:, None] & (obs.alive == 1)
+            acted = np.take_along_axis(may_act, seats, axis=1)
+            actions = np.zeros((B, 4), dtype=np.int64)
+            own = np.asarray(learner.act(obs, seats, acted, env.streams), dtype=np.int64)
+            if behaviour is None:
+                _scatter(actions, own, acted, seats)
+            for t, agent in free_agents:
+                acting = np.take_along_axis(may_act, team_seats[t], axis=1)
+                if acting.any():
+                    out = np.asarray(agent.act(obs, team_seats[t], acting, env.streams), dtype=np.int64)
+                    _scatter(actions, out, acting, team_seats[t])
+            for s in range(4):  # agents on the games' streams: one seat at a time, in seat order
+                for t, agent in stream_agents:
+                    if _seat_acting(may_act, owner, s, t, acting_buf):
+                        out = np.asarray(agent.act(obs, team_seats[t], acting_buf, env.streams), dtype=np.int64)
+                        _scatter(actions, out, acting_buf, team_seats[t])
+            res = env.step(actions)
+            steps += int(running.sum())
+            done = res.done
+            alive_now = np.take_along_axis(env.observations.alive, seats, axis=1) == 1
+            died = acted & ~alive_now & ~done[:, None]  # dead before the end: completes at game end
+            complete = (acted & ~died) | (pending & done[:, None])
+            pending = (pending | died) & ~done[:, None]
+            team_reward = np.take_along_axis(res.rewards, seats[:, :1], axis=1).astype(np.float32)  # [B, 1]
+            terminal = complete & done[:, None]
+            reward = np.where(terminal, team_reward, np.float32(0)).astype(np.float32)
+            learner.observe(
+                TrainStep(
+                    obs=env.observations, seats=seats, running=running, acted=acted, actions=actions,
+                    complete=complete, reward=reward, terminal=terminal, game_done=done, episode=episode,
+                    events=res.events,
+                )
+            )  # fmt: skip
+            learner.update()
+            for g in np.flatnonzero(done):
+                r = float(team_reward[g, 0])
+                outcome = "win" if r > 0 else ("tie" if int(res.winner[g]) < 0 else "loss")
+                records.append({"episode": int(episode[g]), "result": outcome, "length": int(res.length[g]),
+                                "seats": "02" if seats[g, 0] == 0 else "13"})  # fmt: skip
+            if on_step is not None:
+                on_step(int(running.sum()))
+        records.sort(key=lambda r: r["episode"])
+        return records, steps
+
+
+# -- the run ------------------------------------------------------------------------
+
+
+def train(
+    agent: str,
+    *,
+    episodes: int,
+    profile: str = "cpu",
+    seed: int = 0,
+    out: str | Path | None = None,
+    batch_games: int = 16,
+    eval_every: int | None = None,
+    eval_games: int = 100,
+    eval_seed: int = 0,
+    eval_batch: int = 64,
+    opponent: str = "heuristic",
+    overrides: dict | None = None,
+    device: str = "cpu",
+    resume: bool = False,
+    progress: bool = False,
+    stop_after: int | None = None,
+    command: str | None = None,
+) -> TrainResult:
+    """Train `agent` for `episodes` episodes (see the module docstring); `out` keeps manifest, curve and checkpoints.
+
+    `resume` continues from the newest checkpoint in `out` (its settings must
+    match); `stop_after` stops after the checkpoint at that episode count, as a
+    kill would (for tests). `device` is auto, cpu or cuda.
+    """
+    settings = TrainSettings(
+        agent=agent, episodes=int(episodes), profile=profile, seed=int(seed), batch_games=int(batch_games),
+        eval_every=eval_every, eval_games=int(eval_games), eval_seed=int(eval_seed), eval_batch=int(eval_batch),
+        opponent=opponent, overrides=dict(overrides or {}),
+    ).check()  # fmt: skip
+    torch_device = resolve_device(device)
+    deterministic_torch()
+    learner = learner_for(settings, str(torch_device))
+    opponent_agent = registry.make(opponent)  # agents keep per-slot state: one per batch (training, evaluation)
+    eval_opponent = registry.make(opponent)
+    config = _config_json(learner)
+    path = Path(out) if out is not None else None
+    checkpoints = path / "checkpoints" if path is not None else None
+
+    curve: list[dict] = []
+    episode_records: list[dict] = []
+    done_episodes = 0
+    elapsed = 0.0
+    if resume:
+        if checkpoints is None:
+            raise ValueError("resume needs the run's folder (out)")
+        found = list_checkpoints(checkpoints)
+        if not found:
+            raise CheckpointError(f"{checkpoints}: no checkpoint to resume from")
+        payload = load_checkpoint(found[-1])
+        compare(found[-1], {k: v for k, v in payload["settings"].items() if k != "episodes"},
+                {k: v for k, v in settings.to_json().items() if k != "episodes"}, "the run's settings")  # fmt: skip
+        compare(found[-1], payload["config"], config, f"the {agent} config")
+        if payload["episodes_done"] > settings.episodes:
+            raise CheckpointError(
+                f"{found[-1]}: the checkpoint is at episode {payload['episodes_done']}, past this run's "
+                f"{settings.episodes} episodes"
+            )
+        try:
+            learner.load_state_dict(payload["learner"])
+        except Exception as e:  # noqa: BLE001 - a learner's state that does not fit is the file's fault
+            raise CheckpointError(f"{found[-1]}: the learner state does not load ({type(e).__name__}: {e})") from e
+        done_episodes = int(payload["episodes_done"])
+        curve = list(payload["curve"])
+        episode_records = list(payload["episode_records"])
+        elapsed = float(payload.get("elapsed", 0.0))
+    elif path is not None and list_checkpoints(checkpoints):
+        raise CheckpointError(f"{path}: this run folder already has checkpoints; pass resume to continue it")
+
+    if path is not None:
+        path.mkdir(parents=True, exist_ok=True)
+        manifest = {
+            "kind": "training run", "command": command, "settings": settings.to_json(), "config": config,
+            "device": str(torch_device), "seeds": {"root": settings.seed, "training_games": "SeedSequence(root, "
+            "spawn_key=(2, 0, episode))", "evaluation_games": f"SeedSequence({settings.eval_seed}, "
+            "spawn_key=(3, 0, game))"}, **provenance(),
+        }  # fmt: skip
+        atomic_write_json(path / "manifest.json", manifest)
+
+    B = settings.batch_games
+    env = BatchedPommerman(B, auto_reset=False)
+    behaviour_cache: dict[str, Agent] = {}
+    interval = settings.eval_interval
+    bar = _progress_bar(settings.episodes, done_episodes, progress, agent)
+    last_win = curve[-1]["win_rate"] if curve else None
+    started = time.perf_counter()
+    steps_total = 0
+
+    def evaluate_now(at: int) -> None:
+        nonlocal last_win
+        learner.eval()
+        summary = evaluate_agent(learner.greedy_agent(), eval_opponent, settings.eval_games, settings.eval_seed,
+                                 settings.eval_batch)  # fmt: skip
+        learner.train()
+        curve.append(_curve_row(at, summary, elapsed + time.perf_counter() - started))
+        last_win = summary["win_rate"]
+
+    def checkpoint(at: int) -> None:
+        payload = {
+            "settings": settings.to_json(), "config": config, "episodes_done": at, "learner": learner.state_dict(),
+            "curve": curve, "episode_records": episode_records, "elapsed": elapsed + time.perf_counter() - started,
+            "provenance": provenance(),
+        }  # fmt: skip
+        save_checkpoint(checkpoints, at, payload)
+        _write_tables(path, curve, episode_records, learner)
+
+    try:
+        learner.train()
+        if done_episodes == 0 and not curve:
+            evaluate_now(0)
+        while done_episodes < settings.episodes:
+            n = min(B, settings.episodes - done_episodes)
+            seeds = game_seeds(settings.seed, TRAINING, 0, range(done_episodes, done_episodes + n))
+            learner.start_round(done_episodes, n)
+            name = learner.behaviour()
+            behaviour = None
+            if name is not None:
+                behaviour = behaviour_cache.setdefault(name, registry.make(name))
+            rnd = _Round(env, learner, opponent_agent, behaviour)
+
+            def on_step(k: int) -> None:
+                nonlocal steps_total
+                steps_total += k
+
+            records, _ = rnd.play(done_episodes, n, seeds, on_step)
+            episode_records.extend(records)
+            done_episodes += n
+            bar.update(n)
+            if done_episodes % interval == 0 or done_episodes == settings.episodes:
+                evaluate_now(done_episodes)
+            rate = steps_total / max(time.perf_counter() - started, 1e-9)
+            bar.set_postfix_str(f"{rate:,.0f} steps/s, eval win {_fmt(last_win)}", refresh=False)
+            if checkpoints is not None and (done_episodes % interval == 0 or done_episodes == settings.episodes):
+                checkpoint(done_episodes)
+            if stop_after is not None and done_episodes >= stop_after:
+                break
+    finally:
+        bar.close()
+    seconds = time.perf_counter() - started
+    return TrainResult(learner, pd.DataFrame(curve), pd.DataFrame(episode_records), path, steps_total, seconds)
+
+
+def _fmt(rate: float | None) -> str:
+    return "-" if rate is None else f"{100 * rate:.1f}%"
+
+
+def _write_tables(path: Path | None, curve: list[dict], episodes: list[dict], learner: Learner) -> None:
+    """curve.parquet / curve.csv, episodes.parquet and the learner's own curves, each written atomically."""
+    if path is None:
+        return
+    frame = pd.DataFrame(curve)
+    atomic_write_bytes(path / "curve.parquet", frame.to_parquet(index=False))
+    atomic_write_bytes(path / "curve.csv", frame.to_csv(index=False).encode())
+    atomic_write_bytes(path / "episodes.parquet", pd.DataFrame(episodes).to_parquet(index=False))
+    curves = learner.curves() if hasattr(learner, "curves") else {}
+    for name, rows in curves.items():
+        atomic_write_bytes(path / f"curve_{name}.parquet", pd.DataFrame(rows).to_parquet(index=False))
+
+
+def _progress_bar(total: int, initial: int, enabled: bool, desc: str):
+    from tqdm import tqdm
+
+    return tqdm(
+        total=total, initial=initial, unit="episode", desc=desc, disable=not enabled, smoothing=0.05,
+        mininterval=0.5, dynamic_ncols=True, file=sys.stderr,
+    )  # fmt: skip
