@@ -15,6 +15,8 @@ help:
 	@echo "make test    run the test suite (pytest -n auto)"
 	@echo "make bench   engine speed benchmarks -> results/bench/"
 	@echo "make lint    ruff check"
+	@echo "make table1 | figure-baselines | figure-modules | figure-graph-loss | paper  [SCALE=smoke|cpu|paper] [WORKERS=N]"
+	@echo "make smoke   the CI regression suite against results/reference/smoke/ (smoke-update rewrites it)"
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -43,6 +45,27 @@ demo: $(STAMP)
 	$(PY) -m magnet.cli tournament heuristic random --games 1000 --seed 0 --out $(DEMO)-heuristic-vs-random
 	@echo
 	$(PY) -m magnet.cli tournament heuristic heuristic --games 1000 --seed 0 --out $(DEMO)-heuristic-vs-heuristic
+
+# The paper's tables and figures: each trains what is missing, evaluates and writes results/$(SCALE)/.
+SCALE ?= cpu
+WORKERS ?=
+SUITE_ARGS = --scale $(SCALE) $(if $(WORKERS),--workers $(WORKERS))
+PAPER_SUITES := table1 figure-baselines figure-modules figure-graph-loss
+.PHONY: table1 figure-baselines figure-modules figure-graph-loss paper smoke smoke-update
+table1 figure-baselines figure-modules figure-graph-loss: $(STAMP)
+	$(PY) -m magnet.cli suite $@ $(SUITE_ARGS)
+
+paper: $(STAMP)
+	for s in $(PAPER_SUITES); do $(PY) -m magnet.cli suite $$s $(SUITE_ARGS) || exit 1; done
+	$(PY) -m magnet.cli report --scale $(SCALE)
+
+# The CI regression suite, compared with results/reference/smoke/smoke.json.
+smoke: $(STAMP)
+	$(PY) -m magnet.cli suite smoke --scale smoke $(if $(WORKERS),--workers $(WORKERS)) --check --no-progress
+
+smoke-update: $(STAMP)
+	rm -rf results/smoke/smoke
+	$(PY) -m magnet.cli suite smoke --scale smoke $(if $(WORKERS),--workers $(WORKERS)) --update-reference
 
 clean:
 	rm -rf $(VENV) .pytest_cache build *.egg-info

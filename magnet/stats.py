@@ -63,6 +63,32 @@ def t_interval(values: Iterable[float], confidence: float = CONFIDENCE) -> dict:
     return {"mean": mean, "ci": [mean - half, mean + half], "sd": sd, "n": n}
 
 
+def welch(a: Iterable[float], b: Iterable[float]) -> dict:
+    """Welch's t-test of mean(a) - mean(b) over runs (unequal variances, two-sided); p is None below 2 runs a side."""
+    x, y = np.asarray(list(a), np.float64), np.asarray(list(b), np.float64)
+    diff = float(x.mean() - y.mean()) if x.size and y.size else float("nan")
+    if x.size < 2 or y.size < 2 or (x.std(ddof=1) == 0 and y.std(ddof=1) == 0):
+        return {"test": "Welch t over runs", "difference": diff, "p": None, "n": [int(x.size), int(y.size)]}
+    res = _stats.ttest_ind(x, y, equal_var=False)
+    return {"test": "Welch t over runs", "difference": diff, "p": float(res.pvalue), "n": [int(x.size), int(y.size)]}
+
+
+def two_proportions(k1: int, n1: int, k2: int, n2: int) -> dict:
+    """Two-sided z-test of k1/n1 - k2/n2 with the pooled proportion (games as trials)."""
+    p1, p2 = k1 / n1, k2 / n2
+    pooled = (k1 + k2) / (n1 + n2)
+    se = math.sqrt(pooled * (1 - pooled) * (1 / n1 + 1 / n2))
+    p = 1.0 if se == 0 else float(2 * _stats.norm.sf(abs(p1 - p2) / se))
+    return {"test": "two-proportion z over games", "difference": p1 - p2, "p": p, "n": [int(n1), int(n2)]}
+
+
+def verdict(test: dict, alpha: float = 0.05) -> str:
+    """'holds' (significant in the claimed direction), 'does not hold' (significant against it) or 'undecided'."""
+    if test.get("p") is None or test["p"] >= alpha:
+        return "undecided"
+    return "holds" if test["difference"] > 0 else "does not hold"
+
+
 def _mean_of_means(samples: Sequence[np.ndarray]) -> np.ndarray:
     return np.mean([s.mean(axis=-1) for s in samples], axis=0)
 

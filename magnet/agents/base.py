@@ -92,6 +92,10 @@ class Learner(Agent):
     def start_round(self, first_episode: int, num_episodes: int) -> None:  # noqa: B027
         """Episodes first_episode .. first_episode + num_episodes - 1 start now, in slots 0 .. num_episodes - 1."""
 
+    def milestones(self) -> list[int]:
+        """Episode counts where a round must end (a stage switch, a DQN round): rounds never straddle them."""
+        return []
+
     def behaviour(self) -> str | None:
         """A registered agent name that acts for the learners' seats this round, or None: the learner acts."""
         return None

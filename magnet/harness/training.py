@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import sys
 import time
 from dataclasses import dataclass, field
@@ -60,10 +59,11 @@ class TrainSettings:
     profile: str = "cpu"
     seed: int = 0
     batch_games: int = 16
-    eval_every: int | None = None  # None: episodes / 20 (agents.md §7.1, cpu profile), rounded to whole rounds
+    eval_every: int | None = None  # None: episodes / 20 (agents.md §7.1, cpu profile), at least one round
     eval_games: int = 100
     eval_seed: int = 0
     eval_batch: int = 64
+    eval_start: int = 0  # first evaluation (MAGnet: the start of stage 2, where its curves begin)
     opponent: str = "heuristic"
     overrides: dict = field(default_factory=dict)
 
@@ -75,13 +75,15 @@ class TrainSettings:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
         if self.eval_every is not None and int(self.eval_every) < 1:
             raise ValueError(f"eval_every must be at least 1, got {self.eval_every}")
+        if not 0 <= int(self.eval_start) <= int(self.episodes):
+            raise ValueError(f"eval_start must be in 0..episodes ({self.episodes}), got {self.eval_start}")
         return self
 
-    @property
-    def eval_interval(self) -> int:
-        """Episodes between evaluations: a whole number of rounds."""
-        every = self.eval_every if self.eval_every is not None else max(1, self.episodes // 20)
-        return max(self.batch_games, math.ceil(every / self.batch_games) * self.batch_games)
+    def evaluation_points(self) -> list[int]:
+        """Episode counts at which the greedy agent is evaluated (and a checkpoint is taken)."""
+        every = int(self.eval_every) if self.eval_every is not None else max(self.batch_games, self.episodes // 20)
+        points = set(range(self.eval_start, self.episodes + 1, every)) | {self.episodes}
+        return sorted(p for p in points if p > 0 or self.eval_start == 0)
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self)
@@ -274,6 +276,7 @@ def train(
     eval_games: int = 100,
     eval_seed: int = 0,
     eval_batch: int = 64,
+    eval_start: int = 0,
     opponent: str = "heuristic",
     overrides: dict | None = None,
     device: str = "cpu",
@@ -291,7 +294,7 @@ def train(
     settings = TrainSettings(
         agent=agent, episodes=int(episodes), profile=profile, seed=int(seed), batch_games=int(batch_games),
         eval_every=eval_every, eval_games=int(eval_games), eval_seed=int(eval_seed), eval_batch=int(eval_batch),
-        opponent=opponent, overrides=dict(overrides or {}),
+        eval_start=int(eval_start), opponent=opponent, overrides=dict(overrides or {}),
     ).check()  # fmt: skip
     torch_device = resolve_device(device)
     deterministic_torch()
@@ -345,7 +348,8 @@ def train(
     B = settings.batch_games
     env = BatchedPommerman(B, auto_reset=False)
     behaviour_cache: dict[str, Agent] = {}
-    interval = settings.eval_interval
+    points = settings.evaluation_points()
+    milestones = sorted(set(points) | {int(m) for m in learner.milestones() if 0 < int(m) <= settings.episodes})
     bar = _progress_bar(settings.episodes, done_episodes, progress, agent)
     last_win = curve[-1]["win_rate"] if curve else None
     started = time.perf_counter()
@@ -371,10 +375,10 @@ def train(
 
     try:
         learner.train()
-        if done_episodes == 0 and not curve:
+        if done_episodes == 0 and not curve and points[0] == 0:
             evaluate_now(0)
         while done_episodes < settings.episodes:
-            n = min(B, settings.episodes - done_episodes)
+            n = min(B, next(m for m in milestones if m > done_episodes) - done_episodes)
             seeds = game_seeds(settings.seed, TRAINING, 0, range(done_episodes, done_episodes + n))
             learner.start_round(done_episodes, n)
             name = learner.behaviour()
@@ -391,11 +395,11 @@ def train(
             episode_records.extend(records)
             done_episodes += n
             bar.update(n)
-            if done_episodes % interval == 0 or done_episodes == settings.episodes:
+            if done_episodes in points:
                 evaluate_now(done_episodes)
             rate = steps_total / max(time.perf_counter() - started, 1e-9)
             bar.set_postfix_str(f"{rate:,.0f} steps/s, eval win {_fmt(last_win)}", refresh=False)
-            if checkpoints is not None and (done_episodes % interval == 0 or done_episodes == settings.episodes):
+            if checkpoints is not None and done_episodes in points:
                 checkpoint(done_episodes)
             if stop_after is not None and done_episodes >= stop_after:
                 break

@@ -1,0 +1,129 @@
+"""The paper's figures from a suite's runs: mean curves with 95% bands (agents.md §7.1), PNG and PDF."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+
+from ..stats import t_interval, wilson  # noqa: E402
+from ..suite import Budget  # noqa: E402
+from .runs import Runs, aggregate, paper_results  # noqa: E402
+
+LABELS = {
+    "magnet-sa-gs-mg": "MAGNet-SA-GS-MG", "magnet-sa-gs": "MAGNet-SA-GS", "magnet-sa-mg": "MAGNet-SA-MG",
+    "magnet-sa": "MAGNet-SA", "magnet-gs-mg": "MAGNet-GS-MG", "magnet-gs": "MAGNet-GS", "magnet-mg": "MAGNet-MG",
+    "magnet": "MAGNet", "dqn": "DQN", "mctsnet": "MCTSNet", "maddpg": "MADDPG",
+}  # fmt: skip
+
+
+def _caption(budget: Budget, scale: str, what: str) -> str:
+    return (
+        f"{what} — scale {scale} ({budget.profile} profile): {budget.episodes:,} training episodes"
+        + (f" after {budget.graph_episodes:,} graph episodes" if budget.graph_episodes else "")
+        + f", {budget.seeds} run(s), {budget.eval_games} evaluation games per point; bands: 95% "
+        + ("Student-t over runs" if budget.seeds > 1 else "Wilson over games")
+    )
+
+
+def _save(fig, out: Path, name: str) -> list[Path]:
+    paths = [out / f"{name}.png", out / f"{name}.pdf"]
+    for path in paths:
+        fig.savefig(path, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    return paths
+
+
+def _curves(ax, runs: Runs, agents: list[str]) -> None:
+    for agent in agents:
+        agg = aggregate(runs.curves, agent) if not runs.curves.empty else pd.DataFrame()
+        if agg.empty:
+            continue
+        (line,) = ax.plot(agg["episodes"], agg["mean"], label=LABELS.get(agent, agent), marker="o", markersize=3)
+        ax.fill_between(agg["episodes"], agg["lo"], agg["hi"], color=line.get_color(), alpha=0.2, linewidth=0)
+    ax.set_xlabel("Number of episodes")
+    ax.set_ylabel("Win %")
+    ax.set_ylim(0, 100)
+    ax.grid(alpha=0.3)
+
+
+def _default_line(ax, runs: Runs, label: str = "Default") -> None:
+    summary = runs.matches.get(label)
+    if summary is None:
+        return
+    lo, hi = (100 * v for v in wilson(summary["wins"], summary["games"]))
+    rate = 100 * summary["win_rate"]
+    ax.axhline(rate, color="black", linestyle="--", label=f"{label} (heuristic vs heuristic)")
+    ax.axhspan(lo, hi, color="black", alpha=0.1, linewidth=0)
+
+
+def figure_baselines(runs: Runs, budget: Budget, scale: str, out: Path) -> list[Path]:
+    agents = [a for a in ("magnet-sa-gs-mg", "maddpg", "dqn", "mctsnet") if a in set(runs.curves.get("agent", []))]
+    fig, (ours, paper) = plt.subplots(1, 2, figsize=(12, 4.5))
+    _curves(ours, runs, agents)
+    _default_line(ours, runs)
+    ours.set_title("This suite")
+    ours.legend(fontsize=8)
+    data = paper_results()["figure2a"]
+    for key, series in data["series"].items():
+        paper.plot(data["episodes"], series, label=LABELS.get(key, "Default"), marker="o", markersize=3)
+    paper.set_title("Paper, Fig. 2a (digitised)")
+    paper.set_xlabel("Number of episodes")
+    paper.set_ylim(0, 100)
+    paper.grid(alpha=0.3)
+    paper.legend(fontsize=8)
+    fig.suptitle(_caption(budget, scale, "Win % against the heuristic team"), fontsize=9)
+    return _save(fig, out, "figure-baselines")
+
+
+def figure_modules(runs: Runs, budget: Budget, scale: str, out: Path) -> list[Path]:
+    sa = ["magnet-sa-gs-mg", "magnet-sa-gs", "magnet-sa-mg", "magnet-sa"]
+    every = sa + ["magnet-gs-mg", "magnet-gs", "magnet-mg", "magnet"]
+    fig, (left, right) = plt.subplots(1, 2, figsize=(12, 4.5))
+    _curves(left, runs, sa)
+    left.set_title("Self-attention variants (the paper's Fig. 2b)")
+    left.legend(fontsize=8)
+    _curves(right, runs, every)
+    right.set_title("All eight module combinations")
+    right.legend(fontsize=7, ncol=2)
+    fig.suptitle(_caption(budget, scale, "Win % vs stage-2 episodes"), fontsize=9)
+    return _save(fig, out, "figure-modules")
+
+
+def graph_loss_blocks(frame: pd.DataFrame) -> pd.DataFrame:
+    """Per (agent, block): mean graph loss per row over runs, with the band (t over runs, or none)."""
+    rows = []
+    for (agent, episodes), group in frame.groupby(["agent", "episodes"]):
+        values = group["graph_loss_per_row"].to_numpy(dtype=float)
+        ti = t_interval(values)
+        lo, hi = ti["ci"] if ti["ci"] is not None else (np.nan, np.nan)
+        rows.append({"agent": agent, "episodes": int(episodes), "mean": ti["mean"], "lo": lo, "hi": hi,
+                     "runs": len(values)})  # fmt: skip
+    return pd.DataFrame(rows)
+
+
+def figure_graph_loss(runs: Runs, budget: Budget, scale: str, out: Path) -> list[Path]:
+    frame = runs.extra.get("graph_loss")
+    fig, (raw, norm) = plt.subplots(1, 2, figsize=(12, 4.5))
+    if frame is not None and not frame.empty:
+        blocks = graph_loss_blocks(frame)
+        for agent, group in blocks.groupby("agent"):
+            group = group.sort_values("episodes")
+            first = group["mean"].iloc[0]
+            (line,) = raw.plot(group["episodes"], group["mean"], marker="o", markersize=3,
+                               label=LABELS.get(agent, agent))  # fmt: skip
+            raw.fill_between(group["episodes"], group["lo"], group["hi"], color=line.get_color(), alpha=0.2)
+            label = LABELS.get(agent, agent)
+            norm.plot(group["episodes"], group["mean"] / first, marker="o", markersize=3, label=label)
+    for ax, title in ((raw, "Graph loss per graph row (Eq. 5)"), (norm, "Normalised by the first block")):
+        ax.set_xlabel("Stage-1 episodes")
+        ax.set_title(title)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle(_caption(budget, scale, "Graph loss during graph pre-training"), fontsize=9)
+    return _save(fig, out, "figure-graph-loss")

@@ -1,0 +1,86 @@
+"""The CI regression check: a suite's outcome against the reference kept under results/reference/<suite>/.
+
+Deterministic outcomes must be equal: the fixed match-ups' counts and each
+run's first round of training games (played before any learning changed the
+policy). Learned outcomes must agree statistically: each reference win rate
+lies inside the new run's 99% Wilson interval. `update_reference` rewrites
+the reference deliberately (`make smoke-update`), stamped with its commit.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pandas as pd
+
+from ..provenance import git_commit
+from ..stats import wilson
+from ..suite import RESULTS_DIR, Suite, train_units
+from .runs import load_runs
+
+REFERENCE_DIR = Path(__file__).resolve().parent.parent.parent / "results" / "reference"
+CHECK_CONFIDENCE = 0.99
+
+
+def snapshot(suite: Suite, scale: str, results: Path = RESULTS_DIR) -> dict:
+    """What the regression check compares, read from the suite's stored runs."""
+    runs = load_runs(suite, scale, results)
+    if runs.missing:
+        raise ValueError(f"suite {suite.name} ({scale}) is not finished: missing {', '.join(runs.missing)}")
+    budget = suite.budget(scale)
+    exact: dict = {}
+    for label, summary in runs.matches.items():
+        exact[f"match {label}"] = {k: summary[k] for k in ("games", "wins", "ties", "losses", "mean_length")}
+    statistical: dict = {}
+    for unit in train_units(suite, scale, results):
+        episodes = pd.read_parquet(Path(unit["out"]) / "episodes.parquet").sort_values("episode")
+        first = episodes.head(budget.batch_games)
+        exact[f"first round {unit['key']}"] = {"results": list(first["result"]), "lengths": list(first["length"])}
+        curve = runs.curves[(runs.curves["agent"] == unit["agent"]) & (runs.curves["seed"] == unit["seed"])]
+        for name, row in (("untrained", curve.loc[curve["episodes"].idxmin()]),
+                          ("trained", curve.loc[curve["episodes"].idxmax()])):  # fmt: skip
+            statistical[f"{name} win rate {unit['key']}"] = {"wins": int(row["wins"]), "games": int(row["games"])}
+    return {"suite": suite.name, "scale": scale, "exact": exact, "statistical": statistical}
+
+
+def _reference_path(suite: Suite, scale: str, reference: Path) -> Path:
+    return Path(reference) / scale / f"{suite.name}.json"
+
+
+def update_reference(suite: Suite, scale: str, results: Path = RESULTS_DIR, reference: Path = REFERENCE_DIR) -> Path:
+    ref = {**snapshot(suite, scale, results), "commit": git_commit()}
+    path = _reference_path(suite, scale, reference)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(ref, indent=1) + "\n")
+    return path
+
+
+def compare(
+    suite: Suite, scale: str, results: Path = RESULTS_DIR, reference: Path = REFERENCE_DIR
+) -> tuple[list[str], list[str]]:
+    """(regressions, agreements): one line each, saying what moved and by how much."""
+    path = _reference_path(suite, scale, reference)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no reference for suite {suite.name} at {scale}; run `make smoke-update`")
+    ref = json.loads(path.read_text())
+    new = snapshot(suite, scale, results)
+    commit = ref.get("commit") or "unknown commit"
+    bad, good = [], []
+    for key, want in ref["exact"].items():
+        got = new["exact"].get(key)
+        if got == want:
+            good.append(f"{key}: equal")
+        else:
+            bad.append(f"{key}: expected {want} (reference at {commit}), got {got}")
+    for key, want in ref["statistical"].items():
+        got = new["statistical"].get(key)
+        if got is None:
+            bad.append(f"{key}: missing from this run (reference at {commit})")
+            continue
+        lo, hi = wilson(got["wins"], got["games"], CHECK_CONFIDENCE)
+        rate, ref_rate = got["wins"] / got["games"], want["wins"] / want["games"]
+        line = (f"{key}: reference {100 * ref_rate:.1f}% (at {commit}), now {100 * rate:.1f}% "
+                f"[99% CI {100 * lo:.1f}, {100 * hi:.1f}], moved {100 * (rate - ref_rate):+.1f} points")  # fmt: skip
+        (good if lo <= ref_rate <= hi else bad).append(line)
+    return bad, good

@@ -1,0 +1,93 @@
+"""Reading a suite's finished runs back from disk: curves per run, aggregated over seeds with their intervals."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ..stats import t_interval, wilson
+from ..suite import Suite, suite_dir, tournament_units, train_units
+
+PAPER_RESULTS = Path(__file__).resolve().parent.parent.parent / "results" / "paper" / "paper-results.json"
+
+
+def paper_results() -> dict:
+    return json.loads(PAPER_RESULTS.read_text())
+
+
+@dataclass
+class Runs:
+    """Every evaluation point of every finished run: one row per (agent, seed, point)."""
+
+    curves: pd.DataFrame  # agent, opponent, seed, episodes (since the start of the curve), games, wins, ...
+    extra: dict[str, pd.DataFrame]  # the learners' own curves (e.g. graph_loss), with agent and seed columns
+    matches: dict[str, dict]  # fixed match-ups: label -> tournament summary
+    missing: list[str]  # units with no results yet
+    seconds: float  # training wall time summed over runs
+
+
+def load_runs(suite: Suite, scale: str, results: Path) -> Runs:
+    frames, extra, missing, seconds = [], {}, [], 0.0
+    for unit in train_units(suite, scale, results):
+        out = Path(unit["out"])
+        if not (out / "curve.parquet").is_file():
+            missing.append(unit["key"])
+            continue
+        curve = pd.read_parquet(out / "curve.parquet")
+        if curve.empty:
+            missing.append(unit["key"])
+            continue
+        curve = curve.assign(
+            agent=unit["agent"], opponent=unit["opponent"], seed=unit["seed"],
+            episodes=curve["episodes"] - unit["eval_start"],
+        )  # fmt: skip
+        seconds += float(curve["train_seconds"].max())
+        frames.append(curve)
+        for path in sorted(out.glob("curve_*.parquet")):
+            name = path.stem.removeprefix("curve_")
+            extra.setdefault(name, []).append(pd.read_parquet(path).assign(agent=unit["agent"], seed=unit["seed"]))
+    matches = {}
+    for unit in tournament_units(suite, scale, results):
+        path = Path(unit["out"]) / "summary.json"
+        if path.is_file():
+            matches[unit["label"]] = json.loads(path.read_text())
+        else:
+            missing.append(unit["key"])
+    curves = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
+    return Runs(curves, {k: pd.concat(v, ignore_index=True) for k, v in extra.items()}, matches, missing, seconds)
+
+
+def aggregate(curves: pd.DataFrame, agent: str, opponent: str | None = None) -> pd.DataFrame:
+    """Per evaluation point: mean win % over seeds with its 95% band (Student-t over runs; Wilson with one run)."""
+    df = curves[curves["agent"] == agent]
+    if opponent is not None:
+        df = df[df["opponent"] == opponent]
+    rows = []
+    for episodes, group in df.groupby("episodes"):
+        rates = 100 * group["win_rate"].to_numpy()
+        if len(group) >= 2:
+            ti = t_interval(rates)
+            lo, hi, band = ti["ci"][0], ti["ci"][1], "t over runs"
+        else:
+            g = group.iloc[0]
+            lo, hi = (100 * v for v in wilson(int(g["wins"]), int(g["games"])))
+            band = "Wilson over games"
+        rows.append({"episodes": int(episodes), "mean": float(np.mean(rates)), "lo": float(lo), "hi": float(hi),
+                     "runs": len(group), "games": int(group["games"].iloc[0]), "band": band})  # fmt: skip
+    return pd.DataFrame(rows)
+
+
+def final_points(curves: pd.DataFrame, agent: str, at: int | None = None) -> pd.DataFrame:
+    """Each run's curve point at `at` episodes (default: its last point)."""
+    df = curves[curves["agent"] == agent]
+    if at is None:
+        return df.loc[df.groupby("seed")["episodes"].idxmax()]
+    return df[df["episodes"] == at]
+
+
+def suite_results(suite: Suite, scale: str, results: Path) -> Path:
+    return suite_dir(suite, scale, results)

@@ -1,0 +1,137 @@
+"""Table 1 beside the paper's numbers, and the learning check, as Markdown, CSV and LaTeX."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pandas as pd
+
+from ..stats import t_interval, wilson
+from ..suite import Budget
+from .runs import Runs, final_points, paper_results
+
+SWITCHES = (("sa", "SA"), ("gs", "GS"), ("mg", "MG"))
+
+
+def switches(agent: str) -> dict[str, bool]:
+    parts = set(agent.split("-")[1:])
+    return {key: key in parts for key, _ in SWITCHES}
+
+
+def _interval(points: pd.DataFrame) -> tuple[float, float, float, str]:
+    """Mean win % over runs and its 95% interval (t over runs; Wilson over games with one run)."""
+    rates = 100 * points["win_rate"].to_numpy()
+    if len(points) >= 2:
+        ti = t_interval(rates)
+        return ti["mean"], ti["ci"][0], ti["ci"][1], f"t, {len(points)} runs"
+    g = points.iloc[0]
+    lo, hi = wilson(int(g["wins"]), int(g["games"]))
+    return float(rates[0]), 100 * lo, 100 * hi, f"Wilson, 1 run of {int(g['games'])} games"
+
+
+def table1_frame(runs: Runs, agents: list[str], at: int | None = None) -> pd.DataFrame:
+    paper = paper_results()["table1"]["rows"]
+    rows = []
+    for agent in agents:
+        points = final_points(runs.curves, agent, at) if not runs.curves.empty else pd.DataFrame()
+        row = {"agent": agent, **{label: "+" if on else "-" for (key, label), on in
+                                  zip(SWITCHES, switches(agent).values(), strict=True)}}  # fmt: skip
+        if points is None or len(points) == 0:
+            row.update(episodes=None, win=None, lo=None, hi=None, interval="not run")
+        else:
+            mean, lo, hi, how = _interval(points)
+            row.update(episodes=int(points["episodes"].max()), win=round(mean, 1), lo=round(lo, 1), hi=round(hi, 1),
+                       interval=how)  # fmt: skip
+        p = paper.get(agent)
+        row["paper"] = p["win"] if p else None
+        row["paper_pm"] = p["pm"] if p else None
+        if p and row["win"] is not None:
+            row["difference"] = round(row["win"] - p["win"], 1)
+            row["paper_inside"] = bool(row["lo"] <= p["win"] <= row["hi"])
+        else:
+            row["difference"] = row["paper_inside"] = None
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _markdown(frame: pd.DataFrame, caption: str) -> str:
+    head = "| agent | SA | GS | MG | episodes | win % [95% CI] | paper win % | difference | paper inside CI |"
+    lines = [caption, "", head, "|" + "---|" * 9]
+    for r in frame.itertuples():
+        ours = "not run" if r.win is None or pd.isna(r.win) else f"{r.win:.1f} [{r.lo:.1f}, {r.hi:.1f}]"
+        paper = "-" if r.paper is None or pd.isna(r.paper) else f"{r.paper:.1f} ± {r.paper_pm:.1f}"
+        diff = "-" if r.difference is None or pd.isna(r.difference) else f"{r.difference:+.1f}"
+        inside = "-" if r.paper_inside is None or pd.isna(r.paper_inside) else ("yes" if r.paper_inside else "no")
+        episodes = "-" if r.episodes is None or pd.isna(r.episodes) else f"{int(r.episodes):,}"
+        lines.append(f"| `{r.agent}` | {r.SA} | {r.GS} | {r.MG} | {episodes} | {ours} | {paper} | {diff} | {inside} |")
+    return "\n".join(lines) + "\n"
+
+
+def _latex(frame: pd.DataFrame, caption: str) -> str:
+    lines = [r"\begin{table}[t]", r"\centering", r"\begin{tabular}{cccrr}", r"\hline",
+             r"SA & GS & MG & win \% (this suite) & win \% (paper) \\", r"\hline"]  # fmt: skip
+    for r in frame.itertuples():
+        ours = "--" if r.win is None or pd.isna(r.win) else f"{r.win:.1f} [{r.lo:.1f}, {r.hi:.1f}]"
+        paper = "--" if r.paper is None or pd.isna(r.paper) else f"{r.paper:.1f} $\\pm$ {r.paper_pm:.1f}"
+        lines.append(f"{r.SA} & {r.GS} & {r.MG} & {ours} & {paper} \\\\")
+    lines += [r"\hline", r"\end{tabular}", f"\\caption{{{caption.replace('%', chr(92) + '%')}}}", r"\end{table}"]
+    return "\n".join(lines) + "\n"
+
+
+def write_table1(runs: Runs, agents: list[str], budget: Budget, scale: str, out: Path) -> list[Path]:
+    caption = (
+        f"Table 1 at scale `{scale}` ({budget.profile} profile): win % against the heuristic team after "
+        f"{budget.episodes:,} stage-2 episodes (stage 1: {budget.graph_episodes:,} graph episodes), "
+        f"{budget.seeds} run(s), {budget.eval_games:,} greedy evaluation games per run; 95% interval: Student-t "
+        "over runs (Wilson over games with one run). Paper: 50,000 graph episodes, then 50,000 or 500,000 "
+        "decision episodes (ambiguity 1); its ± is unexplained."
+    )
+    frame = table1_frame(runs, agents)
+    written = []
+    tables = [("table1", frame, caption)]
+    for at in budget.checkpoint_episodes:
+        tables.append((f"table1-at-{at}", table1_frame(runs, agents, at), caption + f" Here: at {at:,} episodes."))
+    for name, df, cap in tables:
+        for suffix, text in ((".md", _markdown(df, cap)), (".tex", _latex(df, cap)), (".csv", df.to_csv(index=False))):
+            path = out / f"{name}{suffix}"
+            path.write_text(text)
+            written.append(path)
+    return written
+
+
+def learning_check_frame(runs: Runs) -> pd.DataFrame:
+    """Per run: the untrained policy's (first point) and the trained policy's (last point) win % with Wilson 95%."""
+    rows = []
+    for (agent, opponent, seed), group in runs.curves.groupby(["agent", "opponent", "seed"]):
+        first, last = group.loc[group["episodes"].idxmin()], group.loc[group["episodes"].idxmax()]
+        rows.append({
+            "agent": agent, "opponent": opponent, "seed": int(seed), "episodes": int(last["episodes"]),
+            "games": int(last["games"]), "untrained_win": 100 * first["win_rate"],
+            "untrained_lo": 100 * first["win_lo"], "untrained_hi": 100 * first["win_hi"],
+            "trained_win": 100 * last["win_rate"], "trained_lo": 100 * last["win_lo"],
+            "trained_hi": 100 * last["win_hi"],
+            "learned": bool(last["win_lo"] > first["win_hi"]),
+        })  # fmt: skip
+    return pd.DataFrame(rows)
+
+
+def write_learning_check(runs: Runs, budget: Budget, scale: str, out: Path) -> list[Path]:
+    frame = learning_check_frame(runs)
+    lines = [
+        f"Learning check at scale `{scale}`: greedy win % of each learner before training and after "
+        f"{budget.episodes:,} episodes ({budget.profile} profile), {budget.eval_games} evaluation games each, "
+        "Wilson 95% intervals; it learned when the intervals do not overlap (trained above untrained).",
+        "",
+        "| agent | opponent | seed | episodes | untrained win % | trained win % | learned |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in frame.itertuples():
+        lines.append(
+            f"| `{r.agent}` | {r.opponent} | {r.seed} | {r.episodes:,} | {r.untrained_win:.1f} "
+            f"[{r.untrained_lo:.1f}, {r.untrained_hi:.1f}] | {r.trained_win:.1f} [{r.trained_lo:.1f}, "
+            f"{r.trained_hi:.1f}] | {'yes' if r.learned else 'no'} |"
+        )
+    md, csv = out / "learning-check.md", out / "learning-check.csv"
+    md.write_text("\n".join(lines) + "\n")
+    csv.write_text(frame.to_csv(index=False))
+    return [md, csv]

@@ -1,0 +1,346 @@
+"""Suites: one small TOML file per experiment of the paper, run as independent units at a chosen scale.
+
+A suite names the learners to train (and their opponents and config), fixed
+match-ups to play (the "Default" line), the budgets per scale (`smoke`,
+`cpu`, `paper`), the number of independent runs and the evaluation protocol,
+and what it produces. Running it means running its units: one training run
+per (agent, seed), one tournament per fixed match-up. A unit whose outputs are
+complete on disk is skipped, so an interrupted suite continues where it
+stopped; a unit that was cut short resumes from its last checkpoint.
+
+Everything in the file is checked before anything runs: an unknown key, an
+unknown agent or an impossible budget is an error naming the file, the line
+and the key.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+SCALES = ("smoke", "cpu", "paper")
+SUITES_DIR = Path(__file__).resolve().parent.parent / "suites"
+RESULTS_DIR = Path("results")
+
+PRODUCTS = (
+    "table1",
+    "figure-baselines",
+    "figure-modules",
+    "figure-graph-evaluation",
+    "figure-graph-loss",
+    "figure-graph-vis",
+    "learning-check",
+)
+_KEYS = {
+    "suite": {"name", "title", "description", "produces", "seed"},
+    "train": {"agents", "opponent", "config", "label"},
+    "tournament": {"label", "team_a", "team_b"},
+    "scale": {
+        "profile",
+        "episodes",
+        "graph_episodes",
+        "seeds",
+        "eval_games",
+        "eval_every",
+        "batch_games",
+        "eval_batch",
+        "checkpoint_episodes",
+    },  # fmt: skip
+}
+_TOP = {"suite", "train", "tournament", "scale"}
+
+
+class SuiteError(ValueError):
+    """A suite file that cannot be run as written."""
+
+
+@dataclass(frozen=True)
+class Budget:
+    """One scale's budgets: training episodes (stage 2 for MAGnet), stage-1 graph episodes, runs, evaluation."""
+
+    profile: str
+    episodes: int
+    graph_episodes: int
+    seeds: int
+    eval_games: int
+    eval_every: int
+    batch_games: int
+    eval_batch: int = 64
+    checkpoint_episodes: tuple[int, ...] = ()  # extra curve points reported in tables (e.g. 50,000)
+
+
+@dataclass(frozen=True)
+class TrainGroup:
+    agents: tuple[str, ...]
+    opponent: str = "heuristic"
+    config: dict = field(default_factory=dict)
+    label: str = ""
+
+
+@dataclass(frozen=True)
+class Match:
+    label: str
+    team_a: str
+    team_b: str
+
+
+@dataclass(frozen=True)
+class Suite:
+    path: Path
+    name: str
+    title: str
+    description: str
+    produces: tuple[str, ...]
+    seed: int
+    train: tuple[TrainGroup, ...]
+    tournaments: tuple[Match, ...]
+    scales: dict[str, Budget]
+
+    def budget(self, scale: str) -> Budget:
+        if scale not in self.scales:
+            raise SuiteError(f"{self.path}: no [scale.{scale}] table; this suite has {', '.join(self.scales)}")
+        return self.scales[scale]
+
+    def agents(self) -> list[str]:
+        return [a for group in self.train for a in group.agents]
+
+
+def _line_of(text: str, key: str, table: str | None = None) -> int:
+    """The 1-based line where `key` is set (inside `table` when given); 0 if not found."""
+    lines = text.splitlines()
+    start = 0
+    if table is not None:
+        header = re.compile(rf"^\s*\[\[?\s*{re.escape(table)}\s*\]?\]")
+        for i, line in enumerate(lines):
+            if header.match(line):
+                start = i
+                break
+    pattern = re.compile(rf"^\s*{re.escape(key)}\s*=|^\s*\[\[?\s*([\w-]+\.)?{re.escape(key)}[\s.\]]")
+    for i in range(start, len(lines)):
+        if pattern.match(lines[i]):
+            return i + 1
+    return 0
+
+
+def load_suite(path: str | Path) -> Suite:
+    """Read and check a suite file (or a suite name under suites/)."""
+    path = Path(path)
+    if not path.suffix and not path.exists():
+        path = SUITES_DIR / f"{path}.toml"
+    if not path.is_file():
+        known = ", ".join(sorted(p.stem for p in SUITES_DIR.glob("*.toml")))
+        raise SuiteError(f"{path}: no such suite file (suites: {known})")
+    text = path.read_text()
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise SuiteError(f"{path}: not valid TOML: {e}") from e
+
+    def fail(key: str, message: str, table: str | None = None) -> SuiteError:
+        line = _line_of(text, key, table)
+        return SuiteError(f"{path}:{line}: {message}" if line else f"{path}: {message}")
+
+    for key in data:
+        if key not in _TOP:
+            raise fail(key, f"unknown table or key {key!r}; known: {', '.join(sorted(_TOP))}")
+
+    def check_keys(table: dict, kind: str, where: str) -> None:
+        for key in table:
+            if key not in _KEYS[kind]:
+                raise fail(key, f"unknown key {key!r} in [{where}]; known: {', '.join(sorted(_KEYS[kind]))}", where)
+
+    head = data.get("suite")
+    if not isinstance(head, dict) or "name" not in head:
+        raise fail("suite", "the file needs a [suite] table with a name")
+    check_keys(head, "suite", "suite")
+    produces = tuple(head.get("produces", ()))
+    for product in produces:
+        if product not in PRODUCTS:
+            raise fail("produces", f"unknown product {product!r}; known: {', '.join(PRODUCTS)}", "suite")
+
+    from . import agents as registry
+
+    known_agents = set(registry.names())
+    groups = []
+    for group in data.get("train", []):
+        check_keys(group, "train", "train")
+        names = group.get("agents")
+        if not isinstance(names, list) or not names:
+            raise fail("agents", "[[train]] needs a non-empty list of agents", "train")
+        for name in [*names, group.get("opponent", "heuristic")]:
+            if name not in known_agents:
+                raise fail(
+                    "agents" if name in names else "opponent",
+                    f"unknown agent {name!r}; known: {', '.join(sorted(known_agents))}", "train",
+                )  # fmt: skip
+        if not isinstance(group.get("config", {}), dict):
+            raise fail("config", "config must be a table of overrides", "train")
+        groups.append(TrainGroup(tuple(names), group.get("opponent", "heuristic"), dict(group.get("config", {})),
+                                 str(group.get("label", ""))))  # fmt: skip
+    matches = []
+    for match in data.get("tournament", []):
+        check_keys(match, "tournament", "tournament")
+        for side in ("team_a", "team_b"):
+            name = str(match.get(side, "")).split(":")[0]
+            if name not in known_agents:
+                raise fail(side, f"unknown agent {name!r} in [[tournament]] {side}", "tournament")
+        matches.append(Match(str(match.get("label", f"{match['team_a']} vs {match['team_b']}")), match["team_a"],
+                             match["team_b"]))  # fmt: skip
+
+    scales = {}
+    for scale, table in data.get("scale", {}).items():
+        where = f"scale.{scale}"
+        if scale not in SCALES:
+            raise fail(scale, f"unknown scale {scale!r}; known: {', '.join(SCALES)}", "scale")
+        check_keys(table, "scale", where)
+        values = {"profile": "paper" if scale == "paper" else "cpu", "graph_episodes": 0, "eval_batch": 64, **table}
+        for key in ("episodes", "seeds", "eval_games", "eval_every", "batch_games"):
+            if key not in values:
+                raise fail(scale, f"[{where}] needs {key}", "scale")
+        for key in ("episodes", "seeds", "eval_games", "eval_every", "batch_games", "eval_batch"):
+            if not isinstance(values[key], int) or isinstance(values[key], bool) or values[key] < 1:
+                raise fail(key, f"{key} must be a positive whole number, got {values[key]!r}", where)
+        if not isinstance(values["graph_episodes"], int) or values["graph_episodes"] < 0:
+            raise fail("graph_episodes", "graph_episodes must be a whole number >= 0", where)
+        if values["eval_every"] > values["episodes"]:
+            raise fail("eval_every", f"eval_every ({values['eval_every']}) is longer than the training budget "
+                       f"({values['episodes']} episodes): no evaluation would happen", where)  # fmt: skip
+        if values["profile"] not in ("cpu", "paper"):
+            raise fail("profile", f"unknown profile {values['profile']!r}; use cpu or paper", where)
+        values["checkpoint_episodes"] = tuple(values.get("checkpoint_episodes", ()))
+        scales[scale] = Budget(**values)
+    if not scales:
+        raise fail("scale", "the suite defines no [scale.<smoke|cpu|paper>] budgets")
+    return Suite(
+        path=path, name=str(head["name"]), title=str(head.get("title", head["name"])),
+        description=str(head.get("description", "")), produces=produces, seed=int(head.get("seed", 0)),
+        train=tuple(groups), tournaments=tuple(matches), scales=scales,
+    )  # fmt: skip
+
+
+# -- units ---------------------------------------------------------------------------
+
+
+def suite_dir(suite: Suite, scale: str, results: Path = RESULTS_DIR) -> Path:
+    return Path(results) / scale / suite.name
+
+
+def is_staged(agent: str) -> bool:
+    """MAGnet agents have a graph pre-training stage (stage 1) before the decision stage."""
+    return agent.startswith("magnet")
+
+
+def train_units(suite: Suite, scale: str, results: Path = RESULTS_DIR) -> list[dict]:
+    """One unit per (group, agent, seed): the keyword arguments of `magnet.harness.training.train`."""
+    budget = suite.budget(scale)
+    units = []
+    for group in suite.train:
+        for agent in group.agents:
+            for k in range(budget.seeds):
+                overrides = dict(group.config)
+                episodes = budget.episodes
+                eval_start = 0
+                if is_staged(agent):
+                    overrides["stage1_episodes"] = budget.graph_episodes
+                    episodes += budget.graph_episodes
+                    eval_start = budget.graph_episodes
+                run = f"{agent}-vs-{group.opponent}-seed{k}"
+                units.append({
+                    "key": run, "agent": agent, "profile": budget.profile, "episodes": episodes,
+                    "seed": suite.seed + k, "out": str(suite_dir(suite, scale, results) / "runs" / run),
+                    "batch_games": budget.batch_games, "eval_every": budget.eval_every, "eval_games": budget.eval_games,
+                    "eval_batch": budget.eval_batch, "eval_start": eval_start, "opponent": group.opponent,
+                    "overrides": overrides,
+                })  # fmt: skip
+    return units
+
+
+def run_training_unit(**unit: Any) -> dict:
+    """Train one unit to its budget (continuing a cut-short run from its checkpoint); a short summary."""
+    from .harness.checkpoint import list_checkpoints
+    from .harness.training import train
+
+    unit = dict(unit)
+    unit.pop("key", None)
+    out = Path(unit["out"])
+    resume = bool(list_checkpoints(out / "checkpoints"))
+    result = train(**unit, resume=resume, progress=False)
+    last = result.curve.iloc[-1]
+    return {"episodes": int(last["episodes"]), "win_rate": float(last["win_rate"]), "seconds": result.seconds}
+
+
+def unit_done(unit: dict) -> bool:
+    """A training unit is done when its newest checkpoint is at its budget."""
+    from .harness.checkpoint import list_checkpoints
+
+    found = list_checkpoints(Path(unit["out"]) / "checkpoints")
+    return bool(found) and int(found[-1].stem.split("-")[1]) >= unit["episodes"]
+
+
+def tournament_units(suite: Suite, scale: str, results: Path = RESULTS_DIR) -> list[dict]:
+    """Fixed match-ups, evaluated like the learners: the evaluation protocol's games and seeds."""
+    budget = suite.budget(scale)
+    return [
+        {"key": f"match-{re.sub(r'[^A-Za-z0-9]+', '-', m.label).strip('-').lower()}", "label": m.label,
+         "team_a": m.team_a, "team_b": m.team_b, "games": budget.eval_games, "batch": budget.eval_batch,
+         "out": str(suite_dir(suite, scale, results) / "matches" / re.sub(r"[^A-Za-z0-9]+", "-", m.label).lower())}
+        for m in suite.tournaments
+    ]  # fmt: skip
+
+
+def run_match_unit(**unit: Any) -> dict:
+    """Play a fixed match-up on the evaluation seeds; the summary is written beside the records."""
+    from .harness.store import atomic_write_json
+    from .harness.tournament import parse_team
+    from .harness.training import evaluate_agent
+
+    out = Path(unit["out"])
+    out.mkdir(parents=True, exist_ok=True)
+    a, b = parse_team(unit["team_a"]).build(), parse_team(unit["team_b"]).build()
+    summary = evaluate_agent(a, b, unit["games"], 0, unit["batch"])
+    atomic_write_json(out / "summary.json", {"label": unit["label"], "team_a": unit["team_a"],
+                                             "team_b": unit["team_b"], **summary})  # fmt: skip
+    return {"win_rate": summary["win_rate"]}
+
+
+def match_done(unit: dict) -> bool:
+    path = Path(unit["out"]) / "summary.json"
+    if not path.is_file():
+        return False
+    try:
+        return json.loads(path.read_text()).get("games") == unit["games"]
+    except json.JSONDecodeError:
+        return False
+
+
+def run_suite(
+    suite: Suite | str | Path,
+    scale: str = "cpu",
+    *,
+    workers: int | None = None,
+    backend: str = "local",
+    ray_address: str | None = None,
+    results: Path = RESULTS_DIR,
+    progress: bool = True,
+) -> dict:
+    """Run every unit of the suite that is not finished on disk; then write what the suite produces."""
+    from .harness.backends import Unit, run_units
+
+    suite = suite if isinstance(suite, Suite) else load_suite(suite)
+    suite.budget(scale)
+    base = suite_dir(suite, scale, results)
+    base.mkdir(parents=True, exist_ok=True)
+    pending = [Unit(u["key"], "magnet.suite:run_training_unit", u)
+               for u in train_units(suite, scale, results) if not unit_done(u)]  # fmt: skip
+    pending += [Unit(u["key"], "magnet.suite:run_match_unit", u)
+                for u in tournament_units(suite, scale, results) if not match_done(u)]  # fmt: skip
+    if pending:
+        run_units(pending, backend=backend, workers=workers, ray_address=ray_address, progress=progress,
+                  log_dir=base / "logs")  # fmt: skip
+    from .report import write_products
+
+    return write_products(suite, scale, results)
