@@ -26,7 +26,9 @@ class AuditLearner(Learner):
 
     description = "test learner that audits the harness"
 
-    def __init__(self, profile="cpu", seed=0, device="cpu", delegate=None, **_):
+    def __init__(self, profile="cpu", seed=0, device="cpu", delegate=None, milestone=None, **_):
+        self.milestone = milestone
+        self.rounds: list[tuple[int, int]] = []
         self.rng = np.random.default_rng(seed)
         self.delegate = delegate
         self.open = np.zeros((0, 2), dtype=bool)
@@ -35,7 +37,10 @@ class AuditLearner(Learner):
         self.executed: list[np.ndarray] = []
 
     def start_round(self, first, n):
-        self.round = (first, n)
+        self.rounds.append((first, n))
+
+    def milestones(self):
+        return [] if self.milestone is None else [self.milestone]
 
     def behaviour(self):
         return self.delegate
@@ -102,6 +107,26 @@ def test_delegated_rounds_play_the_behaviour_agent_game_for_game():
     assert list(got["length"]) == [r["length"] for r in reference]
     want = ["win" if r["winner"] == "A" else ("tie" if r["winner"] is None else "loss") for r in reference]
     assert list(got["result"]) == want
+
+
+def test_rounds_end_at_milestones_and_evaluation_starts_at_eval_start():
+    result = train("test-audit", episodes=20, batch_games=8, eval_games=2, eval_start=5, eval_every=10,
+                   overrides={"milestone": 13})  # fmt: skip
+    assert result.learner.rounds == [(0, 5), (5, 8), (13, 2), (15, 5)]
+    assert list(result.curve["episodes"]) == [5, 15, 20]
+
+
+def test_head_to_head_both_teams_learn_with_opposite_rewards():
+    result = train("test-audit", episodes=16, batch_games=8, eval_games=2, opponent="test-audit",
+                   opponent_learns=True)  # fmt: skip
+    outcome = {r.episode: r.result for r in result.episodes.itertuples()}
+    for learner, win in ((result.learner, "win"), (result.rival, "loss")):
+        assert len(learner.terminals) == 32 and not learner.open.any()
+        for episode, _seat, reward in learner.terminals:
+            assert reward == (1.0 if outcome[episode] == win else -1.0)
+    a_seats = {e: s for e, s in result.learner.seats_seen.items()}
+    assert all(set(a_seats[e]).isdisjoint(result.rival.seats_seen[e]) for e in range(16))
+    assert result.learner.rng.bit_generator.state != result.rival.rng.bit_generator.state
 
 
 def test_evaluation_seeds_are_fixed_and_alternate_seats():

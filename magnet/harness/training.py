@@ -66,6 +66,9 @@ class TrainSettings:
     eval_start: int = 0  # first evaluation (MAGnet: the start of stage 2, where its curves begin)
     opponent: str = "heuristic"
     overrides: dict = field(default_factory=dict)
+    opponent_learns: bool = False  # the other team is a learner too (head-to-head training, Fig. 3a)
+    opponent_overrides: dict = field(default_factory=dict)
+    eval_opponent: str | None = None  # the greedy games' opponent: default the fixed team, or heuristic
 
     def check(self) -> TrainSettings:
         if self.profile not in PROFILES:
@@ -97,6 +100,7 @@ class TrainResult:
     path: Path | None
     steps: int  # team steps played in this call
     seconds: float
+    rival: Learner | None = None  # the other team's learner in head-to-head training
 
 
 def build_learner(agent: str, profile: str, seed: int, device: str, overrides: dict) -> Learner:
@@ -132,7 +136,8 @@ def load_learner(path: str | Path, device: str = "cpu") -> tuple[Learner, dict]:
     except (TypeError, ValueError) as e:
         raise CheckpointError(f"{path}: the stored settings are not valid ({e})") from e
     learner = learner_for(settings, str(resolve_device(device)))
-    compare(Path(path), payload["config"], _config_json(learner), f"the {settings.agent} config")
+    stored = payload["config"]["learner"] if settings.opponent_learns else payload["config"]
+    compare(Path(path), stored, _config_json(learner), f"the {settings.agent} config")
     try:
         learner.load_state_dict(payload["learner"])
     except Exception as e:  # noqa: BLE001
@@ -181,35 +186,61 @@ def _curve_row(episodes: int, summary: dict, seconds: float) -> dict:
 # -- one round of training episodes ----------------------------------------------
 
 
-class _Round:
-    """Plays one round of episodes on the run's batch; the per-slot bookkeeping lives here."""
+@dataclass
+class _Team:
+    """One side of the training games: its learner (None for a fixed team) and who acts in its seats this round."""
 
-    def __init__(self, env: BatchedPommerman, learner: Learner, opponent: Agent, behaviour: Agent | None) -> None:
-        self.env, self.learner, self.opponent, self.behaviour = env, learner, opponent, behaviour
+    learner: Learner | None
+    actor: Agent
+    pending: np.ndarray | None = None  # bool[B, 2]: died before the end, transition completes at game end
+
+
+def _transitions(team: _Team, seats, acted, running, actions, res, alive_after, episode, obs) -> TrainStep:
+    """The step as the team's learner sees it, with the dead-agent rule (agents.md §1.3) applied."""
+    done = res.done
+    died = acted & ~alive_after & ~done[:, None]  # dead before the end: completes at game end
+    complete = (acted & ~died) | (team.pending & done[:, None])
+    team.pending = (team.pending | died) & ~done[:, None]
+    team_reward = np.take_along_axis(res.rewards, seats[:, :1], axis=1).astype(np.float32)  # [B, 1]
+    terminal = complete & done[:, None]
+    reward = np.where(terminal, team_reward, np.float32(0)).astype(np.float32)
+    return TrainStep(
+        obs=obs, seats=seats, running=running, acted=acted, actions=actions, complete=complete, reward=reward,
+        terminal=terminal, game_done=done, episode=episode, events=res.events,
+    )  # fmt: skip
+
+
+class _Round:
+    """Plays one round of episodes on the run's batch: team 0 is the learner, team 1 a fixed agent or a learner."""
+
+    def __init__(self, env: BatchedPommerman, teams: tuple[_Team, _Team]) -> None:
+        self.env, self.teams = env, teams
 
     def play(self, first: int, n: int, seeds: list[int], on_step=None) -> tuple[list[dict], int]:
-        env, learner, opponent, behaviour = self.env, self.learner, self.opponent, self.behaviour
+        env, teams = self.env, self.teams
         B = env.num_games
         slots = np.arange(n, dtype=np.int64)
         episode = np.full(B, -1, dtype=np.int64)
         episode[:n] = first + slots
-        seats = np.zeros((B, 2), dtype=np.int64)
-        seats[:] = LEARNER_SEATS[np.maximum(episode, 0) % 2]
-        opp_seats = LEARNER_SEATS[1 - np.maximum(episode, 0) % 2]
-        owner = np.zeros((B, 4), dtype=np.int64)  # 0 = learners, 1 = fixed team
-        np.put_along_axis(owner, opp_seats, 1, axis=1)
+        parity = np.maximum(episode, 0) % 2
+        team_seats = (LEARNER_SEATS[parity], LEARNER_SEATS[1 - parity])
+        owner = np.zeros((B, 4), dtype=np.int64)  # 0 = learners, 1 = the other team
+        np.put_along_axis(owner, team_seats[1], 1, axis=1)
         env.end_games(np.arange(B))
         env.reset_games(slots, seeds)
-        if hasattr(learner, "bind_env"):
-            learner.bind_env(env)
-        for agent in (learner, opponent, behaviour):
-            if agent is not None:
+        for team in teams:
+            team.pending = np.zeros((B, 2), dtype=np.bool_)
+            agents = {id(a): a for a in (team.learner, team.actor) if a is not None}
+            for agent in agents.values():
+                if hasattr(agent, "bind_env"):
+                    agent.bind_env(env)
                 agent.reset(slots)
-        # who acts for which seat: the learner's own actions, or its behaviour policy's this round
-        stream_agents = [(t, a) for t, a in ((0, behaviour), (1, opponent)) if a is not None and a.uses_game_stream]
-        free_agents = [(t, a) for t, a in ((0, behaviour), (1, opponent)) if a is not None and not a.uses_game_stream]
-        team_seats = (seats, opp_seats)
-        pending = np.zeros((B, 2), dtype=np.bool_)
+        # seats are played by the learner itself, or by its behaviour policy, or by the fixed team's agent
+        learners = [(t, team) for t, team in enumerate(teams) if team.learner is not None]
+        free = [(t, team.actor) for t, team in enumerate(teams) if team.actor is not team.learner
+                and not team.actor.uses_game_stream]  # fmt: skip
+        stream = [(t, team.actor) for t, team in enumerate(teams) if team.actor is not team.learner
+                  and team.actor.uses_game_stream]  # fmt: skip
         records: list[dict] = []
         steps = 0
         acting_buf = np.empty((B, 2), dtype=np.bool_)
@@ -217,44 +248,34 @@ class _Round:
             obs = env.observations
             running = ~env.finished
             may_act = running[:, None] & (obs.alive == 1)
-            acted = np.take_along_axis(may_act, seats, axis=1)
+            acted = [np.take_along_axis(may_act, team_seats[t], axis=1) for t in (0, 1)]
             actions = np.zeros((B, 4), dtype=np.int64)
-            own = np.asarray(learner.act(obs, seats, acted, env.streams), dtype=np.int64)
-            if behaviour is None:
-                _scatter(actions, own, acted, seats)
-            for t, agent in free_agents:
-                acting = np.take_along_axis(may_act, team_seats[t], axis=1)
-                if acting.any():
-                    out = np.asarray(agent.act(obs, team_seats[t], acting, env.streams), dtype=np.int64)
-                    _scatter(actions, out, acting, team_seats[t])
+            for t, team in learners:
+                own = np.asarray(team.learner.act(obs, team_seats[t], acted[t], env.streams), dtype=np.int64)
+                if team.actor is team.learner:
+                    _scatter(actions, own, acted[t], team_seats[t])
+            for t, agent in free:
+                if acted[t].any():
+                    out = np.asarray(agent.act(obs, team_seats[t], acted[t], env.streams), dtype=np.int64)
+                    _scatter(actions, out, acted[t], team_seats[t])
             for s in range(4):  # agents on the games' streams: one seat at a time, in seat order
-                for t, agent in stream_agents:
+                for t, agent in stream:
                     if _seat_acting(may_act, owner, s, t, acting_buf):
                         out = np.asarray(agent.act(obs, team_seats[t], acting_buf, env.streams), dtype=np.int64)
                         _scatter(actions, out, acting_buf, team_seats[t])
             res = env.step(actions)
             steps += int(running.sum())
-            done = res.done
-            alive_now = np.take_along_axis(env.observations.alive, seats, axis=1) == 1
-            died = acted & ~alive_now & ~done[:, None]  # dead before the end: completes at game end
-            complete = (acted & ~died) | (pending & done[:, None])
-            pending = (pending | died) & ~done[:, None]
-            team_reward = np.take_along_axis(res.rewards, seats[:, :1], axis=1).astype(np.float32)  # [B, 1]
-            terminal = complete & done[:, None]
-            reward = np.where(terminal, team_reward, np.float32(0)).astype(np.float32)
-            learner.observe(
-                TrainStep(
-                    obs=env.observations, seats=seats, running=running, acted=acted, actions=actions,
-                    complete=complete, reward=reward, terminal=terminal, game_done=done, episode=episode,
-                    events=res.events,
-                )
-            )  # fmt: skip
-            learner.update()
-            for g in np.flatnonzero(done):
-                r = float(team_reward[g, 0])
+            after = env.observations
+            for t, team in learners:
+                alive_after = np.take_along_axis(after.alive, team_seats[t], axis=1) == 1
+                step = _transitions(team, team_seats[t], acted[t], running, actions, res, alive_after, episode, after)
+                team.learner.observe(step)
+                team.learner.update()
+            for g in np.flatnonzero(res.done):
+                r = int(res.rewards[g, team_seats[0][g, 0]])
                 outcome = "win" if r > 0 else ("tie" if int(res.winner[g]) < 0 else "loss")
                 records.append({"episode": int(episode[g]), "result": outcome, "length": int(res.length[g]),
-                                "seats": "02" if seats[g, 0] == 0 else "13"})  # fmt: skip
+                                "seats": "02" if team_seats[0][g, 0] == 0 else "13"})  # fmt: skip
             if on_step is not None:
                 on_step(int(running.sum()))
         records.sort(key=lambda r: r["episode"])
@@ -279,6 +300,9 @@ def train(
     eval_start: int = 0,
     opponent: str = "heuristic",
     overrides: dict | None = None,
+    opponent_learns: bool = False,
+    opponent_overrides: dict | None = None,
+    eval_opponent: str | None = None,
     device: str = "cpu",
     resume: bool = False,
     progress: bool = False,
@@ -295,13 +319,22 @@ def train(
         agent=agent, episodes=int(episodes), profile=profile, seed=int(seed), batch_games=int(batch_games),
         eval_every=eval_every, eval_games=int(eval_games), eval_seed=int(eval_seed), eval_batch=int(eval_batch),
         eval_start=int(eval_start), opponent=opponent, overrides=dict(overrides or {}),
+        opponent_learns=bool(opponent_learns), opponent_overrides=dict(opponent_overrides or {}),
+        eval_opponent=eval_opponent,
     ).check()  # fmt: skip
     torch_device = resolve_device(device)
     deterministic_torch()
     learner = learner_for(settings, str(torch_device))
-    opponent_agent = registry.make(opponent)  # agents keep per-slot state: one per batch (training, evaluation)
-    eval_opponent = registry.make(opponent)
+    rival = None  # the other team's learner in head-to-head training
+    if settings.opponent_learns:
+        rival = learner_for(_rival_settings(settings), str(torch_device))
+        opponent_agent: Agent = rival
+    else:
+        opponent_agent = registry.make(opponent)  # agents keep per-slot state: one per batch (training, evaluation)
+    eval_opponent = registry.make(settings.eval_opponent or ("heuristic" if rival is not None else opponent))
     config = _config_json(learner)
+    if rival is not None:
+        config = {"learner": config, "opponent": _config_json(rival)}
     path = Path(out) if out is not None else None
     checkpoints = path / "checkpoints" if path is not None else None
 
@@ -326,6 +359,8 @@ def train(
             )
         try:
             learner.load_state_dict(payload["learner"])
+            if rival is not None:
+                rival.load_state_dict(payload["opponent_learner"])
         except Exception as e:  # noqa: BLE001 - a learner's state that does not fit is the file's fault
             raise CheckpointError(f"{found[-1]}: the learner state does not load ({type(e).__name__}: {e})") from e
         done_episodes = int(payload["episodes_done"])
@@ -349,7 +384,8 @@ def train(
     env = BatchedPommerman(B, auto_reset=False)
     behaviour_cache: dict[str, Agent] = {}
     points = settings.evaluation_points()
-    milestones = sorted(set(points) | {int(m) for m in learner.milestones() if 0 < int(m) <= settings.episodes})
+    own_milestones = [*learner.milestones(), *(rival.milestones() if rival is not None else [])]
+    milestones = sorted(set(points) | {int(m) for m in own_milestones if 0 < int(m) <= settings.episodes})
     bar = _progress_bar(settings.episodes, done_episodes, progress, agent)
     last_win = curve[-1]["win_rate"] if curve else None
     started = time.perf_counter()
@@ -370,22 +406,30 @@ def train(
             "curve": curve, "episode_records": episode_records, "elapsed": elapsed + time.perf_counter() - started,
             "provenance": provenance(),
         }  # fmt: skip
+        if rival is not None:
+            payload["opponent_learner"] = rival.state_dict()
         save_checkpoint(checkpoints, at, payload)
         _write_tables(path, curve, episode_records, learner)
 
     try:
         learner.train()
+        if rival is not None:
+            rival.train()
         if done_episodes == 0 and not curve and points[0] == 0:
             evaluate_now(0)
         while done_episodes < settings.episodes:
             n = min(B, next(m for m in milestones if m > done_episodes) - done_episodes)
             seeds = game_seeds(settings.seed, TRAINING, 0, range(done_episodes, done_episodes + n))
-            learner.start_round(done_episodes, n)
-            name = learner.behaviour()
-            behaviour = None
-            if name is not None:
-                behaviour = behaviour_cache.setdefault(name, registry.make(name))
-            rnd = _Round(env, learner, opponent_agent, behaviour)
+            teams = []
+            for t, agent_t in enumerate((learner, opponent_agent)):
+                if isinstance(agent_t, Learner):
+                    agent_t.start_round(done_episodes, n)
+                    name = agent_t.behaviour()  # e.g. MAGnet's stage 1: the heuristic acts in its seats
+                    actor = agent_t if name is None else behaviour_cache.setdefault(f"{t}:{name}", registry.make(name))
+                    teams.append(_Team(agent_t, actor))
+                else:
+                    teams.append(_Team(None, agent_t))
+            rnd = _Round(env, (teams[0], teams[1]))
 
             def on_step(k: int) -> None:
                 nonlocal steps_total
@@ -406,7 +450,13 @@ def train(
     finally:
         bar.close()
     seconds = time.perf_counter() - started
-    return TrainResult(learner, pd.DataFrame(curve), pd.DataFrame(episode_records), path, steps_total, seconds)
+    return TrainResult(learner, pd.DataFrame(curve), pd.DataFrame(episode_records), path, steps_total, seconds, rival)
+
+
+def _rival_settings(settings: TrainSettings) -> TrainSettings:
+    """The other team's learner: its own agent and config, and its own seed drawn from the run's."""
+    seed = int(np.random.SeedSequence(settings.seed, spawn_key=(TRAINING, 1)).generate_state(1, np.uint64)[0] >> 1)
+    return dataclasses.replace(settings, agent=settings.opponent, overrides=settings.opponent_overrides, seed=seed)
 
 
 def _fmt(rate: float | None) -> str:
