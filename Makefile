@@ -50,9 +50,9 @@ demo: $(STAMP)
 SCALE ?= cpu
 WORKERS ?=
 SUITE_ARGS = --scale $(SCALE) $(if $(WORKERS),--workers $(WORKERS))
-PAPER_SUITES := table1 figure-baselines figure-modules figure-graph-loss
-.PHONY: table1 figure-baselines figure-modules figure-graph-loss paper smoke smoke-update
-table1 figure-baselines figure-modules figure-graph-loss: $(STAMP)
+PAPER_SUITES := table1 figure-baselines figure-modules figure-graph-evaluation figure-graph-loss
+.PHONY: table1 figure-baselines figure-modules figure-graph-evaluation figure-graph-loss paper smoke smoke-update
+table1 figure-baselines figure-modules figure-graph-evaluation figure-graph-loss: $(STAMP)
 	$(PY) -m magnet.cli suite $@ $(SUITE_ARGS)
 
 paper: $(STAMP)

@@ -82,6 +82,13 @@ def two_proportions(k1: int, n1: int, k2: int, n2: int) -> dict:
     return {"test": "two-proportion z over games", "difference": p1 - p2, "p": p, "n": [int(n1), int(n2)]}
 
 
+def binomial_vs_half(k: int, n: int) -> dict:
+    """Exact two-sided binomial test of a win rate against 50% (games as trials)."""
+    p = float(_stats.binomtest(int(k), int(n), 0.5).pvalue) if n else None
+    return {"test": "exact binomial vs 50% over games", "difference": k / n - 0.5 if n else float("nan"), "p": p,
+            "n": [int(n)]}  # fmt: skip
+
+
 def verdict(test: dict, alpha: float = 0.05) -> str:
     """'holds' (significant in the claimed direction), 'does not hold' (significant against it) or 'undecided'."""
     if test.get("p") is None or test["p"] >= alpha:

@@ -37,7 +37,7 @@ PRODUCTS = (
 )
 _KEYS = {
     "suite": {"name", "title", "description", "produces", "seed"},
-    "train": {"agents", "opponent", "config", "label"},
+    "train": {"agents", "opponent", "config", "label", "opponent_learns", "opponent_config"},
     "tournament": {"label", "team_a", "team_b"},
     "scale": {
         "profile",
@@ -49,6 +49,7 @@ _KEYS = {
         "batch_games",
         "eval_batch",
         "checkpoint_episodes",
+        "block_episodes",
     },  # fmt: skip
 }
 _TOP = {"suite", "train", "tournament", "scale"}
@@ -71,6 +72,7 @@ class Budget:
     batch_games: int
     eval_batch: int = 64
     checkpoint_episodes: tuple[int, ...] = ()  # extra curve points reported in tables (e.g. 50,000)
+    block_episodes: int = 500  # head-to-head win % is counted over blocks of training episodes (Fig. 3a)
 
 
 @dataclass(frozen=True)
@@ -79,6 +81,8 @@ class TrainGroup:
     opponent: str = "heuristic"
     config: dict = field(default_factory=dict)
     label: str = ""
+    opponent_learns: bool = False  # head-to-head: the opponent trains at the same time
+    opponent_config: dict = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -180,7 +184,8 @@ def load_suite(path: str | Path) -> Suite:
         if not isinstance(group.get("config", {}), dict):
             raise fail("config", "config must be a table of overrides", "train")
         groups.append(TrainGroup(tuple(names), group.get("opponent", "heuristic"), dict(group.get("config", {})),
-                                 str(group.get("label", ""))))  # fmt: skip
+                                 str(group.get("label", "")), bool(group.get("opponent_learns", False)),
+                                 dict(group.get("opponent_config", {}))))  # fmt: skip
     matches = []
     for match in data.get("tournament", []):
         check_keys(match, "tournament", "tournament")
@@ -197,11 +202,12 @@ def load_suite(path: str | Path) -> Suite:
         if scale not in SCALES:
             raise fail(scale, f"unknown scale {scale!r}; known: {', '.join(SCALES)}", "scale")
         check_keys(table, "scale", where)
-        values = {"profile": "paper" if scale == "paper" else "cpu", "graph_episodes": 0, "eval_batch": 64, **table}
+        values = {"profile": "paper" if scale == "paper" else "cpu", "graph_episodes": 0, "eval_batch": 64,
+                  "block_episodes": 500, **table}  # fmt: skip
         for key in ("episodes", "seeds", "eval_games", "eval_every", "batch_games"):
             if key not in values:
                 raise fail(scale, f"[{where}] needs {key}", "scale")
-        for key in ("episodes", "seeds", "eval_games", "eval_every", "batch_games", "eval_batch"):
+        for key in ("episodes", "seeds", "eval_games", "eval_every", "batch_games", "eval_batch", "block_episodes"):
             if not isinstance(values[key], int) or isinstance(values[key], bool) or values[key] < 1:
                 raise fail(key, f"{key} must be a positive whole number, got {values[key]!r}", where)
         if not isinstance(values["graph_episodes"], int) or values["graph_episodes"] < 0:
@@ -242,12 +248,15 @@ def train_units(suite: Suite, scale: str, results: Path = RESULTS_DIR) -> list[d
         for agent in group.agents:
             for k in range(budget.seeds):
                 overrides = dict(group.config)
+                rival_overrides = dict(group.opponent_config)
                 episodes = budget.episodes
                 eval_start = 0
                 if is_staged(agent):
                     overrides["stage1_episodes"] = budget.graph_episodes
                     episodes += budget.graph_episodes
                     eval_start = budget.graph_episodes
+                if group.opponent_learns and is_staged(group.opponent):
+                    rival_overrides["stage1_episodes"] = budget.graph_episodes
                 run = f"{agent}-vs-{group.opponent}-seed{k}"
                 units.append({
                     "key": run, "agent": agent, "profile": budget.profile, "episodes": episodes,
@@ -256,6 +265,8 @@ def train_units(suite: Suite, scale: str, results: Path = RESULTS_DIR) -> list[d
                     "eval_batch": budget.eval_batch, "eval_start": eval_start, "opponent": group.opponent,
                     "overrides": overrides,
                 })  # fmt: skip
+                if group.opponent_learns:
+                    units[-1].update(opponent_learns=True, opponent_overrides=rival_overrides)
     return units
 
 

@@ -28,6 +28,7 @@ def write_products(suite: Suite | str, scale: str, results: Path = RESULTS_DIR) 
         "figure-baselines": lambda: figures.figure_baselines(runs, budget, scale, out),
         "figure-modules": lambda: figures.figure_modules(runs, budget, scale, out),
         "figure-graph-loss": lambda: figures.figure_graph_loss(runs, budget, scale, out),
+        "figure-graph-evaluation": lambda: figures.figure_graph_evaluation(runs, budget, scale, out),
     }
     for product in suite.produces:
         if product in makers:

@@ -127,3 +127,45 @@ def figure_graph_loss(runs: Runs, budget: Budget, scale: str, out: Path) -> list
         ax.legend(fontsize=8)
     fig.suptitle(_caption(budget, scale, "Graph loss during graph pre-training"), fontsize=9)
     return _save(fig, out, "figure-graph-loss")
+
+
+def head_to_head_blocks(episodes: pd.DataFrame, block: int) -> pd.DataFrame:
+    """Team A's win % per block of training episodes after stage 1: per run (Wilson) and over runs (t)."""
+    df = episodes[episodes["episode"] >= 0].assign(block=lambda d: d["episode"] // block)
+    per_run = (
+        df.groupby(["agent", "opponent", "seed", "block"])["result"]
+        .agg(wins=lambda r: int((r == "win").sum()), games="size")
+        .reset_index()
+    )
+    rows = []
+    for (agent, opponent, b), group in per_run.groupby(["agent", "opponent", "block"]):
+        rates = 100 * group["wins"] / group["games"]
+        if len(group) >= 2:
+            lo, hi = t_interval(rates)["ci"]
+        else:
+            lo, hi = (100 * v for v in wilson(int(group["wins"].iloc[0]), int(group["games"].iloc[0])))
+        rows.append({"agent": agent, "opponent": opponent, "episodes": int((b + 1) * block), "mean": rates.mean(),
+                     "lo": lo, "hi": hi, "runs": len(group)})  # fmt: skip
+    return pd.DataFrame(rows)
+
+
+def figure_graph_evaluation(runs: Runs, budget: Budget, scale: str, out: Path) -> list[Path]:
+    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    if not runs.episodes.empty:
+        blocks = head_to_head_blocks(runs.episodes, budget.block_episodes)
+        for (agent, opponent), group in blocks.groupby(["agent", "opponent"]):
+            label = f"{LABELS.get(agent, agent)} vs {LABELS.get(opponent, opponent)}"
+            (line,) = ax.plot(group["episodes"], group["mean"], marker="o", markersize=3, label=label)
+            ax.fill_between(group["episodes"], group["lo"], group["hi"], color=line.get_color(), alpha=0.2)
+    paper = paper_results()["figure3a"]
+    ax.plot(paper["episodes"], paper["shared_vs_separated"], color="grey", linestyle=":",
+            label="paper, Fig. 3a (digitised; x as drawn)")  # fmt: skip
+    ax.axhline(50, color="black", linewidth=0.8)
+    ax.set_xlabel("Stage-2 episodes (both teams learning)")
+    ax.set_ylabel("Win % of the shared-graph team")
+    ax.set_ylim(0, 100)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.suptitle(_caption(budget, scale, f"Shared vs individual graphs, blocks of {budget.block_episodes}"),
+                 fontsize=8)  # fmt: skip
+    return _save(fig, out, "figure-graph-evaluation")

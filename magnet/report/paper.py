@@ -14,7 +14,7 @@ from pathlib import Path
 import pandas as pd
 
 from ..provenance import provenance
-from ..stats import two_proportions, verdict, welch
+from ..stats import binomial_vs_half, two_proportions, verdict, welch
 from ..suite import RESULTS_DIR, SUITES_DIR, Suite, load_suite
 from .runs import Runs, final_points, load_runs
 from .tables import SWITCHES, switches
@@ -31,7 +31,7 @@ def _compare_agents(curves: pd.DataFrame, better: list[str], worse: list[str]) -
     return two_proportions(int(a["wins"].sum()), int(a["games"].sum()), int(b["wins"].sum()), int(b["games"].sum()))
 
 
-def _claims(loaded: dict[str, tuple[Suite, Runs]]) -> list[dict]:
+def _claims(loaded: dict[str, tuple[Suite, Runs]], scale: str) -> list[dict]:
     claims = []
     modules = loaded.get("table1")
     for key, label in SWITCHES:
@@ -59,8 +59,15 @@ def _claims(loaded: dict[str, tuple[Suite, Runs]]) -> list[dict]:
             without = last[[not switches(a)[key] for a in last["agent"]]]["graph_loss_per_row"]
             test = welch(without, with_it)  # positive difference: the module lowers the loss
         claims.append({"claim": f"{label} lowers the final graph loss (Fig. 3b)", "test": test})
-    claims.append({"claim": "the shared graph beats individual graphs head to head (Fig. 3a)", "test": None,
-                   "note": "the head-to-head suite (two learning teams) is not part of this release"})  # fmt: skip
+    h2h = loaded.get("figure-graph-evaluation")
+    test = None
+    if h2h is not None and not h2h[1].episodes.empty:
+        ep = h2h[1].episodes
+        block = h2h[0].budget(scale).block_episodes
+        last = ep[ep["episode"] >= max(0, int(ep["episode"].max()) + 1 - block)]
+        test = binomial_vs_half(int((last["result"] == "win").sum()), len(last))
+    claims.append({"claim": "the shared graph beats individual graphs head to head (Fig. 3a, last block)",
+                   "test": test})  # fmt: skip
     return claims
 
 
@@ -89,7 +96,7 @@ def write_report(scale: str, results: Path = RESULTS_DIR) -> Path:
     for path in sorted(out.glob("*.png")):
         lines += [f"![{path.stem}]({path.name})", ""]
     lines += ["## The paper's claims", "", "| claim | test | difference | p | verdict |", "|---|---|---|---|---|"]
-    for c in _claims(loaded):
+    for c in _claims(loaded, scale):
         t = c["test"]
         if t is None:
             lines.append(f"| {c['claim']} | not run{': ' + c['note'] if 'note' in c else ''} | - | - | not tested |")

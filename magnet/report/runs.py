@@ -28,10 +28,11 @@ class Runs:
     matches: dict[str, dict]  # fixed match-ups: label -> tournament summary
     missing: list[str]  # units with no results yet
     seconds: float  # training wall time summed over runs
+    episodes: pd.DataFrame  # every training episode: agent, opponent, seed, episode (from the curve's start), result
 
 
 def load_runs(suite: Suite, scale: str, results: Path) -> Runs:
-    frames, extra, missing, seconds = [], {}, [], 0.0
+    frames, extra, missing, seconds, played = [], {}, [], 0.0, []
     for unit in train_units(suite, scale, results):
         out = Path(unit["out"])
         if not (out / "curve.parquet").is_file():
@@ -47,6 +48,10 @@ def load_runs(suite: Suite, scale: str, results: Path) -> Runs:
         )  # fmt: skip
         seconds += float(curve["train_seconds"].max())
         frames.append(curve)
+        if (out / "episodes.parquet").is_file():
+            ep = pd.read_parquet(out / "episodes.parquet")
+            played.append(ep.assign(agent=unit["agent"], opponent=unit["opponent"], seed=unit["seed"],
+                                    episode=ep["episode"] - unit["eval_start"]))  # fmt: skip
         for path in sorted(out.glob("curve_*.parquet")):
             name = path.stem.removeprefix("curve_")
             extra.setdefault(name, []).append(pd.read_parquet(path).assign(agent=unit["agent"], seed=unit["seed"]))
@@ -58,7 +63,9 @@ def load_runs(suite: Suite, scale: str, results: Path) -> Runs:
         else:
             missing.append(unit["key"])
     curves = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
-    return Runs(curves, {k: pd.concat(v, ignore_index=True) for k, v in extra.items()}, matches, missing, seconds)
+    extra_frames = {k: pd.concat(v, ignore_index=True) for k, v in extra.items()}
+    episodes = pd.concat(played, ignore_index=True) if played else pd.DataFrame()
+    return Runs(curves, extra_frames, matches, missing, seconds, episodes)
 
 
 def aggregate(curves: pd.DataFrame, agent: str, opponent: str | None = None) -> pd.DataFrame:
