@@ -142,6 +142,7 @@ def play_games(
     root_seed: int | None = None,
     team_names: tuple[str, str] = ("A", "B"),
     on_game: Callable[[dict], None] | None = None,
+    recorder=None,
 ) -> list[dict]:
     """Play `games` between team A (`agent_a`) and team B on one batch; one record per game, sorted by game.
 
@@ -152,6 +153,7 @@ def play_games(
     games go on. Which games are "then in the batch" depends on the batch, so
     only a fault-free tournament is independent of batch size and workers.
     `on_game(record)` is called as each game ends (progress, incremental commits).
+    `recorder` (a `magnet.replay.Recorder`) keeps replays of the games it selects.
     """
     if int(batch_size) < 1:
         raise ValueError(f"batch_size must be at least 1, got {batch_size}")
@@ -198,6 +200,8 @@ def play_games(
             death_cause[idx] = 0
             bombs[idx] = kicks[idx] = powerups[idx] = 0
             env.reset_games(idx, [spec.seed for spec in specs])
+            if recorder is not None:
+                recorder.dealt(take, specs)
         return idx
 
     def fill(slots: Iterable[int]) -> None:
@@ -241,9 +245,13 @@ def play_games(
         record["error_team"] = None if error_team is None else TEAMS[error_team]
         records.append(record)
         slot_spec[slot] = None
+        if recorder is not None:
+            recorder.finished(slot, record)
         if on_game is not None:
             on_game(record)
 
+    if recorder is not None:
+        recorder.start(env, agents)
     fill(range(B))
     stream_order = [t for t in (0, 1) if agents[t].uses_game_stream]
     free_order = [t for t in (0, 1) if not agents[t].uses_game_stream]
@@ -275,6 +283,8 @@ def play_games(
             fill(faulty)
             continue
         res = env.step(actions)
+        if recorder is not None:
+            recorder.stepped(actions, running)
         _tally(res.events, running, env.step_count, bombs, kicks, powerups, death_step, death_cause)
         ended = np.flatnonzero(res.done)
         if ended.size:
