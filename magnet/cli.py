@@ -45,7 +45,19 @@ def _agents(_args: argparse.Namespace) -> int:
     return 0
 
 
+def _record_count(text: str | None, games: int, parser: argparse.ArgumentParser) -> int | None:
+    """--record N or all -> how many games to record (None: none)."""
+    if text is None:
+        return None
+    if text == "all":
+        return games
+    if not text.isdigit():
+        parser.error(f"--record takes a number of games or 'all', got {text!r}")
+    return int(text)
+
+
 def _tournament(args: argparse.Namespace, parser: argparse.ArgumentParser, argv: list[str]) -> int:
+    from .harness.backends import BackendError, UnitError
     from .harness.store import StoreError
     from .harness.tournament import default_name, parse_team, tournament
 
@@ -53,14 +65,17 @@ def _tournament(args: argparse.Namespace, parser: argparse.ArgumentParser, argv:
         team_a, team_b = parse_team(args.team_a), parse_team(args.team_b)
     except ValueError as e:
         parser.error(str(e))  # exit 2, before anything runs
+    if args.ray_address is not None and args.backend != "ray":
+        parser.error("--ray-address is for --backend ray")
     out = Path(args.out) if args.out else TOURNAMENTS_DIR / default_name(team_a, team_b, args.seed)
     command = shlex.join(["magnet-bench", *argv])
     try:
         result = tournament(
             team_a, team_b, args.games, args.seed, workers=args.workers, batch_size=args.batch, seats=args.seats,
             out=out, resume=args.resume, progress=not args.no_progress and not args.json, command=command,
+            record=_record_count(args.record, args.games, parser), backend=args.backend, ray_address=args.ray_address,
         )  # fmt: skip
-    except StoreError as e:
+    except (StoreError, BackendError, UnitError) as e:
         print(f"magnet-bench tournament: error: {e}", file=sys.stderr)
         return 1
     except ValueError as e:
@@ -164,6 +179,52 @@ def _evaluate(args: argparse.Namespace, parser: argparse.ArgumentParser, argv: l
     return 0
 
 
+def _suite(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from .suite import SuiteError, load_suite, run_suite
+
+    try:
+        suite = load_suite(args.suite)
+        suite.budget(args.scale)
+    except SuiteError as e:
+        print(f"magnet-bench suite: error: {e}", file=sys.stderr)
+        return 2
+    try:
+        out = run_suite(suite, args.scale, workers=args.workers, backend=args.backend, ray_address=args.ray_address,
+                        progress=not args.no_progress)  # fmt: skip
+    except KeyboardInterrupt:
+        print("\ninterrupted; finished units are on disk: rerun the same command to continue", file=sys.stderr)
+        return 130
+    for product, paths in out["written"].items():
+        print(f"{product}: {', '.join(paths) if paths else 'not produced by this release'}")
+    if out["missing"]:
+        print(f"units without results: {', '.join(out['missing'])}", file=sys.stderr)
+        return 1
+    if args.check:
+        from .report.regression import compare
+
+        bad, good = compare(suite, args.scale)
+        for line in good:
+            print(f"  ok  {line}")
+        for line in bad:
+            print(f"  REGRESSION  {line}")
+        if bad:
+            print(f"{len(bad)} regression(s) against results/reference/{args.scale}/{suite.name}.json", file=sys.stderr)
+            return 1
+        print(f"no regression ({len(good)} checks)")
+    if args.update_reference:
+        from .report.regression import update_reference
+
+        print(f"reference written: {update_reference(suite, args.scale)}")
+    return 0
+
+
+def _report(args: argparse.Namespace) -> int:
+    from .report.paper import write_report
+
+    print(write_report(args.scale))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = argparse.ArgumentParser(prog="magnet-bench", description="Pommerman MARL reproducibility benchmark")
@@ -183,7 +244,10 @@ def main(argv: list[str] | None = None) -> int:
     tour.add_argument("team_b", metavar="B", help="team B")
     tour.add_argument("--games", type=int, default=1000, help="number of games (default 1000)")
     tour.add_argument("--seed", type=int, default=0, help="root seed (default 0)")
-    tour.add_argument("--workers", type=int, default=None, help="worker processes (default: every core)")
+    tour.add_argument(
+        "--workers", type=int, default=None,
+        help="worker processes (default: every core); with --backend ray, Ray tasks at a time (default: every CPU)",
+    )  # fmt: skip
     tour.add_argument(
         "--batch", type=int, default=DEFAULT_BATCH, help=f"games per batch in each worker (default {DEFAULT_BATCH})"
     )
@@ -195,6 +259,16 @@ def main(argv: list[str] | None = None) -> int:
     tour.add_argument("--resume", action="store_true", help="finish an interrupted tournament in --out")
     tour.add_argument("--json", action="store_true", help="print the summary as one JSON object (no progress bar)")
     tour.add_argument("--no-progress", action="store_true", help="no progress bar")
+    tour.add_argument("--record", metavar="N", default=None,
+                      help="keep replays of the first N games (or 'all') in <out>/replays/")  # fmt: skip
+    tour.add_argument(
+        "--backend", choices=("local", "ray"), default="local",
+        help="local worker processes (default), or Ray tasks of blocks of games (pip install 'magnet-bench[ray]')",
+    )  # fmt: skip
+    tour.add_argument(
+        "--ray-address", default=None, metavar="ADDRESS",
+        help="the Ray cluster to join, e.g. HEAD_IP:6379 or auto (default: start a local Ray instance)",
+    )  # fmt: skip
     tr = sub.add_parser("train", help="train a learner against the heuristic team, with evaluation and checkpoints")
     tr.add_argument("agent", help="a registered learner (see `magnet-bench agents`)")
     tr.add_argument("--profile", choices=("cpu", "paper"), default="cpu", help="hyper-parameter profile (default cpu)")
@@ -220,7 +294,23 @@ def main(argv: list[str] | None = None) -> int:
     ev.add_argument("--out", default=None, help="results folder (default <run>/evaluations/<checkpoint>-vs-<opponent>)")
     ev.add_argument("--resume", action="store_true", help="finish an interrupted evaluation in --out")
     ev.add_argument("--no-progress", action="store_true", help="no progress bar")
+    su = sub.add_parser("suite", help="run a suite (suites/NAME.toml) at a scale: train what is missing, then report")
+    su.add_argument("suite", help="a suite name under suites/ or a path to a suite file")
+    su.add_argument("--scale", choices=("smoke", "cpu", "paper"), default="cpu", help="budgets (default cpu)")
+    su.add_argument("--workers", type=int, default=None, help="units run at once (default: every core)")
+    su.add_argument("--backend", choices=("local", "ray"), default="local", help="where units run (default local)")
+    su.add_argument("--ray-address", default=None, help="an existing Ray cluster (default: start a local one)")
+    su.add_argument("--check", action="store_true", help="compare with results/reference/<scale>/<suite>.json")
+    su.add_argument("--update-reference", action="store_true", help="rewrite the reference from this run")
+    su.add_argument("--no-progress", action="store_true", help="no progress bar")
+    rep = sub.add_parser("report", help="write results/<scale>/REPORT.md from every suite run at that scale")
+    rep.add_argument("--scale", choices=("smoke", "cpu", "paper"), default="cpu")
+    from .replay.cli import add_commands as add_replay_commands
+
+    replay_commands = add_replay_commands(sub)  # replay, play
     args = parser.parse_args(argv)
+    if args.command in replay_commands:
+        return replay_commands[args.command](args)
     if args.command == "conformance":
         from .pommerman.conformance import main as conformance_main
 
@@ -237,6 +327,10 @@ def main(argv: list[str] | None = None) -> int:
         return _train(args, tr, argv)
     if args.command == "evaluate":
         return _evaluate(args, ev, argv)
+    if args.command == "suite":
+        return _suite(args, su)
+    if args.command == "report":
+        return _report(args)
     parser.error(f"unknown command {args.command}")
     return 2
 

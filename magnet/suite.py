@@ -260,7 +260,7 @@ def train_units(suite: Suite, scale: str, results: Path = RESULTS_DIR) -> list[d
                 run = f"{agent}-vs-{group.opponent}-seed{k}"
                 units.append({
                     "key": run, "agent": agent, "profile": budget.profile, "episodes": episodes,
-                    "seed": suite.seed + k, "out": str(suite_dir(suite, scale, results) / "runs" / run),
+                    "seed": suite.seed + k, "out": str((suite_dir(suite, scale, results) / "runs" / run).resolve()),
                     "batch_games": budget.batch_games, "eval_every": budget.eval_every, "eval_games": budget.eval_games,
                     "eval_batch": budget.eval_batch, "eval_start": eval_start, "opponent": group.opponent,
                     "overrides": overrides,
@@ -298,7 +298,8 @@ def tournament_units(suite: Suite, scale: str, results: Path = RESULTS_DIR) -> l
     return [
         {"key": f"match-{re.sub(r'[^A-Za-z0-9]+', '-', m.label).strip('-').lower()}", "label": m.label,
          "team_a": m.team_a, "team_b": m.team_b, "games": budget.eval_games, "batch": budget.eval_batch,
-         "out": str(suite_dir(suite, scale, results) / "matches" / re.sub(r"[^A-Za-z0-9]+", "-", m.label).lower())}
+         "out": str((suite_dir(suite, scale, results) / "matches" / re.sub(r"[^A-Za-z0-9]+", "-", m.label).lower())
+                    .resolve())}
         for m in suite.tournaments
     ]  # fmt: skip
 

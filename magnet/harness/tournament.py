@@ -12,6 +12,14 @@ size; tests check it.
 Teams are given as registry names with optional config (`TeamSpec`, parsed by
 `parse_team` from `name` or `name:key=value,...`), which pickle, and each
 worker builds its own agents.
+
+Two backends play the games. `local` (the default): worker processes on this
+machine share one queue of games, each keeping one batch full. `ray`: the
+games are cut into blocks of `commit_every` games, each block a Ray task
+(`play_block`, through `magnet.harness.backends.run_units`) that returns its
+records; this process commits each block to the store as it arrives, so a
+task retried after its worker died is never recorded twice. Either way the
+records are the same, and a folder written by one backend resumes on the other.
 """
 
 from __future__ import annotations
@@ -36,6 +44,7 @@ from .. import agents as registry
 from ..pommerman import BatchedPommerman
 from ..provenance import provenance
 from ..stats import summarize
+from .backends import BACKENDS, Unit, import_ray, run_units
 from .play import GameSpec, play_games, warm_up
 from .seeding import TOURNAMENT, game_seeds
 from .store import FORMAT, TournamentStore, records_frame
@@ -173,12 +182,14 @@ def _work(
     names: tuple[str, str],
     store_path: str | None,
     commit_every: int,
+    record: tuple[str, int] | None = None,
     tick: Callable[[int], Any] | None = None,
 ) -> list[dict]:
     """One worker: take games from the shared queue into one batch until none are left.
 
     Finished games are committed to the store in blocks of `commit_every` (and
     the rest at the end), so an interruption loses at most the uncommitted ones.
+    `record` = (folder, n): replays of games with index < n go to that folder.
     """
     shared = _shared
     store = TournamentStore(store_path) if store_path is not None else None
@@ -195,12 +206,27 @@ def _work(
                 store.commit(block)
                 block.clear()
 
+    recorder = None
+    if record is not None:
+        from ..replay.record import Recorder
+
+        recorder = Recorder(record[0], Recorder.first(record[1]))
     records = play_games(
-        team_a.build(), team_b.build(), shared, batch_size, root_seed=seed, team_names=names, on_game=on_game
-    )
+        team_a.build(), team_b.build(), shared, batch_size, root_seed=seed, team_names=names, on_game=on_game,
+        recorder=recorder,
+    )  # fmt: skip
     if store is not None and block:
         store.commit(block)
     return records
+
+
+def play_block(
+    team_a: dict, team_b: dict, games: list[list[int | str]], batch_size: int, seed: int, names: list[str]
+) -> list[dict]:
+    """One block of games on one batch (a unit of the ray backend): [index, seed, seats_a] per game -> records."""
+    specs = [GameSpec(int(i), int(s), str(a)) for i, s, a in games]
+    agent_a, agent_b = parse_team(team_a).build(), parse_team(team_b).build()
+    return play_games(agent_a, agent_b, specs, int(batch_size), root_seed=int(seed), team_names=(names[0], names[1]))
 
 
 # -- the tournament ------------------------------------------------------------------
@@ -232,6 +258,9 @@ def tournament(
     commit_every: int | None = None,
     max_new_games: int | None = None,
     command: str | None = None,
+    backend: str = "local",
+    ray_address: str | None = None,
+    record: int | None = None,
 ) -> TournamentResult:
     """Play `games` games of team A against team B from root seed `seed` and summarise them for team A.
 
@@ -241,7 +270,14 @@ def tournament(
     finished games per worker (default: max(batch_size, 100)), and
     `resume=True` plays only the games not yet recorded there; without `out`
     nothing is written. `max_new_games` plays at most that many of the missing
-    games in this call (a long tournament in several sittings).
+    games in this call (a long tournament in several sittings). `record=n`
+    keeps replays of games 0..n-1 (those this call plays) in `out`/replays/,
+    one `game-<index>.jsonl.gz` each (`magnet.replay`; local backend only).
+
+    `backend="ray"` plays blocks of `commit_every` games (default: two
+    batches, at least 100) as Ray tasks, at most `workers` at a time (default:
+    every CPU of the cluster), on the cluster at `ray_address` or on a local
+    Ray instance; each task's output goes to `out/logs/`.
     """
     team_a, team_b = parse_team(team_a), parse_team(team_b)
     games, seed, pairing = int(games), int(seed), int(pairing)
@@ -253,11 +289,21 @@ def tournament(
         raise ValueError(f"seats must be one of {SEAT_MODES}, got {seats!r}")
     if int(batch_size) < 1:
         raise ValueError(f"batch_size must be at least 1, got {batch_size}")
-    workers = available_cores() if workers is None else int(workers)
-    if workers < 1:
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    if ray_address is not None and backend != "ray":
+        raise ValueError("ray_address is for the ray backend")
+    if workers is None and backend == "local":
+        workers = available_cores()
+    if workers is not None and int(workers) < 1:
         raise ValueError(f"workers must be at least 1, got {workers}")
+    workers = None if workers is None else int(workers)
     if resume and out is None:
         raise ValueError("resume needs the results folder (out)")
+    if record is not None and (out is None or int(record) < 0 or backend != "local"):
+        raise ValueError("record needs the local backend, the results folder (out) and a number of games >= 0")
+    if backend == "ray":
+        import_ray()  # a BackendError now, before anything is written, when Ray is not installed
     for team in (team_a, team_b):  # a bad config fails here, before anything runs or is written
         try:
             team.build()
@@ -279,7 +325,10 @@ def tournament(
             "pairing": pairing,
             "seed_purpose": TOURNAMENT,
         }
-        run = {"command": command, "workers": workers, "batch_size": int(batch_size), **provenance()}
+        run = {"command": command, "backend": backend, "workers": workers, "batch_size": int(batch_size),
+               **provenance()}  # fmt: skip
+        if record is not None:
+            run["record"] = int(record)
         manifest = {
             "format": FORMAT,
             "config": config,
@@ -306,11 +355,19 @@ def tournament(
     missing = [g for g in specs if g.index not in done]  # in game order
     if max_new_games is not None:
         missing = missing[: max(0, int(max_new_games))]
-    commit_every = int(commit_every) if commit_every else max(int(batch_size), 100)
+    if not commit_every:  # a Ray task's block: two batches, so its batch stays full for half of it
+        commit_every = max(int(batch_size) * (2 if backend == "ray" else 1), 100)
+    commit_every = int(commit_every)
 
     bar = _progress_bar(games, len(done), progress, f"{names[0]} vs {names[1]}")
     try:
-        new = _run(missing, team_a, team_b, int(batch_size), seed, names, workers, store, commit_every, bar)
+        if backend == "local":
+            replays = (str(Path(out) / "replays"), int(record)) if record else None
+            new = _run(missing, team_a, team_b, int(batch_size), seed, names, workers, store, commit_every, bar,
+                       replays)  # fmt: skip
+        else:
+            new = _run_blocks(missing, team_a, team_b, int(batch_size), seed, names, workers, store, commit_every,
+                              bar, backend, ray_address)  # fmt: skip
         if store is not None:
             records = store.load(specs, seed)  # what is on disk is what counts
         else:
@@ -334,7 +391,7 @@ def _progress_bar(total: int, initial: int, enabled: bool, desc: str):
     )  # fmt: skip
 
 
-def _run(missing, team_a, team_b, batch_size, seed, names, workers, store, commit_every, bar) -> list[dict]:
+def _run(missing, team_a, team_b, batch_size, seed, names, workers, store, commit_every, bar, record=None) -> list:
     """Play the missing games in-process (one worker) or on a process pool sharing one queue of games."""
     global _shared
     if not missing:
@@ -343,7 +400,7 @@ def _run(missing, team_a, team_b, batch_size, seed, names, workers, store, commi
     batch = min(batch_size, math.ceil(len(missing) / workers))  # no empty slots when games are few
     ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else None)
     shared = _Shared(missing, ctx.Value("q", 0), ctx.Value("q", 0))
-    args = (team_a, team_b, batch, seed, names, None if store is None else str(store.path), commit_every)
+    args = (team_a, team_b, batch, seed, names, None if store is None else str(store.path), commit_every, record)
     base = bar.n
     if workers == 1:
         _shared = shared
@@ -365,6 +422,39 @@ def _run(missing, team_a, team_b, batch_size, seed, names, workers, store, commi
         _terminate(executor)
         raise
     executor.shutdown(wait=True)
+    return new
+
+
+def _run_blocks(
+    missing, team_a, team_b, batch_size, seed, names, workers, store, block, bar, backend, ray_address
+) -> list[dict]:
+    """Play the missing games as units of `block` games on `backend`; commit each block here as it returns."""
+    new: list[dict] = []
+
+    def commit(key: str, records: list[dict]) -> None:
+        if store is not None:
+            store.commit(records)
+        new.extend(records)
+
+    units = [
+        Unit(
+            key=f"games-{chunk[0].index:09d}-n{len(chunk)}",
+            target="magnet.harness.tournament:play_block",
+            kwargs={
+                "team_a": team_a.to_json(),
+                "team_b": team_b.to_json(),
+                "games": [[g.index, g.seed, g.seats_a] for g in chunk],
+                "batch_size": batch_size,
+                "seed": seed,
+                "names": list(names),
+            },
+            work=len(chunk),
+        )
+        for chunk in (missing[i : i + block] for i in range(0, len(missing), block))
+    ]
+    log_dir = store.path / "logs" if store is not None else None
+    run_units(units, backend, workers, ray_address, log_dir=log_dir, on_result=commit, bar=bar)
+    new.sort(key=lambda r: r["game"])
     return new
 
 
