@@ -155,7 +155,7 @@ class ReplayBuffer:
 def gumbel_softmax(logits: torch.Tensor, generator: torch.Generator | None, tau: float = 1.0) -> torch.Tensor:
     """The soft relaxed sample softmax((l + g) / tau), g ~ Gumbel(0, 1) (agents.md §3.6; MADDPG's device)."""
     u = torch.rand(logits.shape, generator=generator, device=logits.device, dtype=logits.dtype)
-    g = -torch.log(-torch.log(u.clamp_min(1e-20)).clamp_min(1e-20))
+    g = -torch.log((-torch.log(u.clamp_min(1e-20))).clamp_min(1e-20))
     return torch.softmax((logits + g) / tau, dim=-1)
 
 
