@@ -99,38 +99,66 @@ def write_table1(runs: Runs, agents: list[str], budget: Budget, scale: str, out:
     return written
 
 
+def _quarter_rates(episodes: pd.DataFrame) -> dict:
+    """Win % with Wilson 95% in the first and the last quarter of a run's training games."""
+    ep = episodes.sort_values("episode")
+    q = max(1, len(ep) // 4)
+    out = {}
+    for name, part in (("first", ep.head(q)), ("last", ep.tail(q))):
+        k, n = int((part["result"] == "win").sum()), len(part)
+        lo, hi = wilson(k, n)
+        out.update({f"train_{name}_win": 100 * k / n, f"train_{name}_lo": 100 * lo, f"train_{name}_hi": 100 * hi})
+    out["train_quarter"] = q
+    return out
+
+
 def learning_check_frame(runs: Runs) -> pd.DataFrame:
-    """Per run: the untrained policy's (first point) and the trained policy's (last point) win % with Wilson 95%."""
+    """Per run: the untrained (first point) and trained (last point) greedy win % with Wilson 95%, and the win %
+    of the training games themselves (the learner's exploring policy) in the first and the last quarter."""
     rows = []
     for (agent, opponent, seed), group in runs.curves.groupby(["agent", "opponent", "seed"]):
         first, last = group.loc[group["episodes"].idxmin()], group.loc[group["episodes"].idxmax()]
-        rows.append({
+        row = {
             "agent": agent, "opponent": opponent, "seed": int(seed), "episodes": int(last["episodes"]),
             "games": int(last["games"]), "untrained_win": 100 * first["win_rate"],
             "untrained_lo": 100 * first["win_lo"], "untrained_hi": 100 * first["win_hi"],
             "trained_win": 100 * last["win_rate"], "trained_lo": 100 * last["win_lo"],
-            "trained_hi": 100 * last["win_hi"],
-            "learned": bool(last["win_lo"] > first["win_hi"]),
-        })  # fmt: skip
+            "trained_hi": 100 * last["win_hi"], "learned": bool(last["win_lo"] > first["win_hi"]),
+        }  # fmt: skip
+        if not runs.episodes.empty:
+            mine = runs.episodes[(runs.episodes["agent"] == agent) & (runs.episodes["opponent"] == opponent)
+                                 & (runs.episodes["seed"] == seed) & (runs.episodes["episode"] >= 0)]  # fmt: skip
+            if len(mine):
+                row.update(_quarter_rates(mine))
+                row["learned_in_training"] = bool(row["train_last_lo"] > row["train_first_hi"])
+        rows.append(row)
     return pd.DataFrame(rows)
 
 
 def write_learning_check(runs: Runs, budget: Budget, scale: str, out: Path) -> list[Path]:
     frame = learning_check_frame(runs)
     lines = [
-        f"Learning check at scale `{scale}`: greedy win % of each learner before training and after "
-        f"{budget.episodes:,} episodes ({budget.profile} profile), {budget.eval_games} evaluation games each, "
-        "Wilson 95% intervals; it learned when the intervals do not overlap (trained above untrained).",
+        f"Learning check at scale `{scale}` ({budget.profile} profile, {budget.episodes:,} training episodes): greedy "
+        f"win % of each learner before and after training over {budget.eval_games} evaluation games on fixed seeds, "
+        "and the win % of its training games (its exploring policy) in the first and the last quarter of training; "
+        "Wilson 95% intervals. 'learned' means the later interval lies above the earlier one. The training-game "
+        "measure also moves with an exploration schedule (DQN's epsilon decays), so it is evidence only for learners "
+        "whose exploration is fixed (MADDPG's Gumbel sampling).",
         "",
-        "| agent | opponent | seed | episodes | untrained win % | trained win % | learned |",
-        "|---|---|---|---|---|---|---|",
+        "| agent | opponent | seed | greedy, untrained | greedy, trained | learned (greedy) | training games, first "
+        "quarter | training games, last quarter | learned (training games) |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
-    for r in frame.itertuples():
-        lines.append(
-            f"| `{r.agent}` | {r.opponent} | {r.seed} | {r.episodes:,} | {r.untrained_win:.1f} "
-            f"[{r.untrained_lo:.1f}, {r.untrained_hi:.1f}] | {r.trained_win:.1f} [{r.trained_lo:.1f}, "
-            f"{r.trained_hi:.1f}] | {'yes' if r.learned else 'no'} |"
-        )
+    for r in frame.to_dict("records"):
+        g0 = f"{r['untrained_win']:.1f} [{r['untrained_lo']:.1f}, {r['untrained_hi']:.1f}]"
+        g1 = f"{r['trained_win']:.1f} [{r['trained_lo']:.1f}, {r['trained_hi']:.1f}]"
+        t0 = t1 = "-"
+        if "train_first_win" in r and not pd.isna(r["train_first_win"]):
+            t0 = f"{r['train_first_win']:.1f} [{r['train_first_lo']:.1f}, {r['train_first_hi']:.1f}]"
+            t1 = f"{r['train_last_win']:.1f} [{r['train_last_lo']:.1f}, {r['train_last_hi']:.1f}]"
+        lt = "-" if t0 == "-" else ("yes" if r["learned_in_training"] else "no")
+        lines.append(f"| `{r['agent']}` | {r['opponent']} | {r['seed']} | {g0} | {g1} | "
+                     f"{'yes' if r['learned'] else 'no'} | {t0} | {t1} | {lt} |")  # fmt: skip
     md, csv = out / "learning-check.md", out / "learning-check.csv"
     md.write_text("\n".join(lines) + "\n")
     csv.write_text(frame.to_csv(index=False))
