@@ -1,0 +1,407 @@
+"""Training speed of the learners, one process: environment steps per second and where the time goes.
+
+For DQN and MADDPG: the networks' own forward and training-step times,
+acting throughput on a batch of 64 games, and training against the heuristic
+team through the harness's own round loop (`magnet.harness.training._Round`),
+timed part by part by wrapping the learner's act / observe / update, the
+heuristic's act, the engine's step and the learner's encoding and forward
+functions (the rest of the loop is the harness's bookkeeping, `loop_rest`).
+Untimed warm-up rounds come first, with the learner's warm-up lowered to what
+they stored, so the timed rounds learn at the profile's rate throughout (DQN:
+one gradient step per 4 trainee transitions; MADDPG: one update of 1024 per
+100 environment steps); the overrides are recorded. The harness figure is
+`magnet.harness.training.train` end to end on the same settings. Torch runs
+on one thread, so every figure is for one core.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+from collections import defaultdict
+from collections.abc import Callable, Iterator
+from contextlib import ExitStack, contextmanager
+
+import numpy as np
+import torch
+
+from ..agents import Agent, Learner, make
+from ..harness.seeding import TRAINING, game_seeds
+from ..harness.training import LEARNER_SEATS, _Round, _Team, train
+from ..pommerman import BatchedPommerman
+
+# agents.md §8 (2-core Xeon, 2 threads). DQN: forward 1.0 ms at batch 1, train step 30 ms at batch 32; §8.1: about
+# 1,200 DQN episodes per hour with batch-1 acting. MADDPG: actor forward 0.09 ms at batch 1, train step 4.7 ms
+# (actor) and 5.1 ms (critic) at batch 1024, per learner; §8.1: "engine-bound".
+SPEC = {
+    "dqn": {"forward_ms_b1": 1.0, "train_step_ms_b32": 30.0, "episodes_per_hour": 1200},
+    "maddpg": {"actor_forward_ms_b1": 0.09, "actor_train_step_ms_b1024": 4.7, "critic_train_step_ms_b1024": 5.1},
+}
+CLOCKS = ("wall", "cpu")
+
+
+def best_ms(fn: Callable[[], object], repeats: int) -> dict:
+    """Best wall and best CPU time of one call of fn, in milliseconds (after one warm-up call)."""
+    fn()
+    wall = cpu = float("inf")
+    for _ in range(repeats):
+        w, c = time.perf_counter(), time.process_time()
+        fn()
+        wall = min(wall, time.perf_counter() - w)
+        cpu = min(cpu, time.process_time() - c)
+    return {"wall": 1e3 * wall, "cpu": 1e3 * cpu}
+
+
+@contextmanager
+def one_thread() -> Iterator[None]:
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
+
+
+class Timers:
+    """Wall and CPU seconds per part of the loop; functions called inside a part count as `<part>.<function>`."""
+
+    def __init__(self) -> None:
+        self.wall: dict[str, float] = defaultdict(float)
+        self.cpu: dict[str, float] = defaultdict(float)
+        self.section = ""
+
+    @contextmanager
+    def timing(self, key: str) -> Iterator[None]:
+        w, c = time.perf_counter(), time.process_time()
+        try:
+            yield
+        finally:
+            self.wall[key] += time.perf_counter() - w
+            self.cpu[key] += time.process_time() - c
+
+    def wrap(self, name: str, fn: Callable, part: str | None = None) -> Callable:
+        """fn timed as `<current part>.<name>`, or, with `part`, as that part of the loop."""
+
+        def timed(*args, **kwargs):
+            if part is None:
+                with self.timing(f"{self.section}.{name}"):
+                    return fn(*args, **kwargs)
+            outer, self.section = self.section, part
+            try:
+                with self.timing(part):
+                    return fn(*args, **kwargs)
+            finally:
+                self.section = outer
+
+        return timed
+
+
+_MISSING = object()
+
+
+@contextmanager
+def patched(target, names: list[str], timers: Timers, part: str | None = None) -> Iterator[None]:
+    """Time every call of `target`'s attributes `names` (a module's functions, a class's methods, an object's
+    bound methods) while inside, as `Timers.wrap` does; the attributes are restored on the way out."""
+    own = vars(target)
+    saved = {n: own.get(n, _MISSING) for n in names}
+    try:
+        for n in names:
+            setattr(target, n, timers.wrap(n, getattr(target, n), part))
+        yield
+    finally:
+        for n, fn in saved.items():
+            if fn is _MISSING:
+                delattr(target, n)  # an object's method: its class's again
+            else:
+                setattr(target, n, fn)
+
+
+def mid_game(num_games: int, steps: int = 20, seed: int = 0) -> BatchedPommerman:
+    """A batch of games some steps in (heuristic against heuristic), with bombs on the board."""
+    env = BatchedPommerman(num_games, seed=seed, auto_reset=True)
+    env.reset()
+    heuristic = make("heuristic")
+    seats = np.tile(np.arange(4), (num_games, 1))
+    acting = np.ones((num_games, 4), dtype=np.bool_)
+    for _ in range(steps):
+        env.step(heuristic.act(env.observations, seats, acting, env.streams))
+    return env
+
+
+def play_rounds(learner: Learner, opponent: Agent, env: BatchedPommerman, first: int, rounds: int,
+                timers: Timers | None = None, seed: int = 0) -> dict:  # fmt: skip
+    """`rounds` training rounds of `env.num_games` episodes from episode `first`, played by the harness's
+    `_Round`, the learner's team against `opponent`; with `timers`, the loop's parts are timed."""
+    n = env.num_games
+    transitions = 0
+    observe = learner.observe
+
+    def counted(step) -> None:
+        nonlocal transitions
+        transitions += int(step.acted.sum())
+        observe(step)
+
+    steps = 0
+    learner.observe = counted
+    try:
+        with ExitStack() as stack:
+            if timers is not None:
+                for target, name, part in ((learner, "act", "act"), (learner, "observe", "observe"),
+                                           (learner, "update", "update"), (opponent, "act", "heuristic"),
+                                           (env, "step", "engine")):  # fmt: skip
+                    stack.enter_context(patched(target, [name], timers, part))
+            for r in range(rounds):
+                start = first + r * n
+                learner.start_round(start, n)
+                rnd = _Round(env, (_Team(learner, learner), _Team(None, opponent)))
+                _, got = rnd.play(start, n, game_seeds(seed, TRAINING, 0, range(start, start + n)))
+                steps += got
+    finally:
+        del learner.observe
+    return {"steps": steps, "transitions": transitions, "next": first + rounds * n}
+
+
+def split(seconds: dict[str, float], total: float, encoding: str, forward: str, update: tuple[str, str]) -> dict:
+    """Seconds per part of the training loop: the learner's act split into its encoding, its networks' forwards
+    and the rest (exploration, bookkeeping), its update into `update` = (label, function) and the rest, and
+    `loop_rest` the harness's own work (transitions, records, slot masks)."""
+    s = seconds
+    label, inner = update
+    parts = {
+        "engine": s["engine"],
+        "heuristic": s["heuristic"],
+        "encoding": s[f"act.{encoding}"],
+        "forward": s[f"act.{forward}"],
+        "act_rest": s["act"] - s[f"act.{encoding}"] - s[f"act.{forward}"],
+        "observe": s["observe"],
+        label: s[f"update.{inner}"],
+        "update_rest": s["update"] - s[f"update.{inner}"],
+    }
+    parts["loop_rest"] = total - sum(parts.values())
+    return {k: round(v, 4) for k, v in parts.items()}
+
+
+def _acting(learner: Learner, repeats: int, forward_b128: dict, encode: Callable) -> dict:
+    """Acting on 64 games mid-game (learners on 0/2 and 1/3 alternately): training and greedy act, encoding."""
+    B = 64
+    env = mid_game(B)
+    obs = env.observations
+    seats = LEARNER_SEATS[np.arange(B) % 2]
+    acting = np.ones((B, 2), dtype=np.bool_)
+    learner.start_round(0, B)
+    figures = {"act_train_ms_b64": best_ms(lambda: learner.act(obs, seats, acting, env.streams), repeats)}
+    greedy = learner.greedy_agent()
+    figures["act_greedy_ms_b64"] = best_ms(lambda: greedy.act(obs, seats, acting, env.streams), repeats)
+    figures["encode_ms_b64"] = best_ms(lambda: encode(obs, seats), repeats)
+    figures["act_train_steps_per_s_b64"] = {k: B / (figures["act_train_ms_b64"][k] / 1e3) for k in CLOCKS}
+    figures["act_over_forward_b128"] = {k: figures["act_train_ms_b64"][k] / forward_b128[k] for k in CLOCKS}
+    return figures
+
+
+def _training(trainer: Learner, env: BatchedPommerman, first: int, rounds: int, patches: list, overrides: dict,
+              count: Callable[[], int], split_args: tuple) -> dict:  # fmt: skip
+    """The timed training rounds against the heuristic team, from episode `first`."""
+    timers = Timers()
+    before = count()
+    with ExitStack() as stack:
+        for target, names in patches:
+            stack.enter_context(patched(target, names, timers))
+        with timers.timing("total"):
+            got = play_rounds(trainer, make("heuristic"), env, first, rounds, timers)
+    episodes = rounds * env.num_games
+    total = {k: getattr(timers, k)["total"] for k in CLOCKS}
+    steps = got["steps"]
+    return {
+        "batch_games": env.num_games,
+        "episodes": episodes,
+        "overrides": overrides,
+        "game_steps": steps,
+        "learner_transitions": got["transitions"],
+        "updates": count() - before,
+        "mean_episode_length": steps / episodes,
+        "seconds": {k: round(total[k], 3) for k in CLOCKS},
+        "game_steps_per_s": {k: steps / total[k] for k in CLOCKS},
+        "episodes_per_hour": {k: 3600 * episodes / total[k] for k in CLOCKS},
+        "seconds_by_part": {k: split(getattr(timers, k), total[k], *split_args) for k in CLOCKS},
+    }
+
+
+def _harness(agent: str, batch_games: int, episodes: int, overrides: dict, note: str) -> dict:
+    """`train` end to end (evaluation kept to one game, so it hardly counts)."""
+    cpu = time.process_time()
+    result = train(agent, episodes=episodes, batch_games=batch_games, eval_games=1, opponent="heuristic",
+                   overrides=overrides)  # fmt: skip
+    cpu = time.process_time() - cpu
+    return {
+        "batch_games": batch_games,
+        "episodes": episodes,
+        "overrides": overrides,
+        "game_steps": result.steps,
+        "seconds": {"wall": round(result.seconds, 3), "cpu": round(cpu, 3)},
+        "game_steps_per_s": {"wall": result.steps / result.seconds, "cpu": result.steps / cpu},
+        "note": note,
+    }
+
+
+def dqn_figures(quick: bool) -> dict:
+    """DQN's figures (wall and CPU time for each); call it inside `one_thread()`."""
+    from baselines import dqn
+
+    repeats = 3 if quick else 10
+    learner = dqn.DQNLearner(profile="cpu", seed=0)
+    net = learner.q
+    figures: dict = {"profile": "cpu", "torch_threads": torch.get_num_threads(), "spec": SPEC["dqn"]}
+
+    # the network alone: forward (eval mode, no gradients)
+    with torch.no_grad():
+        for b in (1, 128):
+            x, a = torch.rand(b, 4, 11, 11), torch.zeros(b, 6)
+            figures[f"forward_ms_b{b}"] = best_ms(lambda x=x, a=a: net(x, a), repeats)
+
+    # training act: theta for the trainees, theta_fixed for the teammates (two forwards of 64); greedy: one of 128
+    prev = np.full((64, 2), -1)
+    figures |= _acting(learner, repeats, figures["forward_ms_b128"], lambda obs, seats: dqn.encode_e4(obs, seats, prev))
+
+    # the training loop: warm-up rounds fill the replay, then timed rounds
+    batch_games, rounds = (8, 1) if quick else (16, 2)
+    overrides = {"learning_starts": 256, "total_episodes": 1000}
+    trainer = dqn.DQNLearner(profile="cpu", seed=0, **overrides)
+    opponent = make("heuristic")
+    env = BatchedPommerman(batch_games, auto_reset=False)
+    first = 0
+    while trainer.replay.added < overrides["learning_starts"]:  # untimed: learning is on when the clock starts
+        first = play_rounds(trainer, opponent, env, first, 1)["next"]
+    # one gradient step (forward with batch statistics, target forward, backward, Adam) on the first learner
+    batch = trainer.replay.get(np.arange(learner.config.batch_size))
+    figures["train_step_ms_b32"] = best_ms(lambda: learner.gradient_step(batch), repeats)
+    figures["training"] = _training(
+        trainer, env, first, rounds, [(dqn, ["encode_e4", "greedy_actions"])], overrides,
+        lambda: trainer.gradient_steps, ("encode_e4", "greedy_actions", ("update_encoding", "encode_e4")),
+    )  # fmt: skip
+    note = "includes the warm-up round before learning starts and the 1-game evaluations"
+    figures["harness"] = _harness("dqn", batch_games, 2 * batch_games, {"learning_starts": 256}, note)
+    return figures
+
+
+def maddpg_figures(quick: bool) -> dict:
+    """MADDPG's figures (wall and CPU time for each); call it inside `one_thread()`."""
+    from baselines import maddpg
+
+    repeats = 3 if quick else 10
+    learner = maddpg.MADDPGLearner(profile="cpu", seed=0)
+    figures: dict = {"profile": "cpu", "torch_threads": torch.get_num_threads(), "spec": SPEC["maddpg"]}
+
+    # the actors alone (both learners in one batched pass; member k takes its learner's seats)
+    with torch.no_grad():
+        for per_learner in (1, 64):
+            x = torch.rand(2, per_learner, 372)
+            figures[f"actor_forward_ms_b{2 * per_learner}"] = best_ms(lambda x=x: learner.actor(x), repeats)
+
+    # acting: E_flat of all four seats, both actors, Gumbel samples, replay bookkeeping
+    figures |= _acting(learner, repeats, figures["actor_forward_ms_b128"],
+                       lambda obs, seats: maddpg.flat_numerators(obs, len(seats)))  # fmt: skip
+
+    # the training loop: a warm-up round fills the replay (no update yet), then timed rounds
+    batch_games, rounds = (8, 1) if quick else (16, 4)
+    trainer = maddpg.MADDPGLearner(profile="cpu", seed=0)
+    env = BatchedPommerman(batch_games, auto_reset=False)
+    first = play_rounds(trainer, make("heuristic"), env, 0, 1)["next"]
+    overrides = {"warmup": len(trainer.replay)}
+    trainer.config = dataclasses.replace(trainer.config, **overrides)
+    ready = trainer.replay.data["ready"][: len(trainer.replay)]
+    probe = maddpg.MADDPGLearner(profile="cpu", seed=1)
+    probe.replay.load_state_dict(trainer.replay.state_dict())
+    figures["update_ms_b1024"] = best_ms(lambda: probe._update_once(ready), repeats)
+    figures["update_sampling_ms_b1024"] = best_ms(lambda: probe._batch(ready), repeats)
+    patches = [(maddpg, ["flat_numerators"]), (maddpg.EnsembleMLP, ["forward"]), (maddpg.MADDPGLearner, ["_batch"])]
+    figures["training"] = _training(
+        trainer, env, first, rounds, patches, overrides, lambda: trainer.updates,
+        ("flat_numerators", "forward", ("update_sampling", "_batch")),
+    )  # fmt: skip
+    figures["harness"] = _harness("maddpg", batch_games, batch_games * (rounds + 1), overrides,
+                                  "includes the first round (no update until warmup is reached) and the 1-game "
+                                  "evaluations")  # fmt: skip
+    return figures
+
+
+def run(quick: bool = False) -> dict:
+    load = os.getloadavg()[0]
+    with one_thread():
+        figures = {"dqn": dqn_figures(quick), "maddpg": maddpg_figures(quick)}
+    return {**figures, "load_average_before": load, "load_average_after": os.getloadavg()[0]}
+
+
+def _header(title: str) -> str:
+    return f"{title:<46}  {'cpu':>10}  {'wall':>10}"
+
+
+def _rows(rows: list[tuple[str, dict, str]]) -> list[str]:
+    return [f"  {name:<44}  {v['cpu']:>10,.2f}  {v['wall']:>10,.2f}  {note}" for name, v, note in rows]
+
+
+def _loop(t: dict, what: str) -> list[str]:
+    lines = [
+        f"  training loop: {t['episodes']} episodes, {t['game_steps']:,} game-steps, {t['updates']:,} {what} "
+        f"(overrides {t['overrides']})"
+    ]
+    for part in t["seconds_by_part"]["cpu"]:
+        cells = []
+        for clock in ("cpu", "wall"):
+            seconds, total = t["seconds_by_part"][clock][part], t["seconds"][clock]
+            cells.append(f"{seconds:>8.2f} s {100 * seconds / total:5.1f}%")
+        lines.append(f"    {part:<16} " + "   ".join(cells))
+    return lines
+
+
+def dqn_table(d: dict) -> str:
+    """The DQN section of the table (cpu and wall columns)."""
+    t, spec = d["training"], d["spec"]
+    rows = [
+        ("network forward, batch 1 (ms)", d["forward_ms_b1"], f"spec §8: {spec['forward_ms_b1']}"),
+        ("network forward, batch 128 (ms)", d["forward_ms_b128"], ""),
+        ("training step, batch 32 (ms)", d["train_step_ms_b32"], f"spec §8: {spec['train_step_ms_b32']}"),
+        ("training act, 64 games x 2 seats (ms)", d["act_train_ms_b64"], ""),
+        ("greedy act, 64 games x 2 seats (ms)", d["act_greedy_ms_b64"], ""),
+        ("  E_4 encoding of those 128 seats (ms)", d["encode_ms_b64"], ""),
+        ("training act / forward at batch 128", d["act_over_forward_b128"], "aim <= 2"),
+        ("acting only, B=64 (game-steps/s)", d["act_train_steps_per_s_b64"], ""),
+        (f"training vs heuristic, B={t['batch_games']} (game-steps/s)", t["game_steps_per_s"], ""),
+        ("training, episodes per hour", t["episodes_per_hour"], f"spec §8.1: {spec['episodes_per_hour']:,}"),
+        (f"harness train(), B={d['harness']['batch_games']} (game-steps/s)", d["harness"]["game_steps_per_s"], ""),
+    ]
+    return "\n".join([_header("DQN (cpu profile)"), *_rows(rows), *_loop(t, "gradient steps")])
+
+
+def maddpg_table(d: dict) -> str:
+    """The MADDPG section of the table (cpu and wall columns)."""
+    t, spec = d["training"], d["spec"]
+    rows = [
+        ("actors' forward, 1 game x 2 seats (ms)", d["actor_forward_ms_b2"], f"spec §8: {spec['actor_forward_ms_b1']}"),
+        ("actors' forward, 64 games x 2 seats (ms)", d["actor_forward_ms_b128"], ""),
+        ("update, minibatch 1024, both learners (ms)", d["update_ms_b1024"],
+         f"spec §8: 2 x ({spec['actor_train_step_ms_b1024']} + {spec['critic_train_step_ms_b1024']})"),
+        ("  sampling + decoding that minibatch (ms)", d["update_sampling_ms_b1024"], ""),
+        ("training act, 64 games x 2 seats (ms)", d["act_train_ms_b64"], ""),
+        ("greedy act, 64 games x 2 seats (ms)", d["act_greedy_ms_b64"], ""),
+        ("  E_flat encoding, 64 games x 4 seats (ms)", d["encode_ms_b64"], ""),
+        ("training act / forward at batch 128", d["act_over_forward_b128"], "aim <= 2"),
+        ("acting only, B=64 (game-steps/s)", d["act_train_steps_per_s_b64"], ""),
+        (f"training vs heuristic, B={t['batch_games']} (game-steps/s)", t["game_steps_per_s"], ""),
+        ("training, episodes per hour", t["episodes_per_hour"], ""),
+        (f"harness train(), B={d['harness']['batch_games']} (game-steps/s)", d["harness"]["game_steps_per_s"], ""),
+    ]  # fmt: skip
+    return "\n".join([_header("MADDPG (cpu profile)"), *_rows(rows), *_loop(t, "updates")])
+
+
+def table(f: dict) -> str:
+    return "\n".join([
+        "Training speed, one process, torch on one thread "
+        f"(load average {f['load_average_before']:.1f} before, {f['load_average_after']:.1f} after)",
+        "cpu = this process's CPU time, wall = elapsed; on a busy machine cpu is the fairer figure",
+        "-" * 90,
+        dqn_table(f["dqn"]),
+        "",
+        maddpg_table(f["maddpg"]),
+    ])  # fmt: skip
