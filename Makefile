@@ -15,7 +15,7 @@ help:
 	@echo "make test    run the test suite (pytest -n auto)"
 	@echo "make bench   engine speed benchmarks -> results/bench/"
 	@echo "make lint    ruff check"
-	@echo "make table1 | figure-baselines | figure-modules | figure-graph-loss | paper  [SCALE=smoke|cpu|paper] [WORKERS=N]"
+	@echo "make table1 | figure-baselines | figure-modules | figure-graph-evaluation | figure-graph-loss | figure-graph-vis | paper  [SCALE=...] [WORKERS=N]"
 	@echo "make smoke   the CI regression suite against results/reference/smoke/ (smoke-update rewrites it)"
 
 $(STAMP): pyproject.toml
@@ -50,9 +50,9 @@ demo: $(STAMP)
 SCALE ?= cpu
 WORKERS ?=
 SUITE_ARGS = --scale $(SCALE) $(if $(WORKERS),--workers $(WORKERS))
-PAPER_SUITES := table1 figure-baselines figure-modules figure-graph-evaluation figure-graph-loss
-.PHONY: table1 figure-baselines figure-modules figure-graph-evaluation figure-graph-loss paper smoke smoke-update
-table1 figure-baselines figure-modules figure-graph-evaluation figure-graph-loss: $(STAMP)
+PAPER_SUITES := table1 figure-baselines figure-modules figure-graph-evaluation figure-graph-loss figure-graph-vis
+.PHONY: table1 figure-baselines figure-modules figure-graph-evaluation figure-graph-loss figure-graph-vis paper smoke smoke-update
+table1 figure-baselines figure-modules figure-graph-evaluation figure-graph-loss figure-graph-vis: $(STAMP)
 	$(PY) -m magnet.cli suite $@ $(SUITE_ARGS)
 
 paper: $(STAMP)

@@ -50,7 +50,9 @@ _KEYS = {
         "eval_batch",
         "checkpoint_episodes",
         "block_episodes",
-    },  # fmt: skip
+        "vis_steps",
+        "vis_top",
+    },
 }
 _TOP = {"suite", "train", "tournament", "scale"}
 
@@ -73,6 +75,8 @@ class Budget:
     eval_batch: int = 64
     checkpoint_episodes: tuple[int, ...] = ()  # extra curve points reported in tables (e.g. 50,000)
     block_episodes: int = 500  # head-to-head win % is counted over blocks of training episodes (Fig. 3a)
+    vis_steps: tuple[int, ...] = (8, 41)  # steps of the game whose graphs Fig. 4 draws (the authors' steps)
+    vis_top: int = 8  # edges drawn per agent
 
 
 @dataclass(frozen=True)
@@ -218,6 +222,7 @@ def load_suite(path: str | Path) -> Suite:
         if values["profile"] not in ("cpu", "paper"):
             raise fail("profile", f"unknown profile {values['profile']!r}; use cpu or paper", where)
         values["checkpoint_episodes"] = tuple(values.get("checkpoint_episodes", ()))
+        values["vis_steps"] = tuple(values.get("vis_steps", (8, 41)))
         scales[scale] = Budget(**values)
     if not scales:
         raise fail("scale", "the suite defines no [scale.<smoke|cpu|paper>] budgets")

@@ -3,7 +3,8 @@
 Deterministic outcomes must be equal: the fixed match-ups' counts and each
 run's first round of training games (played before any learning changed the
 policy). Learned outcomes must agree statistically: each reference win rate
-lies inside the new run's 99% Wilson interval. `update_reference` rewrites
+(greedy before and after training, and the training games' own in the first
+and last quarter) lies inside the new run's 99% Wilson interval. `update_reference` rewrites
 the reference deliberately (`make smoke-update`), stamped with its commit.
 """
 
@@ -38,6 +39,10 @@ def snapshot(suite: Suite, scale: str, results: Path = RESULTS_DIR) -> dict:
         first = episodes.head(budget.batch_games)
         exact[f"first round {unit['key']}"] = {"results": list(first["result"]), "lengths": list(first["length"])}
         curve = runs.curves[(runs.curves["agent"] == unit["agent"]) & (runs.curves["seed"] == unit["seed"])]
+        q = max(1, len(episodes) // 4)
+        for name, part in (("first", episodes.head(q)), ("last", episodes.tail(q))):
+            wins = int((part["result"] == "win").sum())
+            statistical[f"training games, {name} quarter, {unit['key']}"] = {"wins": wins, "games": len(part)}
         for name, row in (("untrained", curve.loc[curve["episodes"].idxmin()]),
                           ("trained", curve.loc[curve["episodes"].idxmax()])):  # fmt: skip
             statistical[f"{name} win rate {unit['key']}"] = {"wins": int(row["wins"]), "games": int(row["games"])}
