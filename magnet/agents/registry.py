@@ -35,7 +35,18 @@ class _Entry:
 _BUILTIN = {
     "heuristic": "baselines.heuristic:HeuristicAgent",
     "random": "magnet.agents.random:RandomAgent",
+    "dqn": "baselines.dqn:DQNLearner",
+    "mctsnet": "baselines.mctsnet:MCTSNetLearner",
     "checkpoint": "magnet.harness.training:checkpoint_agent",
+    "maddpg": "baselines.maddpg:MADDPGLearner",
+    "magnet-sa-gs-mg": "magnet.model.agent:magnet_sa_gs_mg",
+    "magnet-sa-gs": "magnet.model.agent:magnet_sa_gs",
+    "magnet-sa-mg": "magnet.model.agent:magnet_sa_mg",
+    "magnet-sa": "magnet.model.agent:magnet_sa",
+    "magnet-gs-mg": "magnet.model.agent:magnet_gs_mg",
+    "magnet-gs": "magnet.model.agent:magnet_gs",
+    "magnet-mg": "magnet.model.agent:magnet_mg",
+    "magnet": "magnet.model.agent:magnet",
 }
 _REGISTRY: dict[str, _Entry] = {name: _Entry(path) for name, path in _BUILTIN.items()}
 _entry_points_loaded = False

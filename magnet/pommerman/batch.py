@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from . import state as state_json
 from .constants import (
@@ -237,6 +238,27 @@ class BatchedPommerman:
         self.finished[g] = False
         self.observe([g])
 
+    def copy_games(self, src: BatchedPommerman, src_idx: Sequence[int], dst_idx: Sequence[int]) -> None:
+        """Copy games src_idx of `src` (another batch or this one) into slots dst_idx, everything per game.
+
+        Board, hidden items, flames, agents, bombs, step count, finished flag,
+        random stream and observations are copied, so a copy steps exactly as
+        its source would (search trees clone states this way). Copies run in
+        order, each reading the source as the earlier copies left it.
+        """
+        if src.full_observability != self.full_observability:
+            raise ValueError("cannot copy games between batches of different observability settings")
+        s = src._game_indices(src_idx)
+        d = self._game_indices(dst_idx)
+        if s.shape != d.shape:
+            raise ValueError(f"got {s.size} source games for {d.size} destination slots")
+        _copy_games(
+            s, d, src.board, src.items, src.flames, src.num_flames, src.agents, src.bombs, src.num_bombs,
+            src.step_count, src.finished, src.mt, src.mt_pos, src._obs, self.board, self.items, self.flames,
+            self.num_flames, self.agents, self.bombs, self.num_bombs, self.step_count, self.finished, self.mt,
+            self.mt_pos, self._obs,
+        )  # fmt: skip
+
     # -- checks -------------------------------------------------------------
 
     def _game_indices(self, games: Sequence[int]) -> np.ndarray:
@@ -269,3 +291,40 @@ class BatchedPommerman:
             g, agent = divmod(bad, 4)
             raise ValueError(f"game {g}, agent {agent}: action {a[g, agent]} is not in 0..5")
         return a
+
+
+@njit(cache=True)
+def _copy_games(
+    s, d, board, items, flames, nflames, agents, bombs, nbombs, step_count, finished, mt, mt_pos, obs,
+    board2, items2, flames2, nflames2, agents2, bombs2, nbombs2, step_count2, finished2, mt2, mt_pos2, obs2,
+):  # fmt: skip
+    """Game s[i] of the first set of arrays into slot d[i] of the second, for each i in order (live rows only).
+
+    Element loops, not slice assignments: those would check for overlap and copy through a temporary."""
+    for i in range(s.shape[0]):
+        a = s[i]
+        b = d[i]
+        for r in range(BOARD_SIZE):
+            for c in range(BOARD_SIZE):
+                board2[b, r, c] = board[a, r, c]
+                items2[b, r, c] = items[a, r, c]
+        nf = nflames[a]
+        for f in range(nf):
+            for k in range(FLAME_FIELDS):
+                flames2[b, f, k] = flames[a, f, k]
+        nflames2[b] = nf
+        for j in range(4):
+            for k in range(AGENT_FIELDS):
+                agents2[b, j, k] = agents[a, j, k]
+        nb = nbombs[a]
+        for j in range(nb):
+            for k in range(BOMB_FIELDS):
+                bombs2[b, j, k] = bombs[a, j, k]
+        nbombs2[b] = nb
+        step_count2[b] = step_count[a]
+        finished2[b] = finished[a]
+        for k in range(MT_N):
+            mt2[b, k] = mt[a, k]
+        mt_pos2[b] = mt_pos[a]
+        for k in range(obs.shape[1]):
+            obs2[b, k] = obs[a, k]

@@ -1,0 +1,891 @@
+"""MAGnet as a learner: the configuration (three switches, two profiles), the two-stage schedule, DDPG.
+
+One implementation serves the eight variants of agents.md §3.1; the switches
+pick the graph network's form (SA: self-attention or MLP), whether the team
+shares one graph (GS) and the actor's form (MG: message passing or MLP). A
+learner (and its greedy player) is a team controller: every call acts for
+both seats of the team in every game of the batch, with one forward pass per
+network for the whole batch.
+
+Schedule (§3.7). Stage 1, the first `stage1_episodes` episodes: `behaviour()`
+names the heuristic agent, which plays the learners' seats; the learner still
+runs its graph network every step (eval mode: W_t is the next step's input and
+smoothness target), stores graph samples and trains the graph on Eq. 5.
+Stage 2: the actor plays (Gumbel-softmax DDPG, §3.6); the graph keeps training
+on its own loss on the learners' own games and never receives RL gradients.
+
+Storage. One ring of team steps holds what both stages need, once: both
+learners' frames at t, their previous actions, W_{t-1} and W_t, the step's
+events, and for stage 2 the relaxed actions, rewards and terminal flags. Graph
+samples reach back to t-1 and t-2 and DDPG transitions forward to t+1 through
+links to the neighbouring entries of the same game.
+
+Recording. `record_graphs(True)` makes the learner (or a greedy player) keep
+every graph it produces while acting; `take_graphs()` hands them over, one
+record per game and slot: {"slot", "episode" (training episode, or None),
+"game" (ordinal of the game in that slot), "seats" [2], "columns" int8[2, 4]
+(the seat shown by each agent column of each row), "step" int16[T],
+"weights" float32[T, 2, 125], "types" int8[T, 2, 125] (vertex type per column
+as that row's graph saw it, -1 inactive)}. Rows are the learners in seat
+order; with GS- row j is learner j's own graph (column 0 = itself).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import dataclasses
+import zlib
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+from ..agents.base import Agent, Learner, TrainStep
+from ..agents.learning import (
+    ReplayBuffer,
+    generator_state,
+    gumbel_softmax,
+    make_config,
+    numpy_generator,
+    polyak,
+    resolve_device,
+    seed_sequence,
+    seeded_init,
+    set_generator_state,
+    torch_generator,
+)
+from ..pommerman import GameStreams, Observations
+from ..pommerman.constants import NUM_ACTIONS
+from .decision import Critic, GraphBatch, MessagePassingActor, MLPActor, graph_input
+from .encoder import FRAME_SCALARS, S_ALIVE, encode_frames, frames_from_obs
+from .events import detect_events, graph_loss
+from .graph import NUM_COLS, GraphStage, column_seats, initial_graph, vertex_inputs
+
+
+@dataclass(frozen=True)
+class MAGnetConfig:
+    """Hyper-parameters (agents.md §3.3-§3.7). The cpu profile's reductions: replay 200,000 team steps,
+    one DDPG gradient step per 4 team steps, eps decaying over 10% of the stage-2 budget (of `total_episodes`
+    - `stage1_episodes`, 100 episodes when the run length is unknown), a 200-episode stage 1 and 20-episode
+    graph-loss blocks; budgets are set per run."""
+
+    profile: str
+    # The three switches (fixed by the variant's registry name).
+    self_attention: bool = False
+    graph_sharing: bool = False
+    message_generation: bool = False
+    # Graph generating network.
+    sa_layers: int = 1  # Transformer encoder and decoder layers (6 = the authors' size)
+    graph_dropout: float = 0.4  # p_g in the output head
+    kill_target: float = 100.0
+    powerup_target: float = 10.0
+    kill_target_sign: int = 1  # -1 reproduces the authors' code
+    graph_clip: float = 200.0  # graphs produced while acting are clipped to +-this (twice the largest target)
+    # Decision stage.
+    critic_dropout: float = 0.4  # p_c
+    mp_hidden: int = 32
+    mp_steps: int = 5
+    # Schedule.
+    stage1_episodes: int = 50_000
+    ggn_train_in_stage2: bool = True
+    # Graph training (Adam, minibatch from the last `graph_window` samples, one update per 4 team steps).
+    graph_lr: float = 1e-4
+    graph_batch: int = 64
+    graph_window: int = 100_000
+    graph_update_every: int = 4
+    graph_curve_block: int = 1_000  # episodes per point of the graph-loss curve
+    # DDPG with Gumbel-softmax (§3.6).
+    actor_lr: float = 1e-4
+    critic_lr: float = 1e-3
+    gamma: float = 0.99
+    tau: float = 1e-3
+    replay_capacity: int = 1_000_000  # team steps
+    batch_size: int = 64
+    warmup_steps: int = 10_000  # stage-2 team steps of uniformly random actions before the first update
+    eps_start: float = 1.0
+    eps_end: float = 0.1
+    exploration_episodes: int | None = 10_000  # stage-2 episodes of the eps decay; None: 10% of stage 2
+    total_episodes: int | None = None  # the run's length (set by the training harness)
+    ddpg_update_every: int = 1  # team steps per gradient step
+    gumbel_tau: float = 1.0
+    logit_penalty: float = 1e-3
+
+
+PROFILES = {
+    "paper": MAGnetConfig(profile="paper"),
+    "cpu": MAGnetConfig(
+        profile="cpu",
+        stage1_episodes=200,
+        graph_curve_block=20,
+        replay_capacity=200_000,
+        exploration_episodes=None,
+        ddpg_update_every=4,
+    ),
+}
+SWITCHES = ("self_attention", "graph_sharing", "message_generation")
+
+# Keys of the learner's generators under the run's seed (magnet.agents.learning).
+_KEY_INIT, _KEY_TRAIN, _KEY_GUMBEL, _KEY_DROPOUT, _KEY_GRAPH0, _KEY_PLAYER_GRAPH0 = range(6)
+_ACTION_PLANES = slice(19, 25)  # E_M planes of the previous action
+_NONE = -1  # a link to no entry
+
+
+def _team_seats(seat0: np.ndarray) -> np.ndarray:
+    return np.stack([seat0, seat0 + 2], axis=1).astype(np.int64)
+
+
+def _check_team(seats: np.ndarray) -> np.ndarray:
+    seats = np.asarray(seats, dtype=np.int64)
+    if seats.ndim != 2 or seats.shape[1] != 2 or not np.all(seats[:, 1] == seats[:, 0] + 2):
+        raise ValueError(f"MAGnet is a team controller: seats must be [B, 2] rows (0, 2) or (1, 3), got {seats}")
+    return seats
+
+
+class MAGnetNets(nn.Module):
+    """All of one MAGnet's networks: the graph stage, the actor and the critic."""
+
+    def __init__(self, config: MAGnetConfig) -> None:
+        super().__init__()
+        c = config
+        self.graph = GraphStage(c.graph_sharing, c.self_attention, c.sa_layers, c.graph_dropout)
+        self.actor = MessagePassingActor(c.mp_hidden, c.mp_steps) if c.message_generation else MLPActor()
+        self.critic = Critic(c.critic_dropout)
+
+
+class _TeamActing:
+    """What the learner and its greedy player share: the per-slot history and one acting step of the team.
+
+    Per slot: the E_M planes of t-1 (with a(t-2)) and t-2, the previous actions, the last graph W_{t-1}
+    and the number of steps seen in the episode."""
+
+    config: MAGnetConfig
+    device: torch.device
+    graph: GraphStage
+    actor: nn.Module
+
+    def _allocate(self, B: int) -> None:
+        self.num_slots = B
+        self.hist = np.zeros((B, 2, 2, 25, 11, 11), np.float32)
+        self.prev_action = np.full((B, 2), -1, np.int64)
+        self.w_last = np.zeros((B, 2, NUM_COLS), np.float32)
+        self.t = np.zeros(B, np.int64)
+        self._open: dict[int, dict] = {}
+
+    def _tensor(self, x: np.ndarray, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+        return torch.from_numpy(np.ascontiguousarray(x)).to(self.device, dtype)
+
+    @torch.no_grad()
+    def _team_step(self, obs: Observations, seats: np.ndarray, idx: np.ndarray):
+        """W_t of the teams in slots idx from their histories; the frames and planes of t for the actor."""
+        s = seats[idx]
+        maps, scal = frames_from_obs(obs, s)
+        planes = encode_frames(maps, scal, s, self.prev_action[idx])
+        hist = self.hist[idx]
+        fresh = self.t[idx] == 0  # t = 0: three copies of the first state, no actions
+        hist[fresh, :, 0] = planes[fresh]
+        hist[fresh, :, 1] = planes[fresh]
+        older = hist[:, :, 1].copy()
+        older[:, :, _ACTION_PLANES] = 0
+        stack = np.stack([planes, hist[:, :, 0], older], axis=2)
+        self.graph.eval()
+        w = self.graph(self._tensor(stack), self._tensor(self.w_last[idx])).cpu().numpy()
+        np.clip(w, -self.config.graph_clip, self.config.graph_clip, out=w)  # W_t feeds W_{t+1}: keep it bounded
+        self.hist[idx, :, 1] = hist[:, :, 0]
+        self.hist[idx, :, 0] = planes
+        self.w_last[idx] = w
+        self.t[idx] += 1
+        if self._recording:
+            self._record(obs, s, idx, maps, scal, w)
+        return maps, scal, planes, w
+
+    def _logits(self, actor, maps, scal, seats, planes, w, learners=None) -> torch.Tensor:
+        """Actor logits: [N, 2, 6] for both learners of N team steps, or [N, 6] for learners[n] of step n.
+
+        maps, scal: numpy frames [N, 2, ...]; seats [N, 2]; planes, w: torch [N, 2, 25, 11, 11], [N, 2, 125]."""
+        c = self.config
+        N = planes.shape[0]
+        both = learners is None
+        if both:
+            rows, cols = np.repeat(np.arange(N), 2), np.tile(np.arange(2), N)
+        else:
+            rows, cols = np.arange(N), np.asarray(learners, dtype=np.int64)
+        r_t, c_t = self._tensor(rows, torch.long), self._tensor(cols, torch.long)
+        if not c.message_generation:
+            alive = self._tensor(scal[rows, :, S_ALIVE] == 1, torch.bool)
+            out = actor(planes[r_t, c_t], graph_input(w[r_t], c_t, c.graph_sharing, alive))
+        elif c.graph_sharing:  # one team graph per step yields both learners' logits
+            types, feats = vertex_inputs(maps, scal, column_seats(seats, True)[:, 0], 2)
+            team = actor(GraphBatch(self._tensor(types, torch.long), self._tensor(feats), w, planes))
+            out = team[r_t, c_t]
+        else:  # each learner on its own star graph
+            cs = column_seats(seats, False)[rows, cols]
+            types, feats = vertex_inputs(maps[rows, cols][:, None], scal[rows, cols][:, None], cs, 1)
+            graphs = GraphBatch(
+                self._tensor(types, torch.long), self._tensor(feats), w[r_t, c_t][:, None], planes[r_t, c_t][:, None]
+            )
+            out = actor(graphs)[:, 0]
+        return out.reshape(N, 2, NUM_ACTIONS) if both else out
+
+    # -- recording ------------------------------------------------------------------------------
+
+    _recording = False
+
+    def record_graphs(self, on: bool = True) -> None:
+        """Keep (or stop keeping) every graph produced while acting; see `take_graphs`."""
+        self._recording = bool(on)
+        if not on:
+            self._records, self._open = [], {}
+        elif not hasattr(self, "_records"):
+            self._records = []
+
+    def take_graphs(self) -> list[dict]:
+        """The graphs recorded since the last call, one record per (slot, game), as numpy arrays."""
+        out = []
+        for rec in [*getattr(self, "_records", []), *getattr(self, "_open", {}).values()]:
+            if rec["step"]:
+                out.append(
+                    {
+                        **{k: rec[k] for k in ("slot", "episode", "game", "seats", "columns")},
+                        "step": np.array(rec["step"], np.int16),
+                        "weights": np.stack(rec["weights"]).astype(np.float32),
+                        "types": np.stack(rec["types"]).astype(np.int8),
+                    }
+                )
+            rec["step"], rec["weights"], rec["types"] = [], [], []
+        self._records = []
+        return out
+
+    def _episode_of(self, slot: int) -> int | None:
+        return None
+
+    def _record(self, obs, seats, idx, maps, scal, w) -> None:
+        c = self.config
+        if c.graph_sharing:
+            types, _ = vertex_inputs(maps, scal, column_seats(seats, True)[:, 0], 2)
+            types = np.repeat(types[:, None], 2, axis=1)
+        else:
+            n = len(idx)
+            cs = column_seats(seats, False).reshape(n * 2, 4)
+            types, _ = vertex_inputs(maps.reshape(n * 2, 1, 5, 11, 11), scal.reshape(n * 2, 1, FRAME_SCALARS), cs, 1)
+            types = types.reshape(n, 2, NUM_COLS)
+        columns = column_seats(seats, c.graph_sharing).astype(np.int8)
+        for k, g in enumerate(idx.tolist()):
+            rec = self._open.get(g)
+            if rec is None or self.t[g] == 1:  # the slot's first step of a game
+                if rec is not None:
+                    self._records.append(rec)
+                game = 0 if rec is None else rec["game"] + 1
+                rec = {"slot": g, "episode": self._episode_of(g), "game": game, "seats": seats[k].tolist(),
+                       "columns": columns[k], "step": [], "weights": [], "types": []}  # fmt: skip
+                self._open[g] = rec
+            rec["step"].append(int(obs.step_count[g]))
+            rec["weights"].append(w[k].copy())
+            rec["types"].append(types[k])
+
+
+class MAGnetPlayer(_TeamActing, Agent):
+    """A MAGnet team playing greedily (graph in eval mode, argmax of the actor's logits) with fixed weights.
+
+    Its initial graph W_{-1} per game is drawn from the learner's seed and the game's first observations, so
+    a game's play depends on nothing but the game (not on the slot, batch or order of dealing)."""
+
+    description = "MAGnet greedy player"
+
+    def __init__(self, config: MAGnetConfig, seed: int, device: torch.device, graph: GraphStage, actor: nn.Module):
+        self.config, self.seed, self.device = config, int(seed), device
+        self.graph, self.actor = graph.eval(), actor.eval()
+        self.num_slots = None
+
+    def reset(self, games: np.ndarray) -> None:
+        if self.num_slots is None:
+            return
+        idx = np.atleast_1d(np.asarray(games))
+        idx = np.flatnonzero(idx) if idx.dtype == np.bool_ else idx.astype(np.int64)
+        self.t[idx] = 0
+        self.prev_action[idx] = -1
+
+    def _initial_graphs(self, obs: Observations, seats: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        """W_{-1} of fresh games from the first observations of the graph's own rows (GS-: the agent's own)."""
+        shared = self.config.graph_sharing
+        out = np.empty((len(idx), 2, NUM_COLS), np.float32)
+        for k, g in enumerate(idx.tolist()):
+            for j in (0,) if shared else (0, 1):
+                seen = seats[g] if shared else seats[g, j : j + 1]
+                key = zlib.crc32(obs.maps[g, seen].tobytes() + obs.position[g, seen].tobytes())
+                rng = np.random.Generator(np.random.PCG64(seed_sequence(self.seed, _KEY_PLAYER_GRAPH0, key)))
+                w = initial_graph(rng, 1, shared)[0]
+                if shared:
+                    out[k] = w
+                else:
+                    out[k, j] = w[j]
+        return out
+
+    @torch.no_grad()
+    def act(self, obs: Observations, seats: np.ndarray, acting: np.ndarray, streams: GameStreams) -> np.ndarray:
+        seats = _check_team(seats)
+        B = obs.board.shape[0]
+        if self.num_slots != B:
+            self._allocate(B)
+        out = np.zeros((B, 2), np.int64)
+        idx = np.flatnonzero(np.asarray(acting).any(axis=1))
+        if idx.size == 0:
+            return out
+        fresh = idx[self.t[idx] == 0]
+        if fresh.size:
+            self.w_last[fresh] = self._initial_graphs(obs, seats, fresh)
+        maps, scal, planes, w = self._team_step(obs, seats, idx)
+        self.actor.eval()
+        logits = self._logits(self.actor, maps, scal, seats[idx], self._tensor(planes), self._tensor(w))
+        a = logits.argmax(dim=-1).cpu().numpy()
+        out[idx] = np.where(acting[idx], a, 0)
+        self.prev_action[idx] = out[idx]
+        return out
+
+
+class MAGnetLearner(_TeamActing, Learner):
+    """MAGnet (agents.md §3): relevance graph + decision network, trained in two stages; see the module doc."""
+
+    description = "MAGnet"
+
+    def __init__(self, profile: str = "cpu", seed: int = 0, device: str = "cpu", **overrides) -> None:
+        self.config = c = make_config(PROFILES, profile, overrides)
+        if c.kill_target_sign not in (1, -1):
+            raise ValueError(f"kill_target_sign must be 1 or -1, got {c.kill_target_sign}")
+        self.seed = int(seed)
+        self.device = resolve_device(device)
+        with seeded_init(self.seed, _KEY_INIT):
+            self.nets = MAGnetNets(c).to(self.device)
+        self.graph, self.actor, self.critic = self.nets.graph, self.nets.actor, self.nets.critic
+        self.target_actor = copy.deepcopy(self.actor).eval()
+        self.target_critic = copy.deepcopy(self.critic).eval()
+        self.graph_opt = torch.optim.Adam(self.graph.parameters(), lr=c.graph_lr, fused=True)
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=c.actor_lr, fused=True)
+        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=c.critic_lr, fused=True)
+        self.store = ReplayBuffer(
+            max(c.replay_capacity, c.graph_window),
+            {
+                "serial": ((), np.int64),
+                "prev": ((), np.int64),  # entry of t-1 (_NONE at t = 0)
+                "prev2": ((), np.int64),  # entry of t-2 (_NONE at t <= 1)
+                "next": ((), np.int64),  # entry of t+1 (_NONE until it exists)
+                "seat0": ((), np.int8),  # the team's lower seat
+                "maps": ((2, 5, 11, 11), np.int8),
+                "scalars": ((2, FRAME_SCALARS), np.int8),
+                "prev_action": ((2,), np.int8),  # a(t-1), -1 = none
+                "w_prev": ((2, NUM_COLS), np.float16),  # W_{t-1}
+                "w": ((2, NUM_COLS), np.float16),  # W_t, as used for acting
+                "w_ready": ((), np.bool_),
+                "events": ((2, NUM_COLS), np.int8),  # the events of t (targets for W_t)
+                "rows": ((2,), np.bool_),  # the row agent was alive at t-1: the graph sample has that row
+                "y": ((2, NUM_ACTIONS), np.float16),  # relaxed actions (stage 2)
+                "acted": ((2,), np.bool_),  # the learner acted at t in stage 2: a transition starts here
+                "done": ((2,), np.bool_),  # that transition has completed
+                "terminal": ((2,), np.bool_),
+                "reward": ((2,), np.float32),
+            },
+        )
+        self.rng = numpy_generator(self.seed, _KEY_TRAIN)
+        self.gumbel = torch_generator(self.seed, _KEY_GUMBEL, device=self.device)
+        self._dropout_state = self._seeded_global_state(
+            int(seed_sequence(self.seed, _KEY_DROPOUT).generate_state(1)[0])
+        )
+        self.counters = {
+            "episodes_started": 0,
+            "team_steps": 0,
+            "stage2_team_steps": 0,
+            "graph_updates": 0,
+            "ddpg_updates": 0,
+        }
+        self._history: list[dict] = []  # finished graph-loss and DDPG blocks
+        self._block: dict | None = None
+        self.stage = 1
+        self.training = True
+        self.num_slots = None
+        self.first_episode = self.round_size = 0
+
+    # -- generators -----------------------------------------------------------------------------
+
+    def _seeded_global_state(self, seed: int) -> dict:
+        with torch.random.fork_rng(devices=self._rng_devices()):
+            torch.manual_seed(seed)
+            return self._global_state()
+
+    def _rng_devices(self) -> list:
+        return [self.device] if self.device.type == "cuda" else []
+
+    def _global_state(self) -> dict:
+        state = {"cpu": torch.get_rng_state()}
+        if self.device.type == "cuda":
+            state["cuda"] = torch.cuda.get_rng_state(self.device)
+        return state
+
+    @contextlib.contextmanager
+    def _dropout_rng(self) -> Iterator[None]:
+        """Dropout draws from torch's global generator: run it from the learner's own saved state, restored after."""
+        with torch.random.fork_rng(devices=self._rng_devices()):
+            torch.set_rng_state(self._dropout_state["cpu"])
+            if "cuda" in self._dropout_state:
+                torch.cuda.set_rng_state(self._dropout_state["cuda"], self.device)
+            try:
+                yield
+            finally:
+                self._dropout_state = self._global_state()
+
+    # -- schedule -------------------------------------------------------------------------------
+
+    def train(self) -> None:
+        self.training = True
+
+    def eval(self) -> None:
+        self.training = False
+
+    def behaviour(self) -> str | None:
+        return "heuristic" if self.stage == 1 else None
+
+    def milestones(self) -> list[int]:
+        return [self.config.stage1_episodes]
+
+    def _episode_of(self, slot: int) -> int | None:
+        return self.first_episode + slot
+
+    def epsilon(self, episode: int) -> float:
+        """Exploration rate of a stage-2 episode (before the warm-up ends every action is random)."""
+        c = self.config
+        k = max(0, episode - c.stage1_episodes)
+        span = c.exploration_episodes
+        if span is None:
+            span = 100 if c.total_episodes is None else (c.total_episodes - c.stage1_episodes) // 10
+        frac = min(1.0, k / max(1, span))
+        return c.eps_start + frac * (c.eps_end - c.eps_start)
+
+    def start_round(self, first_episode: int, num_episodes: int) -> None:
+        """Episodes run in slots 0..n-1 of the next batch; the round is stage 1 when it starts in stage 1
+        (the harness never lets a round straddle `stage1_episodes`, see `milestones`)."""
+        self.first_episode, self.round_size = int(first_episode), int(num_episodes)
+        self.stage = 1 if first_episode < self.config.stage1_episodes else 2
+        self.num_slots = None  # sized to the batch at the round's first act
+        self.counters["episodes_started"] = max(self.counters["episodes_started"], first_episode + num_episodes)
+        self._open_block(first_episode, first_episode + num_episodes - 1)
+
+    def _allocate(self, B: int) -> None:
+        if B < self.round_size:
+            raise ValueError(f"a batch of {B} games cannot hold the round's {self.round_size} episodes")
+        if getattr(self, "_open", None):  # games recorded in the last round are finished
+            self._records.extend(self._open.values())
+        super()._allocate(B)
+        c = self.config
+        self.w0 = np.zeros((B, 2, NUM_COLS), np.float32)
+        for g, e in enumerate(self._episodes()[: self.round_size].tolist()):
+            self.w0[g] = initial_graph(numpy_generator(self.seed, _KEY_GRAPH0, e), 1, c.graph_sharing)[0]
+        self.cur = np.full(B, _NONE, np.int64)  # entry of the slot's latest step
+        self.prv = np.full(B, _NONE, np.int64)  # entry of the step before
+        self.pend = np.full((B, 2), _NONE, np.int64)  # entry where each learner last acted (stage 2)
+        self.last_maps = np.zeros((B, 2, 5, 11, 11), np.int8)
+        self.last_scal = np.zeros((B, 2, FRAME_SCALARS), np.int8)
+
+    def _episodes(self) -> np.ndarray:
+        return self.first_episode + np.arange(self.num_slots)
+
+    # -- acting ---------------------------------------------------------------------------------
+
+    def _add_entries(self, seats, maps, scal, prev_action, w_prev, events, rows, prev, prev2) -> np.ndarray:
+        n = len(seats)
+        serial = self.store.added + np.arange(n, dtype=np.int64)
+        z2 = np.zeros((n, 2), np.bool_)
+        self.store.add(
+            serial=serial, prev=prev, prev2=prev2, next=np.full(n, _NONE, np.int64), seat0=seats[:, 0],
+            maps=maps, scalars=scal, prev_action=prev_action, w_prev=w_prev, w=np.zeros((n, 2, NUM_COLS)),
+            w_ready=np.zeros(n, np.bool_), events=events, rows=rows, y=np.zeros((n, 2, NUM_ACTIONS)),
+            acted=z2, done=z2, terminal=z2, reward=np.zeros((n, 2), np.float32),
+        )  # fmt: skip
+        return serial
+
+    def _pos(self, serial: np.ndarray) -> np.ndarray:
+        return np.asarray(serial) % self.store.capacity
+
+    def act(self, obs: Observations, seats: np.ndarray, acting: np.ndarray, streams: GameStreams) -> np.ndarray:
+        seats = _check_team(seats)
+        B = obs.board.shape[0]
+        if self.num_slots is None:
+            self._allocate(B)
+        elif self.num_slots != B:
+            raise RuntimeError(f"act on a batch of {B} games in a round begun on {self.num_slots}: call start_round")
+        acting = np.asarray(acting, dtype=np.bool_)
+        out = np.zeros((B, 2), np.int64)
+        idx = np.flatnonzero(acting.any(axis=1))
+        if idx.size == 0:
+            return out
+        fresh = idx[self.t[idx] == 0]
+        if fresh.size:  # the episode's first step: an entry for t = 0 with the random initial graph
+            self.w_last[fresh] = self.w0[fresh]
+            maps, scal = frames_from_obs(obs, seats[fresh])
+            self.cur[fresh] = self._add_entries(
+                seats[fresh], maps, scal, np.full((fresh.size, 2), -1), self.w0[fresh],
+                np.zeros((fresh.size, 2, NUM_COLS)), scal[:, :, S_ALIVE] == 1, np.full(fresh.size, _NONE),
+                np.full(fresh.size, _NONE),
+            )  # fmt: skip
+            self.last_maps[fresh], self.last_scal[fresh] = maps, scal
+        maps, scal, planes, w = self._team_step(obs, seats, idx)
+        pos = self._pos(self.cur[idx])
+        self.store.data["w"][pos] = w
+        self.store.data["w_ready"][pos] = True
+        if self.stage == 1:
+            return out  # the heuristic agent plays; its actions reach us through observe
+        with torch.no_grad():
+            self.actor.eval()
+            logits = self._logits(self.actor, maps, scal, seats[idx], self._tensor(planes), self._tensor(w))
+            if not self.training:
+                a = logits.argmax(dim=-1).cpu().numpy()
+                out[idx] = np.where(acting[idx], a, 0)
+                return out
+            y = gumbel_softmax(logits, self.gumbel, self.config.gumbel_tau).cpu().numpy()
+        n = idx.size
+        u = self.rng.random((n, 2))
+        random_action = self.rng.integers(0, NUM_ACTIONS, size=(n, 2))
+        warm = self.counters["stage2_team_steps"] < self.config.warmup_steps
+        eps = np.array([1.0 if warm else self.epsilon(int(e)) for e in self._episodes()[idx]])
+        explore = u < eps[:, None]
+        y[explore] = np.eye(NUM_ACTIONS, dtype=np.float32)[random_action[explore]]
+        a = y.argmax(axis=-1)
+        out[idx] = np.where(acting[idx], a, 0)
+        self.store.data["y"][pos] = y
+        self.store.data["acted"][pos] = acting[idx]
+        return out
+
+    # -- observing ------------------------------------------------------------------------------
+
+    def observe(self, step: TrainStep) -> None:
+        idx = np.flatnonzero(step.running)
+        if idx.size == 0:
+            return
+        if np.any(self.cur[idx] == _NONE):
+            raise RuntimeError("observe before act: every running game needs an act() at its first step")
+        seats = _check_team(step.seats)[idx]
+        maps, scal = frames_from_obs(step.obs, seats)
+        executed = np.take_along_axis(np.asarray(step.actions)[idx], seats, axis=1)
+        events = detect_events(self.last_maps[idx], self.last_scal[idx], maps, scal)
+        serial = self._add_entries(
+            seats, maps, scal, executed, self.w_last[idx], events, self.last_scal[idx, :, S_ALIVE] == 1,
+            self.cur[idx], self.prv[idx],
+        )  # fmt: skip
+        d = self.store.data
+        d["next"][self._pos(self.cur[idx])] = serial
+        if self.stage == 2:
+            acted = np.asarray(step.acted)[idx]
+            self.pend[idx] = np.where(acted, self.cur[idx][:, None], self.pend[idx])
+            complete = np.asarray(step.complete)[idx] & (self.pend[idx] != _NONE)
+            k, j = np.nonzero(complete)
+            pos = self._pos(self.pend[idx][k, j])
+            d["done"][pos, j] = True
+            d["terminal"][pos, j] = np.asarray(step.terminal)[idx][k, j]
+            d["reward"][pos, j] = np.asarray(step.reward)[idx][k, j]
+            self.pend[idx[k], j] = _NONE
+            self.counters["stage2_team_steps"] += idx.size
+        self.prv[idx], self.cur[idx] = self.cur[idx], serial
+        self.last_maps[idx], self.last_scal[idx] = maps, scal
+        self.prev_action[idx] = executed
+        self.counters["team_steps"] += idx.size
+
+    # -- learning -------------------------------------------------------------------------------
+
+    def update(self) -> dict:
+        c = self.config
+        stats: dict = {}
+        steps = self.counters["team_steps"]
+        due = steps // c.graph_update_every - self.counters["graph_updates"]
+        if self.stage == 2 and not c.ggn_train_in_stage2:
+            self.counters["graph_updates"] += max(0, due)
+            due = 0
+        if due > 0:
+            candidates = self._graph_candidates()
+            if all(len(cand) for cand in candidates):
+                runs = [self._graph_update(candidates) for _ in range(due)]
+                stats.update({k: float(np.mean([r[k] for r in runs])) for k in runs[0]})
+                stats["graph_updates"] = due
+                self._add_to_block("graph", runs)
+            self.counters["graph_updates"] += due
+        if self.stage == 2:
+            ready = self.counters["stage2_team_steps"] - c.warmup_steps
+            due = max(0, ready) // c.ddpg_update_every - self.counters["ddpg_updates"]
+            if ready >= 0 and due > 0:
+                candidates = self._transition_candidates()
+                if len(candidates):
+                    runs = [self._ddpg_update(candidates) for _ in range(due)]
+                    stats.update({k: float(np.mean([r[k] for r in runs])) for k in runs[0]})
+                    stats["ddpg_updates"] = due
+                    self._add_to_block("ddpg", runs)
+                self.counters["ddpg_updates"] += due
+        return stats
+
+    def _resolve(self, link: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+        return np.where(link == _NONE, fallback, self._pos(link))
+
+    def _graph_candidates(self) -> list[np.ndarray]:
+        """Per graph network, the ring positions of graph samples it may draw: within the window, their t-1
+        and t-2 entries still stored, with the network's row(s)."""
+        s, d = self.store, self.store.data
+        n = s.size
+        oldest = s.added - n
+        ok = d["serial"][:n] >= s.added - self.config.graph_window
+        for link in ("prev", "prev2"):
+            ok &= (d[link][:n] == _NONE) | (d[link][:n] >= oldest)
+        rows = d["rows"][:n]
+        if self.config.graph_sharing:
+            return [np.flatnonzero(ok & rows.any(axis=1))]
+        return [np.flatnonzero(ok & rows[:, j]) for j in range(2)]
+
+    def _sample_planes(self, pos: np.ndarray, cols: list[int]) -> np.ndarray:
+        """E_M planes [N, R, 3, 25, 11, 11] of the rows `cols` at t, t-1 (with a(t-2)) and t-2 (no action)."""
+        d = self.store.data
+        seats = _team_seats(d["seat0"][pos].astype(np.int64))[:, cols]
+        p1 = self._resolve(d["prev"][pos], pos)
+        p2 = self._resolve(d["prev2"][pos], p1)
+        none = np.full(seats.shape, -1)
+        frames = [(pos, d["prev_action"][pos][:, cols]), (p1, d["prev_action"][p1][:, cols]), (p2, none)]
+        return np.stack(
+            [encode_frames(d["maps"][p][:, cols], d["scalars"][p][:, cols], seats, a) for p, a in frames], axis=2
+        )
+
+    def _graph_update(self, candidates: list[np.ndarray]) -> dict:
+        c, d = self.config, self.store.data
+        shared = c.graph_sharing
+        total, parts = 0.0, []
+        self.graph.train()
+        with self._dropout_rng():
+            for k, net in enumerate(self.graph.nets):
+                cand = candidates[k]
+                pos = cand[self.rng.integers(0, len(cand), size=c.graph_batch)]
+                cols = [0, 1] if shared else [k]
+                planes = self._tensor(self._sample_planes(pos, cols))
+                w_prev = self._tensor(d["w_prev"][pos][:, cols])
+                events = self._tensor(d["events"][pos][:, cols], torch.int8)
+                rows = self._tensor(d["rows"][pos][:, cols], torch.bool)
+                w = net(planes, w_prev)
+                loss, stats = graph_loss(
+                    w, w_prev, events, rows, net.self_cols, c.kill_target_sign * c.kill_target, c.powerup_target
+                )
+                total = total + loss
+                parts.append(stats)
+            self.graph_opt.zero_grad(set_to_none=True)
+            total.backward()
+            self.graph_opt.step()
+        self.graph.eval()
+        n_rows = [p["graph_loss_per_row"] for p in parts]
+        return {
+            "graph_loss": float(total.detach()),
+            "graph_loss_per_row": float(np.mean(n_rows)),
+            "graph_smooth_per_row": float(np.mean([p["graph_smooth_per_row"] for p in parts])),
+            "graph_event_per_row": float(np.mean([p["graph_event_per_row"] for p in parts])),
+            "graph_events": float(sum(p["graph_events"] for p in parts)),
+        }
+
+    def _transition_candidates(self) -> np.ndarray:
+        """Flat (position * 2 + learner) indices of completed transitions whose next state is ready."""
+        s, d = self.store, self.store.data
+        n = s.size
+        nxt = d["next"][:n]
+        ready = (nxt >= s.added - n) & d["w_ready"][self._pos(np.maximum(nxt, 0))]
+        ok = d["done"][:n] & (d["terminal"][:n] | ready[:, None])
+        return np.flatnonzero(ok.ravel())
+
+    def _decision_inputs(self, pos: np.ndarray):
+        d = self.store.data
+        seats = _team_seats(d["seat0"][pos].astype(np.int64))
+        maps, scal = d["maps"][pos], d["scalars"][pos]
+        planes = self._tensor(encode_frames(maps, scal, seats, d["prev_action"][pos]))
+        return maps, scal, seats, planes, self._tensor(d["w"][pos])
+
+    def _ddpg_update(self, candidates: np.ndarray) -> dict:
+        c, d = self.config, self.store.data
+        pick = candidates[self.rng.integers(0, len(candidates), size=c.batch_size)]
+        pos, j = pick // 2, pick % 2
+        terminal = d["terminal"][pos, j]
+        nxt = np.where(terminal, pos, self._pos(np.maximum(d["next"][pos], 0)))
+        jt = self._tensor(j, torch.long)
+        rows = torch.arange(len(pos), device=self.device)
+        maps, scal, seats, planes, w = self._decision_inputs(pos)
+        maps2, scal2, seats2, planes2, w2 = self._decision_inputs(nxt)
+        alive, alive2 = (self._tensor(x[:, :, S_ALIVE] == 1, torch.bool) for x in (scal, scal2))
+        g, g2 = graph_input(w, jt, c.graph_sharing, alive), graph_input(w2, jt, c.graph_sharing, alive2)
+        y = self._tensor(d["y"][pos, j])
+        r = self._tensor(d["reward"][pos, j])
+        notdone = self._tensor(~terminal)
+        with torch.no_grad():
+            logits2 = self._logits(self.target_actor, maps2, scal2, seats2, planes2, w2, j)
+            y2 = gumbel_softmax(logits2, self.gumbel, c.gumbel_tau)
+            target = r + c.gamma * notdone * self.target_critic(planes2[rows, jt], g2, y2)
+        with self._dropout_rng():
+            self.critic.train()
+            q = self.critic(planes[rows, jt], g, y)
+            critic_loss = ((q - target) ** 2).mean()
+            self.critic_opt.zero_grad(set_to_none=True)
+            critic_loss.backward()
+            self.critic_opt.step()
+        self.critic.eval()
+        self.actor.train()
+        logits = self._logits(self.actor, maps, scal, seats, planes, w, j)
+        y_pi = gumbel_softmax(logits, self.gumbel, c.gumbel_tau)
+        q_pi = self.critic(planes[rows, jt], g, y_pi)
+        actor_loss = -q_pi.mean() + c.logit_penalty * (logits**2).mean()
+        self.actor_opt.zero_grad(set_to_none=True)
+        actor_loss.backward()
+        self.actor_opt.step()
+        self.actor.eval()
+        polyak(self.target_actor, self.actor, c.tau)
+        polyak(self.target_critic, self.critic, c.tau)
+        return {
+            "critic_loss": critic_loss.item(),
+            "actor_loss": actor_loss.item(),
+            "q": q.mean().item(),
+            "target": float(target.mean()),
+        }
+
+    # -- curves ---------------------------------------------------------------------------------
+
+    def _open_block(self, first_episode: int, last_episode: int) -> None:
+        block = first_episode // self.config.graph_curve_block
+        stage = self.stage
+        if self._block is not None and (self._block["block"] != block or self._block["stage"] != stage):
+            self._history.append(self._block)
+            self._block = None
+        if self._block is None:
+            self._block = {"block": block, "stage": stage, "first_episode": first_episode, "sums": {}, "counts": {}}
+        self._block["last_episode"] = last_episode
+
+    def _add_to_block(self, kind: str, runs: list[dict]) -> None:
+        b = self._block
+        if b is None:
+            return
+        sums = b["sums"].setdefault(kind, {})
+        for r in runs:
+            for k, v in r.items():
+                sums[k] = sums.get(k, 0.0) + v
+        b["counts"][kind] = b["counts"].get(kind, 0) + len(runs)
+
+    def curves(self) -> dict[str, list[dict]]:
+        """Per block of `graph_curve_block` episodes: {"graph_loss": [...], "ddpg": [...]}, each point
+        {"block", "stage", "first_episode", "last_episode", "episodes" (= last_episode + 1), "stage_episodes"
+        (episodes of that stage by the block's end), "updates", and the mean of each statistic}."""
+        out: dict[str, list[dict]] = {"graph_loss": [], "ddpg": []}
+        blocks = self._history + ([self._block] if self._block is not None else [])
+        for b in blocks:
+            for kind, name in (("graph", "graph_loss"), ("ddpg", "ddpg")):
+                n = b["counts"].get(kind, 0)
+                if not n:
+                    continue
+                end = b["last_episode"] + 1
+                stage_end = end if b["stage"] == 1 else end - self.config.stage1_episodes
+                point = {k: b[k] for k in ("block", "stage", "first_episode", "last_episode")}
+                point.update(episodes=end, stage_episodes=stage_end, updates=n)
+                point.update({k: v / n for k, v in b["sums"][kind].items()})
+                out[name].append(point)
+        return out
+
+    # -- evaluation and checkpoints ------------------------------------------------------------
+
+    def greedy_agent(self) -> MAGnetPlayer:
+        return MAGnetPlayer(self.config, self.seed, self.device, copy.deepcopy(self.graph), copy.deepcopy(self.actor))
+
+    def state_dict(self) -> dict:
+        return {
+            "config": dataclasses.asdict(self.config),
+            "nets": self.nets.state_dict(),
+            "target_actor": self.target_actor.state_dict(),
+            "target_critic": self.target_critic.state_dict(),
+            "graph_opt": self.graph_opt.state_dict(),
+            "actor_opt": self.actor_opt.state_dict(),
+            "critic_opt": self.critic_opt.state_dict(),
+            "store": self.store.state_dict(),
+            "rng": generator_state(self.rng),
+            "gumbel": generator_state(self.gumbel),
+            "dropout": {k: v.clone() for k, v in self._dropout_state.items()},
+            "counters": dict(self.counters),
+            "history": copy.deepcopy(self._history),
+            "block": copy.deepcopy(self._block),
+            "stage": self.stage,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        mine = dataclasses.asdict(self.config)
+        if state["config"] != mine:
+            diff = sorted(k for k in mine if state["config"].get(k) != mine[k])
+            raise ValueError(f"checkpoint of another MAGnet configuration (differs in {', '.join(diff)})")
+        self.nets.load_state_dict(state["nets"])
+        self.target_actor.load_state_dict(state["target_actor"])
+        self.target_critic.load_state_dict(state["target_critic"])
+        self.graph_opt.load_state_dict(state["graph_opt"])
+        self.actor_opt.load_state_dict(state["actor_opt"])
+        self.critic_opt.load_state_dict(state["critic_opt"])
+        self.store.load_state_dict(state["store"])
+        set_generator_state(self.rng, state["rng"])
+        set_generator_state(self.gumbel, state["gumbel"])
+        self._dropout_state = {k: v.clone() for k, v in state["dropout"].items()}
+        self.counters = dict(state["counters"])
+        self._history = copy.deepcopy(state["history"])
+        self._block = copy.deepcopy(state["block"])
+        self.stage = state["stage"]
+
+
+# -- the eight registered variants ----------------------------------------------------------------
+
+
+def _variant(switches: tuple[bool, bool, bool], profile: str, seed: int, device: str, overrides: dict) -> MAGnetLearner:
+    fixed = sorted(set(overrides) & set(SWITCHES))
+    if fixed:
+        raise ValueError(f"{', '.join(fixed)} is fixed by the variant's name; pick another magnet-* agent instead")
+    return MAGnetLearner(profile, seed, device, **dict(zip(SWITCHES, switches, strict=True)), **overrides)
+
+
+def magnet_sa_gs_mg(profile: str = "cpu", seed: int = 0, device: str = "cpu", **overrides) -> MAGnetLearner:
+    """MAGnet: self-attention graph, shared team graph, message-passing actor (paper's best, Table 1: 71.3%)"""
+    return _variant((True, True, True), profile, seed, device, overrides)
+
+
+def magnet_sa_gs(profile: str = "cpu", seed: int = 0, device: str = "cpu", **overrides) -> MAGnetLearner:
+    """MAGnet: self-attention graph, shared team graph, MLP actor (Table 1: 56.7%)"""
+    return _variant((True, True, False), profile, seed, device, overrides)
+
+
+def magnet_sa_mg(profile: str = "cpu", seed: int = 0, device: str = "cpu", **overrides) -> MAGnetLearner:
+    """MAGnet: self-attention graph, individual graphs, message-passing actor (Table 1: 62.4%)"""
+    return _variant((True, False, True), profile, seed, device, overrides)
+
+
+def magnet_sa(profile: str = "cpu", seed: int = 0, device: str = "cpu", **overrides) -> MAGnetLearner:
+    """MAGnet: self-attention graph, individual graphs, MLP actor (Table 1: 54.5%)"""
+    return _variant((True, False, False), profile, seed, device, overrides)
+
+
+def magnet_gs_mg(profile: str = "cpu", seed: int = 0, device: str = "cpu", **overrides) -> MAGnetLearner:
+    """MAGnet: MLP graph network, shared team graph, message-passing actor (Table 1: 67.1%)"""
+    return _variant((False, True, True), profile, seed, device, overrides)
+
+
+def magnet_gs(profile: str = "cpu", seed: int = 0, device: str = "cpu", **overrides) -> MAGnetLearner:
+    """MAGnet: MLP graph network, shared team graph, MLP actor (Table 1: 52.0%)"""
+    return _variant((False, True, False), profile, seed, device, overrides)
+
+
+def magnet_mg(profile: str = "cpu", seed: int = 0, device: str = "cpu", **overrides) -> MAGnetLearner:
+    """MAGnet: MLP graph network, individual graphs, message-passing actor (Table 1: 45.2%)"""
+    return _variant((False, False, True), profile, seed, device, overrides)
+
+
+def magnet(profile: str = "cpu", seed: int = 0, device: str = "cpu", **overrides) -> MAGnetLearner:
+    """MAGnet: MLP graph network, individual graphs, MLP actor (Table 1: 32.7%)"""
+    return _variant((False, False, False), profile, seed, device, overrides)
+
+
+VARIANTS = {
+    "magnet-sa-gs-mg": magnet_sa_gs_mg,
+    "magnet-sa-gs": magnet_sa_gs,
+    "magnet-sa-mg": magnet_sa_mg,
+    "magnet-sa": magnet_sa,
+    "magnet-gs-mg": magnet_gs_mg,
+    "magnet-gs": magnet_gs,
+    "magnet-mg": magnet_mg,
+    "magnet": magnet,
+}
