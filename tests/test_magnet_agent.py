@@ -14,6 +14,7 @@ from magnet.agents.registry import describe
 from magnet.harness.play import GameSpec, play_games
 from magnet.harness.training import train
 from magnet.model.agent import SWITCHES, VARIANTS, MAGnetLearner, MAGnetPlayer
+from magnet.model.events import graph_loss
 from magnet.model.graph import NUM_COLS
 from magnet.pommerman import BatchedPommerman
 
@@ -120,6 +121,16 @@ def test_stage_one_lets_the_heuristic_play_and_trains_the_graph_only():
     assert learner.behaviour() == "heuristic" and learner.stage == 1
     assert any("graph_loss_per_row" in s for s in stats) and not any("critic_loss" in s for s in stats)
     assert not learner.store.data["acted"][: len(learner.store)].any()  # no DDPG transitions in stage 1
+    # The online curve is Eq. 5 of every graph made while playing (here recomputed from the stored steps).
+    d, n = learner.store.data, len(learner.store)
+    ready = d["w_ready"][:n]
+    t = {k: torch.from_numpy(d[k][:n][ready].astype(np.float32)) for k in ("w", "w_prev")}
+    rows = torch.from_numpy(d["rows"][:n][ready])
+    events = torch.from_numpy(d["events"][:n][ready])
+    loss, _ = graph_loss(t["w"], t["w_prev"], events, rows, torch.tensor([0, 0]), 100.0, 10.0)
+    online = learner.curves()["graph_loss"][0]
+    assert online["online_rows"] == int(rows.sum())
+    assert online["online_loss_per_row"] == pytest.approx(float(loss) * len(rows) / int(rows.sum()), rel=1e-2)
     drive(learner, 4, 8)
     assert learner.behaviour() is None and learner.stage == 2
     curves = learner.curves()

@@ -61,8 +61,8 @@ from ..pommerman import GameStreams, Observations
 from ..pommerman.constants import NUM_ACTIONS
 from .decision import Critic, GraphBatch, MessagePassingActor, MLPActor, graph_input
 from .encoder import FRAME_SCALARS, S_ALIVE, encode_frames, frames_from_obs
-from .events import detect_events, graph_loss
-from .graph import NUM_COLS, GraphStage, column_seats, initial_graph, vertex_inputs
+from .events import EVENT_KILL, NO_EVENT, detect_events, graph_loss
+from .graph import NUM_COLS, GraphStage, column_seats, initial_graph, self_mask, vertex_inputs
 
 
 @dataclass(frozen=True)
@@ -528,10 +528,10 @@ class MAGnetLearner(_TeamActing, Learner):
                 np.full(fresh.size, _NONE),
             )  # fmt: skip
             self.last_maps[fresh], self.last_scal[fresh] = maps, scal
+        w_prev = self.w_last[idx].copy()
         maps, scal, planes, w = self._team_step(obs, seats, idx)
         pos = self._pos(self.cur[idx])
-        self.store.data["w"][pos] = w
-        self.store.data["w_ready"][pos] = True
+        self._graph_made(pos, w_prev, w)
         if self.stage == 1:
             return out  # the heuristic agent plays; its actions reach us through observe
         with torch.no_grad():
@@ -588,6 +588,29 @@ class MAGnetLearner(_TeamActing, Learner):
         self.last_maps[idx], self.last_scal[idx] = maps, scal
         self.prev_action[idx] = executed
         self.counters["team_steps"] += idx.size
+        ended = idx[np.asarray(step.game_done)[idx]]
+        if ended.size:  # no act follows a game's last step: make its graph here, for the online loss (and records)
+            w_prev = self.w_last[ended].copy()
+            w = self._team_step(step.obs, np.asarray(step.seats), ended)[3]
+            self._graph_made(self._pos(self.cur[ended]), w_prev, w)
+
+    def _graph_made(self, pos: np.ndarray, w_prev: np.ndarray, w: np.ndarray) -> None:
+        """Store W_t with its step's entry and add Eq. 5 of this graph (as produced while acting) to the block."""
+        c, d = self.config, self.store.data
+        d["w"][pos] = w
+        d["w_ready"][pos] = True
+        rows = d["rows"][pos]
+        keep = ~self_mask(c.graph_sharing)[None] & rows[:, :, None]
+        events = d["events"][pos]
+        target = np.where(events == EVENT_KILL, c.kill_target_sign * c.kill_target, c.powerup_target)
+        smooth = float((((w - w_prev) ** 2) * keep).sum())
+        event = float((((w - target) ** 2) * ((events != NO_EVENT) & keep)).sum())
+        n_rows = int(rows.sum())
+        if self._block is not None and n_rows:
+            sums = self._block["sums"].setdefault("online", {})
+            for k, v in (("smooth", smooth), ("event", event), ("rows", n_rows),
+                         ("events", int(((events != NO_EVENT) & keep).sum()))):  # fmt: skip
+                sums[k] = sums.get(k, 0) + v
 
     # -- learning -------------------------------------------------------------------------------
 
@@ -768,20 +791,34 @@ class MAGnetLearner(_TeamActing, Learner):
     def curves(self) -> dict[str, list[dict]]:
         """Per block of `graph_curve_block` episodes: {"graph_loss": [...], "ddpg": [...]}, each point
         {"block", "stage", "first_episode", "last_episode", "episodes" (= last_episode + 1), "stage_episodes"
-        (episodes of that stage by the block's end), "updates", and the mean of each statistic}."""
+        (episodes of that stage by the block's end), "updates", and the mean of each update statistic}.
+        Graph points also hold "online_loss_per_row" (with its smooth and event parts): Eq. 5 of every graph
+        the learner produced while playing the block's games, per graph row, the curve of Fig. 3b; the
+        update statistics ("graph_loss_per_row" ...) are of replay minibatches, whose mix drifts while the
+        replay fills."""
         out: dict[str, list[dict]] = {"graph_loss": [], "ddpg": []}
         blocks = self._history + ([self._block] if self._block is not None else [])
         for b in blocks:
-            for kind, name in (("graph", "graph_loss"), ("ddpg", "ddpg")):
-                n = b["counts"].get(kind, 0)
-                if not n:
-                    continue
-                end = b["last_episode"] + 1
-                stage_end = end if b["stage"] == 1 else end - self.config.stage1_episodes
-                point = {k: b[k] for k in ("block", "stage", "first_episode", "last_episode")}
-                point.update(episodes=end, stage_episodes=stage_end, updates=n)
-                point.update({k: v / n for k, v in b["sums"][kind].items()})
-                out[name].append(point)
+            end = b["last_episode"] + 1
+            point = {k: b[k] for k in ("block", "stage", "first_episode", "last_episode")}
+            point.update(episodes=end, stage_episodes=end if b["stage"] == 1 else end - self.config.stage1_episodes)
+            online = b["sums"].get("online")
+            graph = {"updates": b["counts"].get("graph", 0)}
+            graph.update({k: v / graph["updates"] for k, v in b["sums"].get("graph", {}).items()})
+            if online:
+                rows = max(1, online["rows"])
+                graph.update(
+                    online_loss_per_row=(online["smooth"] + online["event"]) / rows,
+                    online_smooth_per_row=online["smooth"] / rows,
+                    online_event_per_row=online["event"] / rows,
+                    online_rows=online["rows"],
+                    online_events=online["events"],
+                )
+            if online or graph["updates"]:
+                out["graph_loss"].append({**point, **graph})
+            n = b["counts"].get("ddpg", 0)
+            if n:
+                out["ddpg"].append({**point, "updates": n, **{k: v / n for k, v in b["sums"]["ddpg"].items()}})
         return out
 
     # -- evaluation and checkpoints ------------------------------------------------------------
