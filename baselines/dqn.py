@@ -17,7 +17,6 @@ paper-sized buffer fits in memory; sampled entries are encoded with the same
 from __future__ import annotations
 
 import copy
-import dataclasses
 from dataclasses import dataclass
 from types import SimpleNamespace
 
@@ -27,15 +26,16 @@ import torch.nn.functional as F
 from torch import nn
 
 from magnet.agents.base import Agent, Learner, TrainStep
-from magnet.agents.encodings import NUM_E4_CHANNELS, encode_e4
+from magnet.agents.blocks import Tower
+from magnet.agents.encodings import encode_e4
 from magnet.agents.learning import (
     ReplayBuffer,
-    generator_state,
+    checkpoint_parts,
     make_config,
     numpy_generator,
     resolve_device,
+    restore_parts,
     seeded_init,
-    set_generator_state,
 )
 from magnet.pommerman import GameStreams, Observations
 from magnet.pommerman.constants import NUM_ACTIONS
@@ -77,34 +77,7 @@ BOARD = 11
 # -- network (§4.1) ----------------------------------------------------------
 
 
-class ConvBlock(nn.Module):
-    """Conv -> BN -> ReLU -> Conv -> BN, plus the input, ReLU (ResNet basic block, stride 1)."""
-
-    def __init__(self, channels: int) -> None:
-        super().__init__()
-        self.conv1 = nn.Conv2d(channels, channels, 3, padding=1)
-        self.bn1 = nn.BatchNorm2d(channels)
-        self.conv2 = nn.Conv2d(channels, channels, 3, padding=1)
-        self.bn2 = nn.BatchNorm2d(channels)
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        y = F.relu(self.bn1(self.conv1(x)))
-        return F.relu(x + self.bn2(self.conv2(y)))
-
-
-class FCBlock(nn.Module):
-    """FC -> BN, plus the input, ReLU."""
-
-    def __init__(self, width: int) -> None:
-        super().__init__()
-        self.fc = nn.Linear(width, width)
-        self.bn = nn.BatchNorm1d(width)
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return F.relu(x + self.bn(self.fc(x)))
-
-
-class QNetwork(nn.Module):
+class QNetwork(Tower):
     """E_4 (4x11x11) and the previous-action one-hot (6) -> Q(s, a) for the six actions.
 
     Five 3x3 convolutions of 64 (a stem and two residual blocks), flatten to
@@ -113,21 +86,11 @@ class QNetwork(nn.Module):
     """
 
     def __init__(self) -> None:
-        super().__init__()
-        self.stem = nn.Sequential(
-            nn.Conv2d(NUM_E4_CHANNELS, CHANNELS, 3, padding=1), nn.BatchNorm2d(CHANNELS), nn.ReLU()
-        )
-        self.blocks = nn.Sequential(ConvBlock(CHANNELS), ConvBlock(CHANNELS))
-        self.fc = nn.Sequential(
-            nn.Linear(CHANNELS * BOARD * BOARD + NUM_ACTIONS, HIDDEN), nn.BatchNorm1d(HIDDEN), nn.ReLU()
-        )
-        self.fc_blocks = nn.Sequential(FCBlock(HIDDEN), FCBlock(HIDDEN))
+        super().__init__(CHANNELS, blocks=2, width=HIDDEN, fc_blocks=2)
         self.head = nn.Linear(HIDDEN, NUM_ACTIONS)
 
     def forward(self, planes: torch.Tensor, prev_action: torch.Tensor) -> torch.Tensor:
-        x = self.blocks(self.stem(planes)).flatten(1)
-        x = self.fc(torch.cat([x, prev_action], dim=1))
-        return self.head(self.fc_blocks(x))
+        return self.head(super().forward(planes, prev_action))
 
 
 @torch.no_grad()
@@ -404,20 +367,11 @@ class DQNLearner(Learner):
 
     # -- checkpoints -------------------------------------------------------------
 
-    def state_dict(self) -> dict:
-        def tensors(module: nn.Module) -> dict:
-            return {k: v.detach().clone() for k, v in module.state_dict().items()}
+    CHECKPOINT_PARTS = ("q", "target", "fixed", "optimizer", "replay", "explore_rng", "replay_rng")
 
-        return {
-            "config": dataclasses.asdict(self.config),
+    def state_dict(self) -> dict:
+        return checkpoint_parts(self, self.CHECKPOINT_PARTS) | {
             "seed": self.seed,
-            "q": tensors(self.q),
-            "target": tensors(self.target),
-            "fixed": tensors(self.fixed),
-            "optimizer": copy.deepcopy(self.optimizer.state_dict()),
-            "replay": self.replay.state_dict(),
-            "explore_rng": generator_state(self.explore_rng),
-            "replay_rng": generator_state(self.replay_rng),
             "gradient_steps": self.gradient_steps,
             "fixed_round": self.fixed_round,
             "training": self.training,
@@ -427,17 +381,7 @@ class DQNLearner(Learner):
         }
 
     def load_state_dict(self, state: dict) -> None:
-        mine = dataclasses.asdict(self.config)
-        if state["config"] != mine:
-            changed = sorted(k for k in mine if state["config"].get(k) != mine[k])
-            raise ValueError(f"checkpoint was made with another DQN config (differs in {', '.join(changed)})")
-        self.q.load_state_dict(state["q"])
-        self.target.load_state_dict(state["target"])
-        self.fixed.load_state_dict(state["fixed"])
-        self.optimizer.load_state_dict(copy.deepcopy(state["optimizer"]))
-        self.replay.load_state_dict(state["replay"])
-        set_generator_state(self.explore_rng, state["explore_rng"])
-        set_generator_state(self.replay_rng, state["replay_rng"])
+        restore_parts(self, state, self.CHECKPOINT_PARTS, "DQN")
         self.gradient_steps = int(state["gradient_steps"])
         self.fixed_round = int(state["fixed_round"])
         self.training = bool(state["training"])

@@ -33,7 +33,6 @@ batch size or slot.
 from __future__ import annotations
 
 import copy
-import dataclasses
 import time
 from dataclasses import dataclass
 
@@ -45,10 +44,18 @@ from torch import nn
 
 from baselines.heuristic import HeuristicAgent
 from magnet.agents.base import Agent, Learner, TrainStep
-from magnet.agents.encodings import NUM_E4_CHANNELS
-from magnet.agents.learning import make_config, resolve_device, seed_sequence, seeded_init
+from magnet.agents.blocks import Tower
+from magnet.agents.encodings import NUM_E4_CHANNELS, RELATIVE_CODES
+from magnet.agents.learning import (
+    checkpoint_parts,
+    make_config,
+    resolve_device,
+    restore_parts,
+    seed_sequence,
+    seeded_init,
+)
 from magnet.pommerman import BatchedPommerman, GameStreams, Observations
-from magnet.pommerman.constants import A_ALIVE, A_COL, A_ROW, AGENT0, NUM_ACTIONS
+from magnet.pommerman.constants import A_ALIVE, A_COL, A_ROW, NUM_ACTIONS
 
 
 @dataclass(frozen=True)
@@ -85,68 +92,11 @@ INIT_KEY, TRAIN_SEARCH_KEY, EVAL_SEARCH_KEY = 0, 1, 2
 BOARD = 11
 MAPS_KEPT = 3  # relative board, bomb blast strength, bomb life: what E_4 reads besides the position
 _F = np.float32
-
-
-def _relative_codes() -> np.ndarray:
-    """int8[4, 14]: board code -> code relative to seat s (self 10, teammate 11, enemies 12), as E_4 writes it."""
-    table = np.tile(np.arange(AGENT0 + 4, dtype=np.int8), (4, 1))
-    for s in range(4):
-        for a in range(4):
-            table[s, AGENT0 + a] = AGENT0 + (0 if a == s else 1 if a == (s + 2) % 4 else 2)
-    return table
-
-
-_RELATIVE = _relative_codes()
 _OTHERS = np.array([[b for b in range(4) if b != s] for s in range(4)], dtype=np.int64)  # the three other seats
 _ONE_HOT = np.vstack([np.zeros((1, NUM_ACTIONS), _F), np.eye(NUM_ACTIONS, dtype=_F)])  # row a + 1; -1 -> zeros
 
 
 # -- networks (§5.1) -------------------------------------------------------------
-
-
-class ConvBlock(nn.Module):
-    """Conv -> BN -> ReLU -> Conv -> BN, plus the input, ReLU."""
-
-    def __init__(self, channels: int) -> None:
-        super().__init__()
-        self.conv1 = nn.Conv2d(channels, channels, 3, padding=1)
-        self.bn1 = nn.BatchNorm2d(channels)
-        self.conv2 = nn.Conv2d(channels, channels, 3, padding=1)
-        self.bn2 = nn.BatchNorm2d(channels)
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return F.relu(x + self.bn2(self.conv2(F.relu(self.bn1(self.conv1(x))))))
-
-
-class FCBlock(nn.Module):
-    """FC -> BN, plus the input, ReLU."""
-
-    def __init__(self, width: int) -> None:
-        super().__init__()
-        self.fc = nn.Linear(width, width)
-        self.bn = nn.BatchNorm1d(width)
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return F.relu(x + self.bn(self.fc(x)))
-
-
-class Tower(nn.Module):
-    """E_4 and the node's action one-hot -> a 128-vector: conv stem, residual conv blocks, FC, residual FC blocks."""
-
-    def __init__(self, channels: int, blocks: int, width: int, fc_blocks: int) -> None:
-        super().__init__()
-        self.stem = nn.Sequential(
-            nn.Conv2d(NUM_E4_CHANNELS, channels, 3, padding=1), nn.BatchNorm2d(channels), nn.ReLU()
-        )
-        self.blocks = nn.Sequential(*(ConvBlock(channels) for _ in range(blocks)))
-        self.fc = nn.Sequential(
-            nn.Linear(channels * BOARD * BOARD + NUM_ACTIONS, width), nn.BatchNorm1d(width), nn.ReLU()
-        )
-        self.fc_blocks = nn.Sequential(*(FCBlock(width) for _ in range(fc_blocks)))
-
-    def forward(self, planes: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        x = self.blocks(self.stem(planes)).flatten(1)
-        return self.fc_blocks(self.fc(torch.cat([x, action], dim=1)))
 
 
 class MCTSNet(nn.Module):
@@ -196,7 +146,7 @@ def node_inputs(env: BatchedPommerman, games: np.ndarray, seats: np.ndarray) -> 
     """What a node stores of its state: the seat's int8 maps (relative board, blast strength, life) and position."""
     maps = np.empty((len(games), MAPS_KEPT, BOARD, BOARD), dtype=np.int8)
     position = np.empty((len(games), 2), dtype=np.int8)
-    _node_inputs(env.observations.maps, env.agents, games, seats, _RELATIVE, maps, position)
+    _node_inputs(env.observations.maps, env.agents, games, seats, RELATIVE_CODES, maps, position)
     return maps, position
 
 
@@ -929,13 +879,11 @@ class MCTSNetLearner(Learner):
 
     # -- checkpoints -------------------------------------------------------------------
 
+    CHECKPOINT_PARTS = ("net", "optimizer", "store")
+
     def state_dict(self) -> dict:
-        return {
-            "config": dataclasses.asdict(self.config),
+        return checkpoint_parts(self, self.CHECKPOINT_PARTS) | {
             "seed": self.seed,
-            "net": {k: v.detach().clone() for k, v in self.net.state_dict().items()},
-            "optimizer": copy.deepcopy(self.optimizer.state_dict()),
-            "store": self.store.state_dict(),
             "slot_episode": self.slot_episode.copy(),
             "pending": self.pending.copy(),
             "prev": self.acting.prev.copy(),
@@ -946,13 +894,7 @@ class MCTSNetLearner(Learner):
         }
 
     def load_state_dict(self, state: dict) -> None:
-        mine = dataclasses.asdict(self.config)
-        if state["config"] != mine:
-            changed = sorted(k for k in mine if state["config"].get(k) != mine[k])
-            raise ValueError(f"checkpoint was made with another MCTSNet config (differs in {', '.join(changed)})")
-        self.net.load_state_dict(state["net"])
-        self.optimizer.load_state_dict(copy.deepcopy(state["optimizer"]))
-        self.store.load_state_dict(state["store"])
+        restore_parts(self, state, self.CHECKPOINT_PARTS, "MCTSNet")
         self.slot_episode = state["slot_episode"].copy()
         self.pending = state["pending"].copy()
         self.acting.prev = state["prev"].copy()

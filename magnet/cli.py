@@ -124,7 +124,8 @@ def _train(args: argparse.Namespace, parser: argparse.ArgumentParser, argv: list
         result = train(
             args.agent, episodes=args.episodes, profile=args.profile, seed=args.seed, out=out,
             batch_games=args.batch_games, eval_every=args.eval_every, eval_games=args.eval_games,
-            eval_seed=args.eval_seed, opponent=args.opponent, overrides=_key_values(args.set, parser),
+            eval_seed=args.eval_seed, eval_start=args.eval_start, opponent=args.opponent,
+            overrides=_key_values(args.set, parser),
             device=args.device, resume=args.resume, progress=not args.no_progress,
             command=shlex.join(["magnet-bench", *argv]),
         )  # fmt: skip
@@ -279,6 +280,8 @@ def main(argv: list[str] | None = None) -> int:
     tr.add_argument("--eval-every", type=int, default=None, help="episodes between evaluations (default episodes/20)")
     tr.add_argument("--eval-games", type=int, default=100, help="greedy games per evaluation (default 100)")
     tr.add_argument("--eval-seed", type=int, default=0, help="root of the fixed evaluation seeds (default 0)")
+    tr.add_argument("--eval-start", type=int, default=0, help="first evaluation, in episodes (MAGnet: its stage-1 "
+                    "budget, where its curve begins; default 0)")  # fmt: skip
     tr.add_argument("--opponent", default="heuristic", help="the fixed team (default heuristic)")
     tr.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config value")
     tr.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto", help="torch device (default auto)")

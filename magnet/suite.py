@@ -15,6 +15,7 @@ and the key.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import re
 import tomllib
@@ -34,10 +35,11 @@ PRODUCTS = (
     "figure-graph-loss",
     "figure-graph-vis",
     "learning-check",
+    "costs",
 )
 _KEYS = {
     "suite": {"name", "title", "description", "produces", "seed"},
-    "train": {"agents", "opponent", "config", "label", "opponent_learns", "opponent_config"},
+    "train": {"agents", "opponent", "config", "label", "opponent_learns", "opponent_config", "budget"},
     "tournament": {"label", "team_a", "team_b"},
     "scale": {
         "profile",
@@ -87,6 +89,7 @@ class TrainGroup:
     label: str = ""
     opponent_learns: bool = False  # head-to-head: the opponent trains at the same time
     opponent_config: dict = field(default_factory=dict)
+    budgets: dict = field(default_factory=dict)  # scale -> Budget of this group where it differs from the suite's
 
 
 @dataclass(frozen=True)
@@ -112,6 +115,9 @@ class Suite:
         if scale not in self.scales:
             raise SuiteError(f"{self.path}: no [scale.{scale}] table; this suite has {', '.join(self.scales)}")
         return self.scales[scale]
+
+    def group_budget(self, group: TrainGroup, scale: str) -> Budget:
+        return group.budgets.get(scale) or self.budget(scale)
 
     def agents(self) -> list[str]:
         return [a for group in self.train for a in group.agents]
@@ -187,9 +193,11 @@ def load_suite(path: str | Path) -> Suite:
                 )  # fmt: skip
         if not isinstance(group.get("config", {}), dict):
             raise fail("config", "config must be a table of overrides", "train")
+        if not isinstance(group.get("budget", {}), dict):
+            raise fail("budget", "budget must be a table of scale tables, e.g. budget.smoke = {seeds = 3}", "train")
         groups.append(TrainGroup(tuple(names), group.get("opponent", "heuristic"), dict(group.get("config", {})),
                                  str(group.get("label", "")), bool(group.get("opponent_learns", False)),
-                                 dict(group.get("opponent_config", {}))))  # fmt: skip
+                                 dict(group.get("opponent_config", {})), dict(group.get("budget", {}))))  # fmt: skip
     matches = []
     for match in data.get("tournament", []):
         check_keys(match, "tournament", "tournament")
@@ -200,30 +208,45 @@ def load_suite(path: str | Path) -> Suite:
         matches.append(Match(str(match.get("label", f"{match['team_a']} vs {match['team_b']}")), match["team_a"],
                              match["team_b"]))  # fmt: skip
 
-    scales = {}
-    for scale, table in data.get("scale", {}).items():
-        where = f"scale.{scale}"
-        if scale not in SCALES:
-            raise fail(scale, f"unknown scale {scale!r}; known: {', '.join(SCALES)}", "scale")
+    def budget_of(table: dict, where: str) -> Budget:
         check_keys(table, "scale", where)
-        values = {"profile": "paper" if scale == "paper" else "cpu", "graph_episodes": 0, "eval_batch": 64,
+        values = {"profile": "paper" if where.endswith("paper") else "cpu", "graph_episodes": 0, "eval_batch": 64,
                   "block_episodes": 500, **table}  # fmt: skip
         for key in ("episodes", "seeds", "eval_games", "eval_every", "batch_games"):
             if key not in values:
-                raise fail(scale, f"[{where}] needs {key}", "scale")
-        for key in ("episodes", "seeds", "eval_games", "eval_every", "batch_games", "eval_batch", "block_episodes"):
-            if not isinstance(values[key], int) or isinstance(values[key], bool) or values[key] < 1:
-                raise fail(key, f"{key} must be a positive whole number, got {values[key]!r}", where)
+                raise fail(where.split(".")[-1], f"[{where}] needs {key}", "scale")
         if not isinstance(values["graph_episodes"], int) or values["graph_episodes"] < 0:
             raise fail("graph_episodes", "graph_episodes must be a whole number >= 0", where)
-        if values["eval_every"] > values["episodes"]:
+        stage1_only = values["episodes"] == 0 and values["graph_episodes"] > 0  # graph pre-training alone
+        for key in ("episodes", "seeds", "eval_games", "eval_every", "batch_games", "eval_batch", "block_episodes"):
+            if key == "episodes" and stage1_only:
+                continue
+            if not isinstance(values[key], int) or isinstance(values[key], bool) or values[key] < 1:
+                raise fail(key, f"{key} must be a positive whole number, got {values[key]!r}", where)
+        if values["eval_every"] > values["episodes"] and not stage1_only:
             raise fail("eval_every", f"eval_every ({values['eval_every']}) is longer than the training budget "
                        f"({values['episodes']} episodes): no evaluation would happen", where)  # fmt: skip
         if values["profile"] not in ("cpu", "paper"):
             raise fail("profile", f"unknown profile {values['profile']!r}; use cpu or paper", where)
         values["checkpoint_episodes"] = tuple(values.get("checkpoint_episodes", ()))
         values["vis_steps"] = tuple(values.get("vis_steps", (8, 41)))
-        scales[scale] = Budget(**values)
+        return Budget(**values)
+
+    raw_scales = data.get("scale", {})
+    scales = {}
+    for scale, table in raw_scales.items():
+        if scale not in SCALES:
+            raise fail(scale, f"unknown scale {scale!r}; known: {', '.join(SCALES)}", "scale")
+        scales[scale] = budget_of(table, f"scale.{scale}")
+    for k, group in enumerate(groups):
+        budgets = {}
+        for scale, table in group.budgets.items():
+            if scale not in raw_scales or not isinstance(table, dict):
+                known = ", ".join(raw_scales) or "none"
+                raise fail(f"budget.{scale}", f"[[train]] budget.{scale}: the suite has no [scale.{scale}] table "
+                           f"to adjust (scales: {known})", "train")  # fmt: skip
+            budgets[scale] = budget_of({**raw_scales[scale], **table}, f"train.budget.{scale}")
+        groups[k] = dataclasses.replace(group, budgets=budgets)
     if not scales:
         raise fail("scale", "the suite defines no [scale.<smoke|cpu|paper>] budgets")
     return Suite(
@@ -247,9 +270,10 @@ def is_staged(agent: str) -> bool:
 
 def train_units(suite: Suite, scale: str, results: Path = RESULTS_DIR) -> list[dict]:
     """One unit per (group, agent, seed): the keyword arguments of `magnet.harness.training.train`."""
-    budget = suite.budget(scale)
+    suite.budget(scale)
     units = []
     for group in suite.train:
+        budget = suite.group_budget(group, scale)
         for agent in group.agents:
             for k in range(budget.seeds):
                 overrides = dict(group.config)

@@ -10,7 +10,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
+
+from magnet.agents import TrainStep
 
 CONFORMANCE_DIR = Path(__file__).resolve().parent / "data" / "conformance"
 
@@ -61,3 +64,21 @@ def state_differences(got: dict, want: dict) -> list[str]:
         if g[k] != w[k]:
             out.append(f"{k}: engine {g[k]}, reference {w[k]}")
     return out
+
+
+def learner_step(env, res, seats, running, acted, actions, pending, episode) -> tuple[TrainStep, np.ndarray]:
+    """After `res = env.step(actions)`: the step as the training harness gives it to the learner on `seats`,
+    with the dead-agent rule (agents.md §1.3) applied, and the new `pending` (bool[B, 2]: died before the end,
+    the transition completes at game end)."""
+    done = res.done
+    alive = np.take_along_axis(env.observations.alive, seats, axis=1) == 1
+    died = acted & ~alive & ~done[:, None]
+    complete = (acted & ~died) | (pending & done[:, None])
+    pending = (pending | died) & ~done[:, None]
+    terminal = complete & done[:, None]
+    reward = np.where(terminal, np.take_along_axis(res.rewards, seats[:, :1], axis=1), 0).astype(np.float32)
+    step = TrainStep(
+        obs=env.observations, seats=seats, running=running, acted=acted, actions=actions, complete=complete,
+        reward=reward, terminal=terminal, game_done=done, episode=episode, events=res.events,
+    )  # fmt: skip
+    return step, pending

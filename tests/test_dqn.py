@@ -13,9 +13,10 @@ import io
 import numpy as np
 import pytest
 import torch
+from conftest import learner_step
 
 from baselines.dqn import PROFILES, DQNLearner, QNetwork, encode_stored, greedy_actions
-from magnet.agents import TrainStep, make
+from magnet.agents import make
 from magnet.agents.encodings import encode_e4
 from magnet.agents.learning import generator_state
 from magnet.harness.play import GameSpec, play_games
@@ -63,18 +64,7 @@ def play_round(learner: DQNLearner, first: int, n: int, opponent: str = "random"
             if acting.any():
                 out = opp.act(obs, opp_seats, acting, env.streams)
                 actions[acting.any(axis=1), s] = out[acting]
-        res = env.step(actions)
-        done = res.done
-        alive = np.take_along_axis(env.observations.alive, seats, axis=1) == 1
-        died = acted & ~alive & ~done[:, None]
-        complete = (acted & ~died) | (pending & done[:, None])
-        pending = (pending | died) & ~done[:, None]
-        terminal = complete & done[:, None]
-        reward = np.where(terminal, np.take_along_axis(res.rewards, seats[:, :1], axis=1), 0).astype(np.float32)
-        step = TrainStep(
-            obs=env.observations, seats=seats, running=running, acted=acted, actions=actions, complete=complete,
-            reward=reward, terminal=terminal, game_done=done, episode=episode, events=res.events,
-        )  # fmt: skip
+        step, pending = learner_step(env, env.step(actions), seats, running, acted, actions, pending, episode)
         learner.observe(step)
         learner.update()
         acted_total += acted

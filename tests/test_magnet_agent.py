@@ -8,8 +8,9 @@ import io
 import numpy as np
 import pytest
 import torch
+from conftest import learner_step
 
-from magnet.agents import TrainStep, make, names
+from magnet.agents import make, names
 from magnet.agents.registry import describe
 from magnet.harness.play import GameSpec, play_games
 from magnet.harness.training import train
@@ -48,16 +49,8 @@ def drive(learner: MAGnetLearner, first: int, steps: int, B: int = 2, seed: int 
         if learner.behaviour() is None:
             np.put_along_axis(actions, seats, own, axis=1)
         np.put_along_axis(actions, opp, rng.integers(0, 6, size=(B, 2)), axis=1)
-        res = env.step(actions)
-        done = res.done
-        alive = np.take_along_axis(env.observations.alive, seats, axis=1) == 1
-        died = acted & ~alive & ~done[:, None]
-        complete = (acted & ~died) | (pending & done[:, None])
-        pending = (pending | died) & ~done[:, None]
-        terminal = complete & done[:, None]
-        reward = np.where(terminal, np.take_along_axis(res.rewards, seats[:, :1], axis=1), 0).astype(np.float32)
-        learner.observe(TrainStep(env.observations, seats, running, acted, actions, complete, reward, terminal,
-                                  done, episode, res.events))  # fmt: skip
+        step, pending = learner_step(env, env.step(actions), seats, running, acted, actions, pending, episode)
+        learner.observe(step)
         stats.append(learner.update())
     return stats
 
@@ -189,6 +182,36 @@ def test_recorded_graphs():
     assert r["columns"].tolist() == [[0, 2, 1, 3], [2, 0, 1, 3]]  # GS-: each row's own agent first
     assert np.all(r["weights"][:, :, 0] == 0) and np.all(r["types"][:, :, 0] == 0)
     assert learner.take_graphs() == []
+
+
+def test_each_slot_keeps_its_own_game_when_games_end_apart():
+    """Once some games of a batch have ended, the others' frames must still come from their own slots."""
+    learner = make("magnet", seed=0, **{**TINY, **NO_UPDATES, "stage1_episodes": 10})
+    B = 3
+    drive(learner, 0, 800, B=B)  # stage 1: drive's actions come from its own generator alone
+    env = BatchedPommerman(B, auto_reset=False, seeds=list(range(B)))
+    env.reset()
+    seats = np.array([[0, 2], [1, 3], [0, 2]])
+    opp = np.array([[1, 3], [0, 2], [1, 3]])
+    rng = np.random.default_rng(0)
+    seen = {g: [env.observations.position[g, seats[g]].copy()] for g in range(B)}
+    while not env.finished.all():
+        running = ~env.finished
+        actions = rng.integers(0, 6, size=(B, 4))
+        np.put_along_axis(actions, opp, rng.integers(0, 6, size=(B, 2)), axis=1)
+        env.step(actions)
+        for g in np.flatnonzero(running):
+            seen[g].append(env.observations.position[g, seats[g]].copy())
+    lengths = {len(v) for v in seen.values()}
+    assert len(lengths) > 1  # the games do end apart
+    d = learner.store.data
+    for g in range(B):
+        chain, pos = [], g  # a round's first entries are its slots' t = 0, in slot order
+        while pos != -1:
+            chain.append(d["scalars"][pos, :, 0:2].copy())
+            pos = int(d["next"][pos])
+        assert len(chain) == len(seen[g])
+        assert np.array_equal(np.stack(chain), np.stack(seen[g])), g
 
 
 def test_greedy_player_plays_whole_games_deterministically():

@@ -57,6 +57,41 @@ def test_bad_suite_files_name_file_line_and_key(tmp_path, edit, message):
         load_suite(write(tmp_path, TINY.replace(*edit)))
 
 
+GROUP = """
+[[train]]
+label = "graph pre-training"
+agents = ["magnet"]
+opponent = "random"
+budget.smoke = {episodes = 0, graph_episodes = 12, seeds = 3}
+"""
+
+
+def test_a_train_group_may_have_budgets_of_its_own(tmp_path):
+    suite = load_suite(write(tmp_path, TINY.replace("[[tournament]]", GROUP + "\n[[tournament]]")))
+    units = {u["key"]: u for u in train_units(suite, "smoke", tmp_path)}
+    assert units["dqn-vs-random-seed0"]["episodes"] == 8 and "dqn-vs-random-seed1" not in units
+    magnet = [u for k, u in units.items() if k.startswith("magnet")]
+    assert len(magnet) == 3  # the group's seeds
+    assert all(u["episodes"] == 12 and u["eval_start"] == 12 and u["eval_games"] == 6 for u in magnet)
+    assert magnet[0]["overrides"]["stage1_episodes"] == 12
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (("budget.smoke", "budget.cpu"), r"tiny\.toml:\d+: \[\[train\]\] budget\.cpu: the suite has no \[scale\.cpu\]"),
+        (("seeds = 3}", "sedes = 3}"), r"unknown key 'sedes' in \[train\.budget\.smoke\]"),
+        (
+            ("episodes = 0, graph_episodes = 12", "episodes = 0, graph_episodes = 0"),
+            r"episodes must be a positive whole number, got 0",
+        ),
+    ],
+)
+def test_bad_group_budgets_are_named(tmp_path, edit, message):
+    with pytest.raises(SuiteError, match=message):
+        load_suite(write(tmp_path, TINY.replace("[[tournament]]", GROUP.replace(*edit) + "\n[[tournament]]")))
+
+
 def test_every_shipped_suite_loads():
     names = {p.stem for p in SUITES_DIR.glob("*.toml")}
     assert {"smoke", "demo", "table1", "figure-baselines", "figure-modules", "figure-graph-loss"} <= names
@@ -87,3 +122,43 @@ def test_suite_runs_skips_finished_units_and_checks_against_its_reference(tmp_pa
     ref_path.write_text(json.dumps(ref))
     bad, _ = compare(suite, "smoke", results, reference)
     assert len(bad) == 1 and bad[0].startswith("match Default: expected")
+    ref["exact"]["match Default"]["wins"] -= 1
+    ref["holds"] = {"stage-1 graph loss falls (fixed games), magnet": True}  # a check that held must still hold
+    ref_path.write_text(json.dumps(ref))
+    bad, _ = compare(suite, "smoke", results, reference)
+    assert len(bad) == 1 and bad[0].startswith("stage-1 graph loss falls (fixed games), magnet: missing (reference at")
+
+
+COSTS = """
+[suite]
+name = "tinycosts"
+produces = ["costs"]
+
+[[train]]
+agents = ["magnet"]
+opponent = "random"
+config = {graph_batch = 4, batch_size = 4, warmup_steps = 0, graph_update_every = 16, ddpg_update_every = 16}
+
+[scale.smoke]
+graph_episodes = 2
+episodes = 2
+seeds = 1
+eval_games = 2
+eval_every = 2
+batch_games = 2
+"""
+
+
+def test_costs_per_team_step_come_from_the_runs_and_price_the_suites(tmp_path):
+    suite = load_suite(write(tmp_path, COSTS, "tinycosts.toml"))
+    results = tmp_path / "results"
+    run_suite(suite, "smoke", results=results, workers=1, progress=False)
+    costs = pd.read_csv(results / "smoke" / "costs.csv")
+    (row,) = costs.to_dict("records")
+    episodes = pd.read_parquet(results / "smoke" / "tinycosts" / "runs" / "magnet-vs-random-seed0" / "episodes.parquet")
+    assert row["stage1_steps"] + row["stage2_steps"] == episodes["length"].sum()
+    assert row["stage1_steps"] > 0 and row["stage2_steps"] > 0 and row["stage1_ms"] > 0 and row["stage2_ms"] > 0
+    text = (results / "smoke" / "costs.md").read_text()
+    assert "| table1 | cpu |" in text and "| table1 | paper |" in text
+    table1 = next(line for line in text.splitlines() if line.startswith("| table1 | cpu |"))
+    assert "magnet-sa-gs-mg" in table1  # measured only `magnet`: the others are named as not measured

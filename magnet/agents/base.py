@@ -100,6 +100,10 @@ class Learner(Agent):
         """A registered agent name that acts for the learners' seats this round, or None: the learner acts."""
         return None
 
+    def probe(self, episodes: int, opponent: Agent, games: list, batch: int) -> None:  # noqa: B027
+        """Called at the start and after every round (`episodes` done): the learner may measure itself on the
+        fixed evaluation games (`games`: GameSpecs, against `opponent`) and keep the figures in its `curves`."""
+
     @abstractmethod
     def observe(self, step: TrainStep) -> None:
         """Take one step of the training games (see `TrainStep`): store the transitions that completed."""

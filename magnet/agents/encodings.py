@@ -31,7 +31,7 @@ def _relative_tables() -> np.ndarray:
     return table
 
 
-_RELATIVE = _relative_tables()
+RELATIVE_CODES = _relative_tables()
 _ACTION_ONE_HOT = np.vstack([np.zeros((1, NUM_ACTIONS), _F), np.eye(NUM_ACTIONS, dtype=_F)])  # row a + 1
 _PLANE_CODES = np.arange(9, dtype=np.int8)[:, None, None]
 
@@ -43,7 +43,7 @@ def _gather(field: np.ndarray, seats: np.ndarray) -> np.ndarray:
 
 def _relative_board(board: np.ndarray, seats: np.ndarray) -> np.ndarray:
     """int8[B, k, 11, 11]: the observers' boards with agent codes made relative to them."""
-    return _RELATIVE[seats[:, :, None, None], board]
+    return RELATIVE_CODES[seats[:, :, None, None], board]
 
 
 def _own_position_plane(obs: Observations, seats: np.ndarray) -> np.ndarray:

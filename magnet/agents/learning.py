@@ -11,6 +11,7 @@ noise) comes from generators made here from the run's seed through
 from __future__ import annotations
 
 import contextlib
+import copy
 import dataclasses
 from collections.abc import Iterator, Mapping
 from typing import Any
@@ -166,3 +167,41 @@ def polyak(target: torch.nn.Module, source: torch.nn.Module, tau: float) -> None
         t.mul_(1 - tau).add_(s, alpha=tau)
     for t, s in zip(target.buffers(), source.buffers(), strict=True):
         t.copy_(s)
+
+
+def checkpoint_parts(learner: Any, parts: tuple[str, ...]) -> dict:
+    """The state of the learner's config (as a dict, under "config") and of its attributes named in `parts`.
+
+    A part is a network (its tensors, cloned), an optimiser (its state, deep-copied), a numpy or torch
+    generator (its state) or anything else with a `state_dict` that returns copies (a replay buffer): the
+    checkpoint does not change when the learner trains on. `restore_parts` loads it back.
+    """
+    state: dict[str, Any] = {"config": dataclasses.asdict(learner.config)}
+    for name in parts:
+        part = getattr(learner, name)
+        if isinstance(part, np.random.Generator | torch.Generator):
+            state[name] = generator_state(part)
+        elif isinstance(part, torch.nn.Module):
+            state[name] = {k: v.detach().clone() for k, v in part.state_dict().items()}
+        elif isinstance(part, torch.optim.Optimizer):
+            state[name] = copy.deepcopy(part.state_dict())
+        else:
+            state[name] = part.state_dict()
+    return state
+
+
+def restore_parts(learner: Any, state: Mapping[str, Any], parts: tuple[str, ...], what: str) -> None:
+    """Load what `checkpoint_parts` saved into the learner's same parts; a checkpoint made with another config
+    is refused, naming the keys that differ (`what` names the learner in the message)."""
+    mine = dataclasses.asdict(learner.config)
+    if state["config"] != mine:
+        changed = sorted(k for k in mine if state["config"].get(k) != mine[k])
+        raise ValueError(f"checkpoint was made with another {what} config (differs in {', '.join(changed)})")
+    for name in parts:
+        part = getattr(learner, name)
+        if isinstance(part, np.random.Generator | torch.Generator):
+            set_generator_state(part, state[name])
+        elif isinstance(part, torch.optim.Optimizer):
+            part.load_state_dict(copy.deepcopy(state[name]))
+        else:
+            part.load_state_dict(state[name])

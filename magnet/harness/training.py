@@ -400,6 +400,9 @@ def train(
         curve.append(_curve_row(at, summary, elapsed + time.perf_counter() - started))
         last_win = summary["win_rate"]
 
+    def probe(at: int) -> None:
+        learner.probe(at, eval_opponent, evaluation_games(settings.eval_seed, settings.eval_games), settings.eval_batch)
+
     def checkpoint(at: int) -> None:
         payload = {
             "settings": settings.to_json(), "config": config, "episodes_done": at, "learner": learner.state_dict(),
@@ -415,8 +418,10 @@ def train(
         learner.train()
         if rival is not None:
             rival.train()
-        if done_episodes == 0 and not curve and points[0] == 0:
-            evaluate_now(0)
+        if done_episodes == 0 and not curve:
+            probe(0)
+            if points[0] == 0:
+                evaluate_now(0)
         while done_episodes < settings.episodes:
             n = min(B, next(m for m in milestones if m > done_episodes) - done_episodes)
             seeds = game_seeds(settings.seed, TRAINING, 0, range(done_episodes, done_episodes + n))
@@ -441,6 +446,7 @@ def train(
             bar.update(n)
             if done_episodes in points:
                 evaluate_now(done_episodes)
+            probe(done_episodes)
             rate = steps_total / max(time.perf_counter() - started, 1e-9)
             bar.set_postfix_str(f"{rate:,.0f} steps/s, eval win {_fmt(last_win)}", refresh=False)
             if checkpoints is not None and done_episodes in points:

@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import contextlib
 import copy
-import dataclasses
 import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -46,23 +45,23 @@ from torch import nn
 from ..agents.base import Agent, Learner, TrainStep
 from ..agents.learning import (
     ReplayBuffer,
-    generator_state,
+    checkpoint_parts,
     gumbel_softmax,
     make_config,
     numpy_generator,
     polyak,
     resolve_device,
+    restore_parts,
     seed_sequence,
     seeded_init,
-    set_generator_state,
     torch_generator,
 )
 from ..pommerman import GameStreams, Observations
 from ..pommerman.constants import NUM_ACTIONS
 from .decision import Critic, GraphBatch, MessagePassingActor, MLPActor, graph_input
 from .encoder import FRAME_SCALARS, S_ALIVE, encode_frames, frames_from_obs
-from .events import EVENT_KILL, NO_EVENT, detect_events, graph_loss
-from .graph import NUM_COLS, GraphStage, column_seats, initial_graph, self_mask, vertex_inputs
+from .events import detect_events, graph_loss, graph_loss_sums
+from .graph import NUM_COLS, GraphStage, column_seats, initial_graph, vertex_inputs
 
 
 @dataclass(frozen=True)
@@ -97,6 +96,7 @@ class MAGnetConfig:
     graph_window: int = 100_000
     graph_update_every: int = 4
     graph_curve_block: int = 1_000  # episodes per point of the graph-loss curve
+    probe_games: int = 100  # fixed games scoring the graph network at each stage-1 block's end (0: none)
     # DDPG with Gumbel-softmax (§3.6).
     actor_lr: float = 1e-4
     critic_lr: float = 1e-3
@@ -120,6 +120,7 @@ PROFILES = {
         profile="cpu",
         stage1_episodes=200,
         graph_curve_block=20,
+        probe_games=50,
         replay_capacity=200_000,
         exploration_episodes=None,
         ddpg_update_every=4,
@@ -181,7 +182,7 @@ class _TeamActing:
     def _team_step(self, obs: Observations, seats: np.ndarray, idx: np.ndarray):
         """W_t of the teams in slots idx from their histories; the frames and planes of t for the actor."""
         s = seats[idx]
-        maps, scal = frames_from_obs(obs, s)
+        maps, scal = frames_from_obs(obs, s, idx)
         planes = encode_frames(maps, scal, s, self.prev_action[idx])
         hist = self.hist[idx]
         fresh = self.t[idx] == 0  # t = 0: three copies of the first state, no actions
@@ -323,6 +324,16 @@ class MAGnetPlayer(_TeamActing, Agent):
                     out[k, j] = w[j]
         return out
 
+    def graphs(self, obs: Observations, seats: np.ndarray, idx: np.ndarray):
+        """W_{t-1} and (frames, planes, W_t) of the teams in slots idx; a game's first call draws its W_{-1}."""
+        if self.num_slots != obs.board.shape[0]:
+            self._allocate(obs.board.shape[0])
+        fresh = idx[self.t[idx] == 0]
+        if fresh.size:
+            self.w_last[fresh] = self._initial_graphs(obs, seats, fresh)
+        w_prev = self.w_last[idx].copy()
+        return w_prev, self._team_step(obs, seats, idx)
+
     @torch.no_grad()
     def act(self, obs: Observations, seats: np.ndarray, acting: np.ndarray, streams: GameStreams) -> np.ndarray:
         seats = _check_team(seats)
@@ -333,10 +344,7 @@ class MAGnetPlayer(_TeamActing, Agent):
         idx = np.flatnonzero(np.asarray(acting).any(axis=1))
         if idx.size == 0:
             return out
-        fresh = idx[self.t[idx] == 0]
-        if fresh.size:
-            self.w_last[fresh] = self._initial_graphs(obs, seats, fresh)
-        maps, scal, planes, w = self._team_step(obs, seats, idx)
+        _, (maps, scal, planes, w) = self.graphs(obs, seats, idx)
         self.actor.eval()
         logits = self._logits(self.actor, maps, scal, seats[idx], self._tensor(planes), self._tensor(w))
         a = logits.argmax(dim=-1).cpu().numpy()
@@ -400,6 +408,7 @@ class MAGnetLearner(_TeamActing, Learner):
             "ddpg_updates": 0,
         }
         self._history: list[dict] = []  # finished graph-loss and DDPG blocks
+        self._probes: list[dict] = []  # the graph loss on fixed games (see `probe`)
         self._block: dict | None = None
         self.stage = 1
         self.training = True
@@ -521,7 +530,7 @@ class MAGnetLearner(_TeamActing, Learner):
         fresh = idx[self.t[idx] == 0]
         if fresh.size:  # the episode's first step: an entry for t = 0 with the random initial graph
             self.w_last[fresh] = self.w0[fresh]
-            maps, scal = frames_from_obs(obs, seats[fresh])
+            maps, scal = frames_from_obs(obs, seats[fresh], fresh)
             self.cur[fresh] = self._add_entries(
                 seats[fresh], maps, scal, np.full((fresh.size, 2), -1), self.w0[fresh],
                 np.zeros((fresh.size, 2, NUM_COLS)), scal[:, :, S_ALIVE] == 1, np.full(fresh.size, _NONE),
@@ -564,7 +573,7 @@ class MAGnetLearner(_TeamActing, Learner):
         if np.any(self.cur[idx] == _NONE):
             raise RuntimeError("observe before act: every running game needs an act() at its first step")
         seats = _check_team(step.seats)[idx]
-        maps, scal = frames_from_obs(step.obs, seats)
+        maps, scal = frames_from_obs(step.obs, seats, idx)
         executed = np.take_along_axis(np.asarray(step.actions)[idx], seats, axis=1)
         events = detect_events(self.last_maps[idx], self.last_scal[idx], maps, scal)
         serial = self._add_entries(
@@ -599,18 +608,14 @@ class MAGnetLearner(_TeamActing, Learner):
         c, d = self.config, self.store.data
         d["w"][pos] = w
         d["w_ready"][pos] = True
-        rows = d["rows"][pos]
-        keep = ~self_mask(c.graph_sharing)[None] & rows[:, :, None]
-        events = d["events"][pos]
-        target = np.where(events == EVENT_KILL, c.kill_target_sign * c.kill_target, c.powerup_target)
-        smooth = float((((w - w_prev) ** 2) * keep).sum())
-        event = float((((w - target) ** 2) * ((events != NO_EVENT) & keep)).sum())
-        n_rows = int(rows.sum())
-        if self._block is not None and n_rows:
-            sums = self._block["sums"].setdefault("online", {})
-            for k, v in (("smooth", smooth), ("event", event), ("rows", n_rows),
-                         ("events", int(((events != NO_EVENT) & keep).sum()))):  # fmt: skip
-                sums[k] = sums.get(k, 0) + v
+        if self._block is None:
+            return
+        sums = graph_loss_sums(w, w_prev, d["events"][pos], d["rows"][pos], c.graph_sharing,
+                               c.kill_target_sign * c.kill_target, c.powerup_target)  # fmt: skip
+        if sums["rows"]:
+            block = self._block["sums"].setdefault("online", {})
+            for k, v in sums.items():
+                block[k] = block.get(k, 0) + v
 
     # -- learning -------------------------------------------------------------------------------
 
@@ -795,8 +800,10 @@ class MAGnetLearner(_TeamActing, Learner):
         Graph points also hold "online_loss_per_row" (with its smooth and event parts): Eq. 5 of every graph
         the learner produced while playing the block's games, per graph row, the curve of Fig. 3b; the
         update statistics ("graph_loss_per_row" ...) are of replay minibatches, whose mix drifts while the
-        replay fills."""
+        replay fills. "graph_probe": the graph loss on fixed games at stage 1's start and blocks' ends (`probe`)."""
         out: dict[str, list[dict]] = {"graph_loss": [], "ddpg": []}
+        if self._probes:
+            out["graph_probe"] = copy.deepcopy(self._probes)
         blocks = self._history + ([self._block] if self._block is not None else [])
         for b in blocks:
             end = b["last_episode"] + 1
@@ -823,45 +830,44 @@ class MAGnetLearner(_TeamActing, Learner):
 
     # -- evaluation and checkpoints ------------------------------------------------------------
 
+    def probe(self, episodes: int, opponent: Agent, games: list, batch: int) -> None:
+        """At the start and at every graph-loss block's end in stage 1: Eq. 5 per row of the current graph network
+        on the first `probe_games` fixed evaluation games, the heuristic team in the learner's seats
+        (`magnet.model.probe`); the "graph_probe" curve."""
+        c = self.config
+        last = self._probes[-1]["episodes"] if self._probes else None
+        due = last is None or episodes == c.stage1_episodes or episodes >= last + c.graph_curve_block
+        if c.probe_games == 0 or episodes > c.stage1_episodes or not due or episodes == last:
+            return
+        from ..agents.registry import make
+        from .probe import fixed_games_graph_loss
+
+        heuristic = make("heuristic")
+        figures = fixed_games_graph_loss(self.greedy_agent(), opponent, games[: c.probe_games], batch, heuristic)
+        self._probes.append({"episodes": int(episodes), "stage_episodes": int(episodes), **figures})
+
     def greedy_agent(self) -> MAGnetPlayer:
         return MAGnetPlayer(self.config, self.seed, self.device, copy.deepcopy(self.graph), copy.deepcopy(self.actor))
 
+    CHECKPOINT_PARTS = ("nets", "target_actor", "target_critic", "graph_opt", "actor_opt", "critic_opt", "store",
+                        "rng", "gumbel")  # fmt: skip
+
     def state_dict(self) -> dict:
-        return {
-            "config": dataclasses.asdict(self.config),
-            "nets": self.nets.state_dict(),
-            "target_actor": self.target_actor.state_dict(),
-            "target_critic": self.target_critic.state_dict(),
-            "graph_opt": self.graph_opt.state_dict(),
-            "actor_opt": self.actor_opt.state_dict(),
-            "critic_opt": self.critic_opt.state_dict(),
-            "store": self.store.state_dict(),
-            "rng": generator_state(self.rng),
-            "gumbel": generator_state(self.gumbel),
+        return checkpoint_parts(self, self.CHECKPOINT_PARTS) | {
             "dropout": {k: v.clone() for k, v in self._dropout_state.items()},
             "counters": dict(self.counters),
             "history": copy.deepcopy(self._history),
+            "probes": copy.deepcopy(self._probes),
             "block": copy.deepcopy(self._block),
             "stage": self.stage,
         }
 
     def load_state_dict(self, state: dict) -> None:
-        mine = dataclasses.asdict(self.config)
-        if state["config"] != mine:
-            diff = sorted(k for k in mine if state["config"].get(k) != mine[k])
-            raise ValueError(f"checkpoint of another MAGnet configuration (differs in {', '.join(diff)})")
-        self.nets.load_state_dict(state["nets"])
-        self.target_actor.load_state_dict(state["target_actor"])
-        self.target_critic.load_state_dict(state["target_critic"])
-        self.graph_opt.load_state_dict(state["graph_opt"])
-        self.actor_opt.load_state_dict(state["actor_opt"])
-        self.critic_opt.load_state_dict(state["critic_opt"])
-        self.store.load_state_dict(state["store"])
-        set_generator_state(self.rng, state["rng"])
-        set_generator_state(self.gumbel, state["gumbel"])
+        restore_parts(self, state, self.CHECKPOINT_PARTS, "MAGnet")
         self._dropout_state = {k: v.clone() for k, v in state["dropout"].items()}
         self.counters = dict(state["counters"])
         self._history = copy.deepcopy(state["history"])
+        self._probes = copy.deepcopy(state["probes"])
         self._block = copy.deepcopy(state["block"])
         self.stage = state["stage"]
 

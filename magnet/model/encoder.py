@@ -26,10 +26,13 @@ FRAME_MAPS = 5
 TOKEN_FEATURES = 576  # 64 filters x 3 x 3 after two ceil-mode poolings of 11 x 11
 
 
-def frames_from_obs(obs: Observations, seats: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The frames of the given seats: (maps int8[B, k, 5, 11, 11], scalars int8[B, k, 6]), fresh copies."""
+def frames_from_obs(
+    obs: Observations, seats: np.ndarray, slots: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """The frames of `seats` int[n, k] in the games `slots` int[n] of the batch (default: 0..n-1):
+    (maps int8[n, k, 5, 11, 11], scalars int8[n, k, 6]), fresh copies."""
     seats = np.asarray(seats, dtype=np.intp)
-    rows = np.arange(seats.shape[0])[:, None]
+    rows = (np.arange(seats.shape[0]) if slots is None else np.asarray(slots, dtype=np.intp))[:, None]
     maps = obs.maps[rows, seats]
     scalars = np.empty((*seats.shape, FRAME_SCALARS), np.int8)
     scalars[..., S_ROW : S_COL + 1] = obs.position[rows, seats]

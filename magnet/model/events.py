@@ -24,7 +24,7 @@ from numba import njit
 
 from ..pommerman.constants import EXTRA_BOMB, INCR_RANGE, KICK, RIGID, WOOD
 from .encoder import M_BOARD, M_BOMB_BLAST, M_BOMB_DIR, M_BOMB_LIFE, M_FLAME, S_ALIVE, S_COL, S_ROW
-from .graph import CELL0, NUM_COLS
+from .graph import CELL0, NUM_COLS, self_mask
 
 NO_EVENT, EVENT_KILL, EVENT_POWERUP = 0, 1, 2
 FRESH_FLAME = 3  # flame_life shows life + 1: a flame made at this step reads 3
@@ -139,6 +139,30 @@ def graph_loss(
         "graph_events": int((events != NO_EVENT).logical_and(rows[:, :, None]).sum()),
     }
     return loss, stats
+
+
+def graph_loss_sums(
+    w: np.ndarray,
+    w_prev: np.ndarray,
+    events: np.ndarray,
+    rows: np.ndarray,
+    shared: bool,
+    kill_target: float,
+    powerup_target: float,
+) -> dict[str, float]:
+    """Eq. 5 of graphs as produced while acting (numpy, no gradient), summed: {"smooth", "event", "rows", "events"}.
+
+    w, w_prev float[N, 2, 125] in the learner layout; events int8[N, 2, 125]; rows bool[N, 2] (agent alive at
+    t-1). Sums, so that blocks of steps add up; divide by "rows" for the loss per graph row."""
+    keep = ~self_mask(shared)[None] & rows[:, :, None]
+    on = (events != NO_EVENT) & keep
+    target = np.where(events == EVENT_KILL, kill_target, powerup_target)
+    return {
+        "smooth": float((((w - w_prev) ** 2) * keep).sum()),
+        "event": float((((w - target) ** 2) * on).sum()),
+        "rows": int(rows.sum()),
+        "events": int(on.sum()),
+    }
 
 
 # -- hand-built positions (tests, examples) ------------------------------------------------------

@@ -14,7 +14,7 @@ from .runs import load_runs
 
 def write_products(suite: Suite | str, scale: str, results: Path = RESULTS_DIR) -> dict:
     """Write what the suite produces under results/<scale>/ (tables, figures, checks); the paths written."""
-    from . import figures, graphvis, tables
+    from . import costs, figures, graphvis, tables
 
     suite = suite if isinstance(suite, Suite) else load_suite(suite)
     budget = suite.budget(scale)
@@ -30,6 +30,7 @@ def write_products(suite: Suite | str, scale: str, results: Path = RESULTS_DIR) 
         "figure-graph-loss": lambda: figures.figure_graph_loss(runs, budget, scale, out),
         "figure-graph-evaluation": lambda: figures.figure_graph_evaluation(runs, budget, scale, out),
         "figure-graph-vis": lambda: graphvis.figure_graph_vis(suite, budget, scale, out, results),
+        "costs": lambda: costs.write_costs(runs, scale, out),
     }
     for product in suite.produces:
         if product in makers:

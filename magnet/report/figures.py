@@ -96,10 +96,12 @@ def figure_modules(runs: Runs, budget: Budget, scale: str, out: Path) -> list[Pa
 
 
 def graph_loss_blocks(frame: pd.DataFrame) -> pd.DataFrame:
-    """Per (agent, block): mean graph loss per row over runs, with the band (t over runs, or none)."""
+    """Per (agent, block): mean graph loss per row over runs, with the band (t over runs, or none). The loss is
+    that of the graphs made while playing the block's games (older runs: of the block's replay minibatches)."""
     rows = []
-    for (agent, episodes), group in frame.groupby(["agent", "episodes"]):
-        values = group["graph_loss_per_row"].to_numpy(dtype=float)
+    column = "online_loss_per_row" if "online_loss_per_row" in frame else "graph_loss_per_row"
+    for (agent, episodes), group in frame.dropna(subset=[column]).groupby(["agent", "episodes"]):
+        values = group[column].to_numpy(dtype=float)
         ti = t_interval(values)
         lo, hi = ti["ci"] if ti["ci"] is not None else (np.nan, np.nan)
         rows.append({"agent": agent, "episodes": int(episodes), "mean": ti["mean"], "lo": lo, "hi": hi,

@@ -4,7 +4,8 @@ Deterministic outcomes must be equal: the fixed match-ups' counts and each
 run's first round of training games (played before any learning changed the
 policy). Learned outcomes must agree statistically: each reference win rate
 (greedy before and after training, and the training games' own in the first
-and last quarter) lies inside the new run's 99% Wilson interval. `update_reference` rewrites
+and last quarter) lies inside the new run's 99% Wilson interval. Checks that held must still hold (the
+stage-1 graph loss falls, as the learning check judges it). `update_reference` rewrites
 the reference deliberately (`make smoke-update`), stamped with its commit.
 """
 
@@ -19,6 +20,7 @@ from ..provenance import git_commit
 from ..stats import wilson
 from ..suite import RESULTS_DIR, Suite, train_units
 from .runs import load_runs
+from .tables import graph_loss_check_frame
 
 REFERENCE_DIR = Path(__file__).resolve().parent.parent.parent / "results" / "reference"
 CHECK_CONFIDENCE = 0.99
@@ -29,14 +31,13 @@ def snapshot(suite: Suite, scale: str, results: Path = RESULTS_DIR) -> dict:
     runs = load_runs(suite, scale, results)
     if runs.missing:
         raise ValueError(f"suite {suite.name} ({scale}) is not finished: missing {', '.join(runs.missing)}")
-    budget = suite.budget(scale)
     exact: dict = {}
     for label, summary in runs.matches.items():
         exact[f"match {label}"] = {k: summary[k] for k in ("games", "wins", "ties", "losses", "mean_length")}
     statistical: dict = {}
     for unit in train_units(suite, scale, results):
         episodes = pd.read_parquet(Path(unit["out"]) / "episodes.parquet").sort_values("episode")
-        first = episodes.head(budget.batch_games)
+        first = episodes.head(unit["batch_games"])
         exact[f"first round {unit['key']}"] = {"results": list(first["result"]), "lengths": list(first["length"])}
         curve = runs.curves[(runs.curves["agent"] == unit["agent"]) & (runs.curves["seed"] == unit["seed"])]
         q = max(1, len(episodes) // 4)
@@ -46,7 +47,10 @@ def snapshot(suite: Suite, scale: str, results: Path = RESULTS_DIR) -> dict:
         for name, row in (("untrained", curve.loc[curve["episodes"].idxmin()]),
                           ("trained", curve.loc[curve["episodes"].idxmax()])):  # fmt: skip
             statistical[f"{name} win rate {unit['key']}"] = {"wins": int(row["wins"]), "games": int(row["games"])}
-    return {"suite": suite.name, "scale": scale, "exact": exact, "statistical": statistical}
+    holds = {}
+    for r in graph_loss_check_frame(runs).to_dict("records"):
+        holds[f"stage-1 graph loss falls ({r['measure']}), {r['agent']}"] = r["falls"]
+    return {"suite": suite.name, "scale": scale, "exact": exact, "statistical": statistical, "holds": holds}
 
 
 def _reference_path(suite: Suite, scale: str, reference: Path) -> Path:
@@ -88,4 +92,8 @@ def compare(
         line = (f"{key}: reference {100 * ref_rate:.1f}% (at {commit}), now {100 * rate:.1f}% "
                 f"[99% CI {100 * lo:.1f}, {100 * hi:.1f}], moved {100 * (rate - ref_rate):+.1f} points")  # fmt: skip
         (good if lo <= ref_rate <= hi else bad).append(line)
+    for key, want in ref.get("holds", {}).items():
+        got = new["holds"].get(key)
+        line = f"{key}: {'yes' if got else 'no' if got is not None else 'missing'} (reference at {commit}: "
+        (bad if want and not got else good).append(line + f"{'yes' if want else 'no'})")
     return bad, good

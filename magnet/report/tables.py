@@ -117,6 +117,8 @@ def learning_check_frame(runs: Runs) -> pd.DataFrame:
     of the training games themselves (the learner's exploring policy) in the first and the last quarter."""
     rows = []
     for (agent, opponent, seed), group in runs.curves.groupby(["agent", "opponent", "seed"]):
+        if len(group) < 2:  # no before and after (graph pre-training alone: see the graph-loss check)
+            continue
         first, last = group.loc[group["episodes"].idxmin()], group.loc[group["episodes"].idxmax()]
         row = {
             "agent": agent, "opponent": opponent, "seed": int(seed), "episodes": int(last["episodes"]),
@@ -135,8 +137,64 @@ def learning_check_frame(runs: Runs) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def graph_loss_check_frame(runs: Runs) -> pd.DataFrame:
+    """Per MAGnet agent, over seeds: the stage-1 graph loss per row at the start and at the end, two ways.
+
+    "fixed games": Eq. 5 of the graph network at stage 1's start and end, on the same fixed games for every
+    point and seed (the learner's "graph_probe" curve, `magnet.model.probe`); "online": of the graphs made while
+    playing the first and the last block of training games. The loss falls when every seed's end lies below
+    every seed's start (the ranges over seeds do not overlap)."""
+    measures = []
+    fixed = runs.extra.get("graph_probe")
+    if fixed is not None and not fixed.empty:
+        for (agent, seed), g in fixed.groupby(["agent", "seed"]):
+            g = g.sort_values("episodes")["fixed_graph_loss_per_row"]
+            if len(g) >= 2:
+                measures.append(("fixed games", agent, int(seed), g.iloc[0], g.iloc[-1]))
+    online = runs.extra.get("graph_loss")
+    if online is not None and "online_loss_per_row" in online:
+        stage1 = online[(online["stage"] == 1)].dropna(subset=["online_loss_per_row"])
+        for (agent, seed), g in stage1.groupby(["agent", "seed"]):
+            g = g.sort_values("episodes")["online_loss_per_row"]
+            if len(g) >= 2:
+                measures.append(("online blocks", agent, int(seed), g.iloc[0], g.iloc[-1]))
+    rows = []
+    frame = pd.DataFrame(measures, columns=["measure", "agent", "seed", "first", "last"])
+    for (measure, agent), g in frame.groupby(["measure", "agent"], sort=False):
+        first, last = g["first"].to_numpy(float), g["last"].to_numpy(float)
+        rows.append({
+            "agent": agent, "measure": measure, "seeds": len(g), "first_mean": first.mean(), "first_min": first.min(),
+            "first_max": first.max(), "last_mean": last.mean(), "last_min": last.min(), "last_max": last.max(),
+            "falls": bool(last.max() < first.min()),
+        })  # fmt: skip
+    return pd.DataFrame(rows)
+
+
+def _graph_loss_lines(frame: pd.DataFrame) -> list[str]:
+    if frame.empty:
+        return []
+    lines = [
+        "",
+        "Stage-1 graph loss per graph row (Eq. 5): mean [min, max] over seeds at the start and at the end of "
+        "stage 1; 'falls' means every seed's end lies below every seed's start. 'fixed games': the graph network "
+        "scored at stage 1's start and end on the same fixed games (heuristic team in the learner's "
+        "seats, evaluation seeds); 'online blocks': the graphs made while playing the first and the last block of "
+        "training games, whose events differ from block to block.",
+        "",
+        "| agent | measure | seeds | start | end | falls |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in frame.to_dict("records"):
+        start = f"{r['first_mean']:.3f} [{r['first_min']:.3f}, {r['first_max']:.3f}]"
+        end = f"{r['last_mean']:.3f} [{r['last_min']:.3f}, {r['last_max']:.3f}]"
+        lines.append(f"| `{r['agent']}` | {r['measure']} | {r['seeds']} | {start} | {end} | "
+                     f"{'yes' if r['falls'] else 'no'} |")  # fmt: skip
+    return lines
+
+
 def write_learning_check(runs: Runs, budget: Budget, scale: str, out: Path) -> list[Path]:
     frame = learning_check_frame(runs)
+    graph = graph_loss_check_frame(runs)
     lines = [
         f"Learning check at scale `{scale}` ({budget.profile} profile, {budget.episodes:,} training episodes): greedy "
         f"win % of each learner before and after training over {budget.eval_games} evaluation games on fixed seeds, "
@@ -159,7 +217,12 @@ def write_learning_check(runs: Runs, budget: Budget, scale: str, out: Path) -> l
         lt = "-" if t0 == "-" else ("yes" if r["learned_in_training"] else "no")
         lines.append(f"| `{r['agent']}` | {r['opponent']} | {r['seed']} | {g0} | {g1} | "
                      f"{'yes' if r['learned'] else 'no'} | {t0} | {t1} | {lt} |")  # fmt: skip
+    lines += _graph_loss_lines(graph)
     md, csv = out / "learning-check.md", out / "learning-check.csv"
     md.write_text("\n".join(lines) + "\n")
     csv.write_text(frame.to_csv(index=False))
-    return [md, csv]
+    written = [md, csv]
+    if not graph.empty:
+        written.append(out / "graph-loss-check.csv")
+        written[-1].write_text(graph.to_csv(index=False))
+    return written

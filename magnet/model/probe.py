@@ -1,0 +1,84 @@
+"""The graph loss on fixed games: Eq. 5 of a graph network along games that do not depend on it.
+
+The online curve (the loss of every graph made while training, per block)
+moves with two things: the network, and the games of the block, whose events
+dominate Eq. 5 (a kill costs (0 - 100)^2 while the graph has not learned it)
+and come and go with the games. Here the games are fixed: the evaluation
+seeds, the heuristic agent in the learner's seats (as in stage 1), the same
+opponent. Every point of a run, and every seed's run, is scored on the same
+steps and the same events, so a fall is the network's own.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..agents.base import Agent
+from ..harness.play import SEATS, GameSpec, play_games
+from .encoder import S_ALIVE
+from .events import detect_events, graph_loss_sums
+
+
+class GraphLossProbe:
+    """A `play_games` recorder: a MAGnet player's graph stage watches team A's seats and adds up Eq. 5.
+
+    The player only makes graphs (its actor is never called); the actions it is shown as a(t-1) are the ones
+    team A executed. W_t is made at every observation of a game, its last included, as the learner does."""
+
+    def __init__(self, player, kill_target: float, powerup_target: float) -> None:
+        self.player = player
+        self.targets = (kill_target, powerup_target)
+        self.sums = {"smooth": 0.0, "event": 0.0, "rows": 0, "events": 0}
+
+    def start(self, env, agents) -> None:
+        B = env.num_games
+        self.env = env
+        self.seats = np.zeros((B, 2), np.int64)
+        self.last = None  # frames (maps, scalars) of t-1 per slot
+
+    def dealt(self, slots: list[int], specs: list[GameSpec]) -> None:
+        idx = np.asarray(slots, np.int64)
+        self.seats[idx] = [SEATS[spec.seats_a] for spec in specs]
+        self.player.reset(idx)
+        self._graphs(idx, first=True)
+
+    def stepped(self, actions: np.ndarray, running: np.ndarray) -> None:
+        idx = np.flatnonzero(running)
+        if idx.size:
+            self.player.prev_action[idx] = np.take_along_axis(actions[idx], self.seats[idx], axis=1)
+            self._graphs(idx, first=False)
+
+    def finished(self, slot: int, record: dict) -> None:
+        pass
+
+    def _graphs(self, idx: np.ndarray, first: bool) -> None:
+        w_prev, (maps, scal, _, w) = self.player.graphs(self.env.observations, self.seats, idx)
+        if self.last is None:
+            self.last = (np.zeros((len(self.seats), *maps.shape[1:]), maps.dtype),
+                         np.zeros((len(self.seats), *scal.shape[1:]), scal.dtype))  # fmt: skip
+        last_maps, last_scal = self.last
+        if first:  # t = 0: no events, the rows are the agents alive now
+            events = np.zeros(w.shape, np.int8)
+            rows = scal[:, :, S_ALIVE] == 1
+        else:
+            events = detect_events(last_maps[idx], last_scal[idx], maps, scal)
+            rows = last_scal[idx, :, S_ALIVE] == 1
+        last_maps[idx], last_scal[idx] = maps, scal
+        shared = self.player.config.graph_sharing
+        for k, v in graph_loss_sums(w, w_prev, events, rows, shared, *self.targets).items():
+            self.sums[k] += v
+
+
+def fixed_games_graph_loss(player, opponent: Agent, games: list[GameSpec], batch: int, heuristic: Agent) -> dict:
+    """Eq. 5 per graph row of `player`'s graph stage over `games` played by `heuristic` (team A) and `opponent`."""
+    c = player.config
+    probe = GraphLossProbe(player, c.kill_target_sign * c.kill_target, c.powerup_target)
+    play_games(heuristic, opponent, games, batch_size=batch, recorder=probe)
+    s, rows = probe.sums, max(1, probe.sums["rows"])
+    return {
+        "fixed_graph_loss_per_row": (s["smooth"] + s["event"]) / rows,
+        "fixed_graph_smooth_per_row": s["smooth"] / rows,
+        "fixed_graph_event_per_row": s["event"] / rows,
+        "fixed_graph_rows": s["rows"],
+        "fixed_graph_events": s["events"],
+    }
