@@ -64,7 +64,7 @@ smoke: $(STAMP)
 	$(PY) -m magnet.cli suite smoke --scale smoke $(if $(WORKERS),--workers $(WORKERS)) --check --no-progress
 
 smoke-update: $(STAMP)
-	rm -rf results/smoke/smoke
+	rm -rf results/smoke/smoke results/smoke/runs
 	$(PY) -m magnet.cli suite smoke --scale smoke $(if $(WORKERS),--workers $(WORKERS)) --update-reference
 
 clean:

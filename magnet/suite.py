@@ -6,7 +6,9 @@ match-ups to play (the "Default" line), the budgets per scale (`smoke`,
 and what it produces. Running it means running its units: one training run
 per (agent, seed), one tournament per fixed match-up. A unit whose outputs are
 complete on disk is skipped, so an interrupted suite continues where it
-stopped; a unit that was cut short resumes from its last checkpoint.
+stopped; a unit that was cut short resumes from its last checkpoint. Training
+runs live in results/<scale>/runs/, named by their settings, so suites that
+train the same run share it.
 
 Everything in the file is checked before anything runs: an unknown key, an
 unknown agent or an impossible budget is an error naming the file, the line
@@ -16,6 +18,7 @@ and the key.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import re
 import tomllib
@@ -268,6 +271,14 @@ def is_staged(agent: str) -> bool:
     return agent.startswith("magnet")
 
 
+def run_dir(unit: dict, scale: str, results: Path = RESULTS_DIR) -> Path:
+    """results/<scale>/runs/<key>-<digest of the run's settings>: suites that train the same run (Table 1 and
+    Fig. 2b, the paper's one experiment) share it, and a run with other settings never takes its place."""
+    settings = {k: v for k, v in unit.items() if k not in ("key", "out")}
+    digest = hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:10]
+    return Path(results) / scale / "runs" / f"{unit['key']}-{digest}"
+
+
 def train_units(suite: Suite, scale: str, results: Path = RESULTS_DIR) -> list[dict]:
     """One unit per (group, agent, seed): the keyword arguments of `magnet.harness.training.train`."""
     suite.budget(scale)
@@ -287,15 +298,16 @@ def train_units(suite: Suite, scale: str, results: Path = RESULTS_DIR) -> list[d
                 if group.opponent_learns and is_staged(group.opponent):
                     rival_overrides["stage1_episodes"] = budget.graph_episodes
                 run = f"{agent}-vs-{group.opponent}-seed{k}"
-                units.append({
+                unit = {
                     "key": run, "agent": agent, "profile": budget.profile, "episodes": episodes,
-                    "seed": suite.seed + k, "out": str((suite_dir(suite, scale, results) / "runs" / run).resolve()),
-                    "batch_games": budget.batch_games, "eval_every": budget.eval_every, "eval_games": budget.eval_games,
-                    "eval_batch": budget.eval_batch, "eval_start": eval_start, "opponent": group.opponent,
-                    "overrides": overrides,
-                })  # fmt: skip
+                    "seed": suite.seed + k, "batch_games": budget.batch_games, "eval_every": budget.eval_every,
+                    "eval_games": budget.eval_games, "eval_batch": budget.eval_batch, "eval_start": eval_start,
+                    "opponent": group.opponent, "overrides": overrides,
+                }  # fmt: skip
                 if group.opponent_learns:
-                    units[-1].update(opponent_learns=True, opponent_overrides=rival_overrides)
+                    unit.update(opponent_learns=True, opponent_overrides=rival_overrides)
+                unit["out"] = str(run_dir(unit, scale, results).resolve())
+                units.append(unit)
     return units
 
 

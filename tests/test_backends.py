@@ -31,7 +31,7 @@ from magnet.harness.backends import Unit, UnitError, gpu_request, run_units
 from magnet.harness.checkpoint import list_checkpoints, load_checkpoint
 from magnet.harness.store import TournamentStore, records_frame
 from magnet.harness.tournament import tournament, tournament_games
-from magnet.harness.training import train
+from magnet.harness.training import TIMING_COLUMNS, train
 
 TESTS = Path(__file__).resolve().parent
 # One Ray instance for the module: with `pytest -n ... --dist loadgroup` its tests stay on one xdist worker.
@@ -181,7 +181,7 @@ def _assert_same_run(a: Path, b: Path) -> None:
     for name in ("weight", "bias"):
         assert torch.equal(pa_["learner"]["policy"][name], pb["learner"]["policy"][name]), name
     assert torch.equal(pa_["learner"]["gen"], pb["learner"]["gen"])
-    untimed = [[{k: v for k, v in row.items() if k != "train_seconds"} for row in p["curve"]] for p in (pa_, pb)]
+    untimed = [[{k: v for k, v in row.items() if k not in TIMING_COLUMNS} for row in p["curve"]] for p in (pa_, pb)]
     assert untimed[0] == untimed[1] and len(untimed[0]) > 1
     pd.testing.assert_frame_equal(pd.read_parquet(a / "episodes.parquet"), pd.read_parquet(b / "episodes.parquet"))
 

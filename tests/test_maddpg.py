@@ -17,7 +17,7 @@ from baselines.maddpg import PROFILES, MADDPGLearner, flat_numerators
 from magnet.agents import make
 from magnet.agents.encodings import encode_flat
 from magnet.agents.learning import generator_state
-from magnet.harness.training import evaluate_agent, train
+from magnet.harness.training import TIMING_COLUMNS, evaluate_agent, train
 from magnet.pommerman import BatchedPommerman
 
 SMALL = {"warmup": 300, "minibatch": 64, "update_every": 50}
@@ -183,7 +183,7 @@ def test_same_seed_same_run_gives_identical_weights_and_actions(runs):
     a, b, _ = runs
     assert a.learner.updates >= 3
     assert all(torch.equal(x, y) for x, y in zip(_weights(a.learner), _weights(b.learner), strict=True))
-    assert a.curve.drop(columns="train_seconds").equals(b.curve.drop(columns="train_seconds"))
+    assert a.curve.drop(columns=TIMING_COLUMNS).equals(b.curve.drop(columns=TIMING_COLUMNS))
     env = _game_obs(steps=20, seed=7)
     seats, acting = np.array([[0, 2], [1, 3], [0, 2], [1, 3]]), np.ones((4, 2), dtype=bool)
     for learner in (a.learner, b.learner):
@@ -197,7 +197,7 @@ def test_resumed_run_equals_the_uninterrupted_run(runs):
     a, _, c = runs
     assert all(torch.equal(x, y) for x, y in zip(_weights(a.learner), _weights(c.learner), strict=True))
     assert a.learner.history == c.learner.history
-    assert a.curve.drop(columns="train_seconds").equals(c.curve.drop(columns="train_seconds"))
+    assert a.curve.drop(columns=TIMING_COLUMNS).equals(c.curve.drop(columns=TIMING_COLUMNS))
 
 
 def test_state_dict_round_trip_gives_the_same_actions_and_next_update(runs):

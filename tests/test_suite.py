@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pandas as pd
 import pytest
@@ -155,7 +156,8 @@ def test_costs_per_team_step_come_from_the_runs_and_price_the_suites(tmp_path):
     run_suite(suite, "smoke", results=results, workers=1, progress=False)
     costs = pd.read_csv(results / "smoke" / "costs.csv")
     (row,) = costs.to_dict("records")
-    episodes = pd.read_parquet(results / "smoke" / "tinycosts" / "runs" / "magnet-vs-random-seed0" / "episodes.parquet")
+    (unit,) = train_units(suite, "smoke", results)
+    episodes = pd.read_parquet(Path(unit["out"]) / "episodes.parquet")
     assert row["stage1_steps"] + row["stage2_steps"] == episodes["length"].sum()
     assert row["stage1_steps"] > 0 and row["stage2_steps"] > 0 and row["stage1_ms"] > 0 and row["stage2_ms"] > 0
     text = (results / "smoke" / "costs.md").read_text()

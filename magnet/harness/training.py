@@ -172,6 +172,9 @@ def evaluate_agent(agent: Agent, opponent: Agent, games: int, eval_seed: int = 0
     return summarize(records)
 
 
+TIMING_COLUMNS = ["train_seconds", "eval_seconds"]  # a curve's wall-clock columns; the rest is reproducible
+
+
 def _curve_row(episodes: int, summary: dict, seconds: float) -> dict:
     row: dict[str, Any] = {"episodes": int(episodes), "games": summary["games"]}
     for key, count in (("win", "wins"), ("tie", "ties"), ("loss", "losses")):
@@ -394,10 +397,12 @@ def train(
     def evaluate_now(at: int) -> None:
         nonlocal last_win
         learner.eval()
+        begun = time.perf_counter()
         summary = evaluate_agent(learner.greedy_agent(), eval_opponent, settings.eval_games, settings.eval_seed,
                                  settings.eval_batch)  # fmt: skip
         learner.train()
-        curve.append(_curve_row(at, summary, elapsed + time.perf_counter() - started))
+        row = _curve_row(at, summary, elapsed + time.perf_counter() - started)
+        curve.append(row | {"eval_seconds": round(time.perf_counter() - begun, 3)})
         last_win = summary["win_rate"]
 
     def probe(at: int) -> None:

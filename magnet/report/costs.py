@@ -37,13 +37,16 @@ def run_costs(runs: Runs) -> pd.DataFrame:
                              & (runs.episodes["opponent"] == opponent)]  # fmt: skip
         steps1 = int(mine.loc[mine["episode"] < 0, "length"].sum())
         steps2 = int(mine.loc[mine["episode"] >= 0, "length"].sum())
-        at_start = float(curve["train_seconds"].iloc[0])  # stage 1's end (its probes and first evaluation included)
-        total = float(curve["train_seconds"].iloc[-1])
+        evals = curve["eval_seconds"].fillna(0).to_numpy() if "eval_seconds" in curve else np.zeros(len(curve))
+        at_start = float(curve["train_seconds"].iloc[0]) - evals[0]  # stage 1's end, less the evaluation there
+        total = float(curve["train_seconds"].iloc[-1]) - evals.sum()
         row = {"agent": agent, "opponent": opponent, "seed": int(seed), "stage1_steps": steps1,
                "stage1_seconds": at_start if steps1 else 0.0, "stage2_steps": steps2,
                "stage2_seconds": total - at_start}  # fmt: skip
         row["stage1_ms"] = 1000 * row["stage1_seconds"] / steps1 if steps1 else np.nan
         row["stage2_ms"] = 1000 * row["stage2_seconds"] / steps2 if steps2 else np.nan
+        timed = curve.dropna(subset=["eval_seconds"]) if "eval_seconds" in curve else curve.iloc[:0]
+        row["eval_seconds_per_game"] = float(timed["eval_seconds"].sum() / timed["games"].sum()) if len(timed) else 0.0
         row["stage1_length"] = float(mine.loc[mine["episode"] < 0, "length"].mean()) if steps1 else np.nan
         row["stage2_length"] = float(mine.loc[mine["episode"] >= 0, "length"].mean()) if steps2 else np.nan
         rows.append(row)
@@ -55,37 +58,56 @@ def project(suite_name: str, scale: str, per_agent: pd.DataFrame, workers: int =
     suite = load_suite(suite_name)
     if scale not in suite.scales:
         return {"suite": suite_name, "scale": scale, "missing": ["no such scale"]}
+    from ..harness.training import TrainSettings
+
     seconds, missing, longest = 0.0, set(), 0.0
     for unit in train_units(suite, scale, Path("/nonexistent")):
-        agent = unit["agent"]
-        if agent not in per_agent.index:
-            missing.add(agent)
+        learners = [unit["agent"]] + ([unit["opponent"]] if unit.get("opponent_learns") else [])
+        missing |= {a for a in learners if a not in per_agent.index}
+        if any(a not in per_agent.index for a in learners):
             continue
-        cost = per_agent.loc[agent]
         graph = unit["overrides"].get("stage1_episodes", 0)
-        s = graph * STAGE1_LENGTH * np.nan_to_num(cost["stage1_ms"]) / 1000
-        s += (unit["episodes"] - graph) * STAGE2_LENGTH * cost["stage2_ms"] / 1000
+        s = 0.0
+        for agent in learners:  # head to head: both teams learn, each at its own cost
+            cost = per_agent.loc[agent]
+            s += graph * STAGE1_LENGTH * np.nan_to_num(cost["stage1_ms"]) / 1000
+            s += (unit["episodes"] - graph) * STAGE2_LENGTH * cost["stage2_ms"] / 1000
+        settings = TrainSettings(unit["agent"], unit["episodes"], batch_games=unit["batch_games"],
+                                 eval_every=unit["eval_every"], eval_start=unit["eval_start"])  # fmt: skip
+        points = len(settings.evaluation_points())
+        s += points * unit["eval_games"] * per_agent.loc[unit["agent"], "eval_seconds_per_game"]
         seconds += s
         longest = max(longest, s)
-    return {"suite": suite_name, "scale": scale, "core_hours": seconds / 3600,
-            "wall_hours": max(seconds / workers, longest) / 3600, "workers": workers, "missing": sorted(missing)}
+    return {
+        "suite": suite_name,
+        "scale": scale,
+        "core_hours": seconds / 3600,
+        "wall_hours": max(seconds / workers, longest) / 3600,
+        "workers": workers,
+        "missing": sorted(missing),
+    }
 
 
 def write_costs(runs: Runs, scale: str, out: Path) -> list[Path]:
     frame = run_costs(runs)
-    per_agent = frame.groupby("agent")[["stage1_ms", "stage2_ms"]].mean() if not frame.empty else pd.DataFrame()
+    columns = ["stage1_ms", "stage2_ms", "eval_seconds_per_game"]
+    per_agent = frame.groupby("agent")[columns].mean() if not frame.empty else pd.DataFrame()
     lines = [
         f"Measured training cost per team step (scale `{scale}` runs; seconds from each run's curve, team steps "
-        "from its training games; evaluation and graph probes included), and the wall time every shipped suite's "
+        "from its training games; greedy evaluations left out where the run timed them, graph probes and "
+        "checkpoints included), and the wall time every shipped suite's "
         f"training implies at the cpu and paper scales: stage-1 games taken as {STAGE1_LENGTH:.0f} steps "
         f"(heuristic vs heuristic), decision-stage games as {STAGE2_LENGTH:.0f} (an untrained greedy MAGnet team "
-        "against the heuristic team); 2 workers, units spread evenly. Engine time is in the figures.",
+        "against the heuristic team); greedy evaluations at the runs' measured seconds per game; both teams' costs "
+        "where both learn; 2 workers, units spread evenly. Engine time is in the figures.",
         "",
-        "| agent | runs | stage-1 ms / team step | stage-2 ms / team step | stage-1 game | stage-2 game |",
-        "|---|---|---|---|---|---|",
+        "| agent | runs | stage-1 ms / team step | stage-2 ms / team step | evaluation s / game | stage-1 game "
+        "| stage-2 game |",
+        "|---|---|---|---|---|---|---|",
     ]
     for agent, g in frame.groupby("agent"):
         lines.append(f"| `{agent}` | {len(g)} | {g['stage1_ms'].mean():.1f} | {g['stage2_ms'].mean():.1f} | "
+                     f"{g['eval_seconds_per_game'].mean():.2f} | "
                      f"{g['stage1_length'].mean():.0f} | {g['stage2_length'].mean():.0f} |")  # fmt: skip
     lines += ["", "| suite | scale | core-hours | wall hours (2 cores) | agents not measured |"]
     lines.append("|---|---|---|---|---|")

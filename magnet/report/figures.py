@@ -111,7 +111,15 @@ def graph_loss_blocks(frame: pd.DataFrame) -> pd.DataFrame:
 
 def figure_graph_loss(runs: Runs, budget: Budget, scale: str, out: Path) -> list[Path]:
     frame = runs.extra.get("graph_loss")
-    fig, (raw, norm) = plt.subplots(1, 2, figsize=(12, 4.5))
+    fig, (raw, norm, fixed) = plt.subplots(1, 3, figsize=(17, 4.5))
+    probe = runs.extra.get("graph_probe")
+    if probe is not None and not probe.empty:
+        points = graph_loss_blocks(probe.rename(columns={"fixed_graph_loss_per_row": "graph_loss_per_row"}))
+        for agent, group in points.groupby("agent"):
+            group = group.sort_values("episodes")
+            (line,) = fixed.plot(group["episodes"], group["mean"], marker="o", markersize=3,
+                                 label=LABELS.get(agent, agent))  # fmt: skip
+            fixed.fill_between(group["episodes"], group["lo"], group["hi"], color=line.get_color(), alpha=0.2)
     if frame is not None and not frame.empty:
         blocks = graph_loss_blocks(frame)
         for agent, group in blocks.groupby("agent"):
@@ -122,7 +130,8 @@ def figure_graph_loss(runs: Runs, budget: Budget, scale: str, out: Path) -> list
             raw.fill_between(group["episodes"], group["lo"], group["hi"], color=line.get_color(), alpha=0.2)
             label = LABELS.get(agent, agent)
             norm.plot(group["episodes"], group["mean"] / first, marker="o", markersize=3, label=label)
-    for ax, title in ((raw, "Graph loss per graph row (Eq. 5)"), (norm, "Normalised by the first block")):
+    for ax, title in ((raw, "Graph loss per graph row (Eq. 5), training games"),
+                      (norm, "Normalised by the first block"), (fixed, "On fixed games (same steps every point)")):
         ax.set_xlabel("Stage-1 episodes")
         ax.set_title(title)
         ax.grid(alpha=0.3)

@@ -196,8 +196,9 @@ def write_learning_check(runs: Runs, budget: Budget, scale: str, out: Path) -> l
     frame = learning_check_frame(runs)
     graph = graph_loss_check_frame(runs)
     lines = [
-        f"Learning check at scale `{scale}` ({budget.profile} profile, {budget.episodes:,} training episodes): greedy "
-        f"win % of each learner before and after training over {budget.eval_games} evaluation games on fixed seeds, "
+        f"Learning check at scale `{scale}` ({budget.profile} profile, {budget.episodes:,} training episodes unless "
+        "the suite gives a group its own budget): greedy win % of each learner before and after training over "
+        f"{budget.eval_games} evaluation games on fixed seeds, "
         "and the win % of its training games (its exploring policy) in the first and the last quarter of training; "
         "Wilson 95% intervals. 'learned' means the later interval lies above the earlier one. The training-game "
         "measure also moves with an exploration schedule (DQN's epsilon decays), so it is evidence only for learners "
