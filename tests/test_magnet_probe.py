@@ -62,3 +62,12 @@ def test_stage_one_probes_at_block_ends_survive_resume_and_leave_training_alone(
         assert torch.equal(v, quiet.learner.nets.state_dict()[k]), k
     stored = np.asarray(full.learner.store.data["w"][: len(full.learner.store)])
     assert np.array_equal(stored, quiet.learner.store.data["w"][: len(quiet.learner.store)])
+
+
+def test_probes_and_evaluations_against_the_heuristic_team_keep_apart():
+    """The probe plays the evaluation's opponent on another batch size: it needs its own heuristic agent (whose
+    memory is sized to one batch), or every evaluation game would end at step 0 on the opponent's error."""
+    result = train("magnet", episodes=4, batch_games=2, eval_every=4, eval_games=6, opponent="heuristic", seed=0,
+                   overrides={**STAGE1, "stage1_episodes": 4})  # fmt: skip
+    assert result.curve["games"].tolist() == [6, 6] and (result.curve["mean_length"] > 0).all()
+    assert [p["episodes"] for p in result.learner.curves()["graph_probe"]] == [0, 4]

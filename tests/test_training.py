@@ -13,12 +13,12 @@ import sys
 import numpy as np
 import pytest
 
-from magnet.agents import Learner, register
+from magnet.agents import Agent, Learner, make, register
 from magnet.agents.random import RandomAgent
 from magnet.harness import TRAINING, game_seeds
 from magnet.harness.checkpoint import CheckpointError, list_checkpoints
 from magnet.harness.play import GameSpec, play_games
-from magnet.harness.training import evaluation_games, train
+from magnet.harness.training import evaluate_agent, evaluation_games, train
 
 
 class AuditLearner(Learner):
@@ -190,3 +190,15 @@ def test_cli_train_reports_unknown_agent():
     )  # fmt: skip
     assert out.returncode == 2
     assert "unknown agent 'no-such-agent'" in out.stderr
+
+
+class _Broken(Agent):
+    """A team that cannot act: an evaluation must stop, not score the other team's wins."""
+
+    def act(self, obs, seats, acting, streams):
+        raise RuntimeError("no policy")
+
+
+def test_an_agent_error_in_evaluation_is_raised_not_scored():
+    with pytest.raises(RuntimeError, match=r"evaluation game \d+ \(seed \d+\): team B failed: .*no policy"):
+        evaluate_agent(make("random"), _Broken(), games=4, batch=4)

@@ -167,8 +167,16 @@ def evaluation_games(eval_seed: int, games: int) -> list[GameSpec]:
 
 
 def evaluate_agent(agent: Agent, opponent: Agent, games: int, eval_seed: int = 0, batch: int = 64) -> dict:
-    """Greedy games of `agent` (team A) against `opponent`: the tournament summary with Wilson intervals."""
+    """Greedy games of `agent` (team A) against `opponent`: the tournament summary with Wilson intervals.
+
+    A game lost to an agent's error is a bug here, not a result (it would count as a win for the other team):
+    it raises, naming the game, the team and the error."""
     records = play_games(agent, opponent, evaluation_games(eval_seed, games), batch_size=batch, root_seed=eval_seed)
+    failed = [r for r in records if r["error"] is not None]
+    if failed:
+        r = failed[0]
+        raise RuntimeError(f"evaluation game {r['game']} (seed {r['game_seed']}): team {r['error_team']} failed: "
+                           f"{r['error']} ({len(failed)} of {len(records)} games)")  # fmt: skip
     return summarize(records)
 
 
@@ -334,7 +342,9 @@ def train(
         opponent_agent: Agent = rival
     else:
         opponent_agent = registry.make(opponent)  # agents keep per-slot state: one per batch (training, evaluation)
-    eval_opponent = registry.make(settings.eval_opponent or ("heuristic" if rival is not None else opponent))
+    eval_name = settings.eval_opponent or ("heuristic" if rival is not None else opponent)
+    eval_opponent = registry.make(eval_name)
+    probe_opponent = registry.make(eval_name)  # its own instance: agents keep per-slot state sized to one batch
     config = _config_json(learner)
     if rival is not None:
         config = {"learner": config, "opponent": _config_json(rival)}
@@ -406,7 +416,8 @@ def train(
         last_win = summary["win_rate"]
 
     def probe(at: int) -> None:
-        learner.probe(at, eval_opponent, evaluation_games(settings.eval_seed, settings.eval_games), settings.eval_batch)
+        games = evaluation_games(settings.eval_seed, settings.eval_games)
+        learner.probe(at, probe_opponent, games, settings.eval_batch)
 
     def checkpoint(at: int) -> None:
         payload = {
