@@ -345,6 +345,7 @@ def train(
     eval_name = settings.eval_opponent or ("heuristic" if rival is not None else opponent)
     eval_opponent = registry.make(eval_name)
     probe_opponent = registry.make(eval_name)  # its own instance: agents keep per-slot state sized to one batch
+    probe_games = evaluation_games(settings.eval_seed, settings.eval_games)
     config = _config_json(learner)
     if rival is not None:
         config = {"learner": config, "opponent": _config_json(rival)}
@@ -416,8 +417,7 @@ def train(
         last_win = summary["win_rate"]
 
     def probe(at: int) -> None:
-        games = evaluation_games(settings.eval_seed, settings.eval_games)
-        learner.probe(at, probe_opponent, games, settings.eval_batch)
+        learner.probe(at, probe_opponent, probe_games, settings.eval_batch)
 
     def checkpoint(at: int) -> None:
         payload = {

@@ -15,7 +15,7 @@ import numpy as np
 
 from ..agents.base import Agent
 from ..harness.play import SEATS, GameSpec, play_games
-from .encoder import S_ALIVE
+from .encoder import FRAME_MAPS, FRAME_SCALARS, S_ALIVE
 from .events import detect_events, graph_loss_sums
 
 
@@ -34,7 +34,8 @@ class GraphLossProbe:
         B = env.num_games
         self.env = env
         self.seats = np.zeros((B, 2), np.int64)
-        self.last = None  # frames (maps, scalars) of t-1 per slot
+        self.last_maps = np.zeros((B, 2, FRAME_MAPS, 11, 11), np.int8)  # frames of t-1 per slot
+        self.last_scal = np.zeros((B, 2, FRAME_SCALARS), np.int8)
 
     def dealt(self, slots: list[int], specs: list[GameSpec]) -> None:
         idx = np.asarray(slots, np.int64)
@@ -53,10 +54,7 @@ class GraphLossProbe:
 
     def _graphs(self, idx: np.ndarray, first: bool) -> None:
         w_prev, (maps, scal, _, w) = self.player.graphs(self.env.observations, self.seats, idx)
-        if self.last is None:
-            self.last = (np.zeros((len(self.seats), *maps.shape[1:]), maps.dtype),
-                         np.zeros((len(self.seats), *scal.shape[1:]), scal.dtype))  # fmt: skip
-        last_maps, last_scal = self.last
+        last_maps, last_scal = self.last_maps, self.last_scal
         if first:  # t = 0: no events, the rows are the agents alive now
             events = np.zeros(w.shape, np.int8)
             rows = scal[:, :, S_ALIVE] == 1
