@@ -21,7 +21,7 @@ terminal flags (the dead-agent rule) live inside those joint entries.
 from __future__ import annotations
 
 import copy
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from itertools import pairwise
 
 import numpy as np
@@ -32,14 +32,14 @@ from magnet.agents import Agent, GameStreams, Learner, TrainStep
 from magnet.agents.encodings import FLAT_SIZE, encode_flat
 from magnet.agents.learning import (
     ReplayBuffer,
-    generator_state,
+    checkpoint_parts,
     gumbel_softmax,
     make_config,
     numpy_generator,
     polyak,
     resolve_device,
+    restore_parts,
     seeded_init,
-    set_generator_state,
     torch_generator,
 )
 from magnet.pommerman import Observations
@@ -478,45 +478,25 @@ class MADDPGLearner(Learner):
     def curves(self) -> dict[str, list[dict]]:
         return {"losses": list(self.history)}
 
+    CHECKPOINT_PARTS = (
+        "actor", "critic", "target_actor", "target_critic", "actor_opt", "critic_opt",
+        "sample_rng", "act_gen", "update_gen", "replay",
+    )  # fmt: skip
+
     def state_dict(self) -> dict:
-        slots = {name: getattr(self, name).copy() for name in _SLOT_FIELDS}
-        return copy.deepcopy(
-            {
-                "config": asdict(self.config),
-                "actor": self.actor.state_dict(),
-                "critic": self.critic.state_dict(),
-                "target_actor": self.target_actor.state_dict(),
-                "target_critic": self.target_critic.state_dict(),
-                "actor_opt": self.actor_opt.state_dict(),
-                "critic_opt": self.critic_opt.state_dict(),
-                "sample_rng": generator_state(self.sample_rng),
-                "act_gen": generator_state(self.act_gen),
-                "update_gen": generator_state(self.update_gen),
-                "counters": {"env_steps": self.env_steps, "ticks": self.ticks, "updates": self.updates},
-                "training": self.training,
-                "history": self.history,
-                "slots": slots,
-            }
-        ) | {"replay": self.replay.state_dict()}
+        return checkpoint_parts(self, self.CHECKPOINT_PARTS) | {
+            "counters": {"env_steps": self.env_steps, "ticks": self.ticks, "updates": self.updates},
+            "training": self.training,
+            "history": copy.deepcopy(self.history),
+            "slots": {name: getattr(self, name).copy() for name in _SLOT_FIELDS},
+        }
 
     def load_state_dict(self, state: dict) -> None:
-        if state["config"]["critic_scope"] != self.config.critic_scope:
-            stored = state["config"]["critic_scope"]
-            raise ValueError(f"the checkpoint's critic_scope is {stored!r}, this one {self.config.critic_scope!r}")
-        self.actor.load_state_dict(state["actor"])
-        self.critic.load_state_dict(state["critic"])
-        self.target_actor.load_state_dict(state["target_actor"])
-        self.target_critic.load_state_dict(state["target_critic"])
-        self.actor_opt.load_state_dict(state["actor_opt"])
-        self.critic_opt.load_state_dict(state["critic_opt"])
-        set_generator_state(self.sample_rng, copy.deepcopy(state["sample_rng"]))
-        set_generator_state(self.act_gen, state["act_gen"])
-        set_generator_state(self.update_gen, state["update_gen"])
+        restore_parts(self, state, self.CHECKPOINT_PARTS, "MADDPG")
         counters = state["counters"]
         self.env_steps, self.ticks, self.updates = counters["env_steps"], counters["ticks"], counters["updates"]
         self.training = bool(state["training"])
         self.history = copy.deepcopy(state["history"])
-        self.replay.load_state_dict(state["replay"])
         slots = state["slots"]
         self._resize(slots["x"].shape[0])
         for name, value in slots.items():
