@@ -42,7 +42,7 @@ PRODUCTS = (
 )
 _KEYS = {
     "suite": {"name", "title", "description", "produces", "seed"},
-    "train": {"agents", "opponent", "config", "label", "opponent_learns", "opponent_config", "budget"},
+    "train": {"agents", "opponent", "config", "label", "opponent_learns", "opponent_config", "budget", "scale_config"},
     "tournament": {"label", "team_a", "team_b"},
     "scale": {
         "profile",
@@ -82,6 +82,7 @@ class Budget:
     block_episodes: int = 500  # head-to-head win % is counted over blocks of training episodes (Fig. 3a)
     vis_steps: tuple[int, ...] = (8, 41)  # steps of the game whose graphs Fig. 4 draws (the authors' steps)
     vis_top: int = 8  # edges drawn per agent
+    note: str = ""  # the groups' config overrides at this scale, for captions (set by `Suite.budget_with_note`)
 
 
 @dataclass(frozen=True)
@@ -93,6 +94,14 @@ class TrainGroup:
     opponent_learns: bool = False  # head-to-head: the opponent trains at the same time
     opponent_config: dict = field(default_factory=dict)
     budgets: dict = field(default_factory=dict)  # scale -> Budget of this group where it differs from the suite's
+    # scale -> config overrides at that scale only, over `config` (and over `opponent_config` when the opponent
+    # learns): a warm-up of 10,000 steps is right for 500,000 episodes and leaves 40 without a single update
+    scale_config: dict = field(default_factory=dict)
+
+    def overrides(self, scale: str) -> tuple[dict, dict]:
+        """The learner's and the learning opponent's config overrides at `scale`."""
+        at_scale = self.scale_config.get(scale, {})
+        return {**self.config, **at_scale}, {**self.opponent_config, **(at_scale if self.opponent_learns else {})}
 
 
 @dataclass(frozen=True)
@@ -118,6 +127,13 @@ class Suite:
         if scale not in self.scales:
             raise SuiteError(f"{self.path}: no [scale.{scale}] table; this suite has {', '.join(self.scales)}")
         return self.scales[scale]
+
+    def budget_with_note(self, scale: str) -> Budget:
+        """The scale's budget, its note naming every config override the groups make at this scale."""
+        notes = [f"{', '.join(g.agents)}: " + ", ".join(f"{k} = {v}" for k, v in g.scale_config[scale].items())
+                 for g in self.train if g.scale_config.get(scale)]  # fmt: skip
+        note = f" Config at this scale: {'; '.join(notes)}." if notes else ""
+        return dataclasses.replace(self.budget(scale), note=note)
 
     def group_budget(self, group: TrainGroup, scale: str) -> Budget:
         return group.budgets.get(scale) or self.budget(scale)
@@ -196,11 +212,14 @@ def load_suite(path: str | Path) -> Suite:
                 )  # fmt: skip
         if not isinstance(group.get("config", {}), dict):
             raise fail("config", "config must be a table of overrides", "train")
-        if not isinstance(group.get("budget", {}), dict):
-            raise fail("budget", "budget must be a table of scale tables, e.g. budget.smoke = {seeds = 3}", "train")
+        for key, example in (("budget", "budget.smoke = {seeds = 3}"), ("scale_config", "scale_config.cpu = {...}")):
+            tables = group.get(key, {})
+            if not isinstance(tables, dict) or not all(isinstance(t, dict) for t in tables.values()):
+                raise fail(key, f"{key} must be a table of scale tables, e.g. {example}", "train")
         groups.append(TrainGroup(tuple(names), group.get("opponent", "heuristic"), dict(group.get("config", {})),
                                  str(group.get("label", "")), bool(group.get("opponent_learns", False)),
-                                 dict(group.get("opponent_config", {})), dict(group.get("budget", {}))))  # fmt: skip
+                                 dict(group.get("opponent_config", {})), dict(group.get("budget", {})),
+                                 dict(group.get("scale_config", {}))))  # fmt: skip
     matches = []
     for match in data.get("tournament", []):
         check_keys(match, "tournament", "tournament")
@@ -249,6 +268,11 @@ def load_suite(path: str | Path) -> Suite:
                 raise fail(f"budget.{scale}", f"[[train]] budget.{scale}: the suite has no [scale.{scale}] table "
                            f"to adjust (scales: {known})", "train")  # fmt: skip
             budgets[scale] = budget_of({**raw_scales[scale], **table}, f"train.budget.{scale}")
+        for scale in group.scale_config:
+            if scale not in raw_scales:
+                known = ", ".join(raw_scales) or "none"
+                raise fail(f"scale_config.{scale}", f"[[train]] scale_config.{scale}: the suite has no "
+                           f"[scale.{scale}] table (scales: {known})", "train")  # fmt: skip
         groups[k] = dataclasses.replace(group, budgets=budgets)
     if not scales:
         raise fail("scale", "the suite defines no [scale.<smoke|cpu|paper>] budgets")
@@ -287,8 +311,7 @@ def train_units(suite: Suite, scale: str, results: Path = RESULTS_DIR) -> list[d
         budget = suite.group_budget(group, scale)
         for agent in group.agents:
             for k in range(budget.seeds):
-                overrides = dict(group.config)
-                rival_overrides = dict(group.opponent_config)
+                overrides, rival_overrides = group.overrides(scale)
                 episodes = budget.episodes
                 eval_start = 0
                 if is_staged(agent):

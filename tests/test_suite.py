@@ -93,6 +93,47 @@ def test_bad_group_budgets_are_named(tmp_path, edit, message):
         load_suite(write(tmp_path, TINY.replace("[[tournament]]", GROUP.replace(*edit) + "\n[[tournament]]")))
 
 
+SCALED = """
+[[train]]
+agents = ["magnet"]
+opponent = "magnet-gs"
+opponent_learns = true
+config = {graph_batch = 16}
+opponent_config = {graph_batch = 8}
+scale_config.smoke = {warmup_steps = 50, graph_batch = 32}
+"""
+
+
+def test_scale_config_overrides_the_group_config_at_that_scale_only(tmp_path):
+    text = TINY.replace("[[tournament]]", SCALED + "\n[[tournament]]")
+    text += "\n[scale.cpu]\ngraph_episodes = 4\nepisodes = 8\nseeds = 1\neval_games = 6\neval_every = 8\n"
+    suite = load_suite(write(tmp_path, text + "batch_games = 4\n"))
+    units = {scale: train_units(suite, scale, tmp_path) for scale in ("smoke", "cpu")}
+    at = {scale: next(u for u in found if u["agent"] == "magnet") for scale, found in units.items()}
+    assert at["smoke"]["overrides"] == {"graph_batch": 32, "warmup_steps": 50, "stage1_episodes": 0}
+    assert at["smoke"]["opponent_overrides"] == {"graph_batch": 32, "warmup_steps": 50, "stage1_episodes": 0}
+    assert at["cpu"]["overrides"] == {"graph_batch": 16, "stage1_episodes": 4}
+    assert at["cpu"]["opponent_overrides"] == {"graph_batch": 8, "stage1_episodes": 4}
+    assert at["smoke"]["out"] != at["cpu"]["out"]
+    assert suite.budget_with_note("smoke").note == " Config at this scale: magnet: warmup_steps = 50, graph_batch = 32."
+    assert suite.budget_with_note("cpu").note == ""
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (
+            ("scale_config.smoke", "scale_config.paper"),
+            r"tiny\.toml:\d+: \[\[train\]\] scale_config\.paper: the suite has no",
+        ),
+        (("scale_config.smoke = {", "scale_config = 3 #"), r"scale_config must be a table of scale tables"),
+    ],
+)
+def test_bad_scale_configs_are_named(tmp_path, edit, message):
+    with pytest.raises(SuiteError, match=message):
+        load_suite(write(tmp_path, TINY.replace("[[tournament]]", SCALED.replace(*edit) + "\n[[tournament]]")))
+
+
 def test_every_shipped_suite_loads():
     names = {p.stem for p in SUITES_DIR.glob("*.toml")}
     assert {"smoke", "demo", "table1", "figure-baselines", "figure-modules", "figure-graph-loss"} <= names

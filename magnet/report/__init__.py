@@ -17,7 +17,7 @@ def write_products(suite: Suite | str, scale: str, results: Path = RESULTS_DIR) 
     from . import costs, figures, graphvis, tables
 
     suite = suite if isinstance(suite, Suite) else load_suite(suite)
-    budget = suite.budget(scale)
+    budget = suite.budget_with_note(scale)
     runs = load_runs(suite, scale, results)
     out = Path(results) / scale
     out.mkdir(parents=True, exist_ok=True)

@@ -28,6 +28,7 @@ def _caption(budget: Budget, scale: str, what: str) -> str:
         + (f" after {budget.graph_episodes:,} graph episodes" if budget.graph_episodes else "")
         + f", {budget.seeds} run(s), {budget.eval_games} evaluation games per point; bands: 95% "
         + ("Student-t over runs" if budget.seeds > 1 else "Wilson over games")
+        + budget.note
     )
 
 

@@ -84,7 +84,7 @@ def write_table1(runs: Runs, agents: list[str], budget: Budget, scale: str, out:
         f"{budget.episodes:,} stage-2 episodes (stage 1: {budget.graph_episodes:,} graph episodes), "
         f"{budget.seeds} run(s), {budget.eval_games:,} greedy evaluation games per run; 95% interval: Student-t "
         "over runs (Wilson over games with one run). Paper: 50,000 graph episodes, then 50,000 or 500,000 "
-        "decision episodes (ambiguity 1); its ± is unexplained."
+        "decision episodes (ambiguity 1); its ± is unexplained." + budget.note
     )
     frame = table1_frame(runs, agents)
     written = []
