@@ -145,6 +145,31 @@ def test_epsilon_and_warm_up():
     assert len(y) and np.all(y.max(axis=-1) == 1)  # every warm-up action is a uniformly random one-hot
 
 
+@pytest.mark.parametrize("name", ["magnet", "magnet-gs-mg"])
+def test_ddpg_turns_the_greedy_actor_to_the_rewarded_action(name):
+    """A one-step bandit on real stored states (every transition terminal, +1 for laying a bomb, -1 for any
+    other action): DDPG's critic learns it and the greedy actor turns to the bomb, so its updates climb Q."""
+    bomb = 5
+    learner = make(name, seed=0, **{**TINY, **NO_UPDATES, "batch_size": 32})
+    drive(learner, 0, 60, B=2, seed=3)  # uniformly random actions: every action is tried
+    d, n = learner.store.data, len(learner.store)
+    d["terminal"][:n] = d["done"][:n]
+    d["reward"][:n] = np.where(d["y"][:n].argmax(axis=-1) == bomb, 1.0, -1.0)
+    candidates = learner._transition_candidates()
+    states = np.unique(candidates // 2)
+
+    def bombing() -> float:
+        maps, scal, seats, planes, w = learner._decision_inputs(states)
+        with torch.no_grad():
+            greedy = learner._logits(learner.actor, maps, scal, seats, planes, w).argmax(-1)
+        return float((greedy == bomb).float().mean())
+
+    assert len(states) >= 20 and bombing() < 0.5
+    for _ in range(120):
+        learner._ddpg_update(candidates)
+    assert bombing() >= 0.9
+
+
 def test_dead_agent_transitions_end_terminal_with_the_team_reward():
     learner = make("magnet", seed=0, **{**TINY, **NO_UPDATES})
     drive(learner, 0, 800, B=2, seed=3)  # random play: games end early
