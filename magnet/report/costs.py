@@ -6,7 +6,9 @@ agent gives its cost per team step in stage 1 (the heuristic team plays, the
 graph trains) and in the decision stage, on the machine it ran on. A suite's
 budgets then give the team steps it needs: episodes times a game length. The
 lengths of short runs are those of untrained play (stage-2 games of a policy
-that explores die early), so the stage-2 length is an assumption, stated.
+that explores die early), so the stage-2 length is a range: from the length
+measured in the runs (exploring play, the low estimate) to that of an untrained
+greedy team (the high one); a policy that learns to survive plays longer still.
 """
 
 from __future__ import annotations
@@ -53,8 +55,11 @@ def run_costs(runs: Runs) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def project(suite_name: str, scale: str, per_agent: pd.DataFrame, workers: int = 2) -> dict:
-    """Core-hours and wall hours (on `workers` cores, units spread evenly) of a suite's training at a scale."""
+def project(
+    suite_name: str, scale: str, per_agent: pd.DataFrame, workers: int = 2, stage2_length: float | None = None
+) -> dict:
+    """Core-hours and wall hours (on `workers` cores, units spread evenly) of a suite's training at a scale,
+    decision-stage games `stage2_length` steps long (None: each agent's measured length)."""
     suite = load_suite(suite_name)
     if scale not in suite.scales:
         return {"suite": suite_name, "scale": scale, "missing": ["no such scale"]}
@@ -71,7 +76,8 @@ def project(suite_name: str, scale: str, per_agent: pd.DataFrame, workers: int =
         for agent in learners:  # head to head: both teams learn, each at its own cost
             cost = per_agent.loc[agent]
             s += graph * STAGE1_LENGTH * np.nan_to_num(cost["stage1_ms"]) / 1000
-            s += (unit["episodes"] - graph) * STAGE2_LENGTH * cost["stage2_ms"] / 1000
+            length = cost["stage2_length"] if stage2_length is None else stage2_length
+            s += (unit["episodes"] - graph) * length * cost["stage2_ms"] / 1000
         settings = TrainSettings(unit["agent"], unit["episodes"], batch_games=unit["batch_games"],
                                  eval_every=unit["eval_every"], eval_start=unit["eval_start"])  # fmt: skip
         points = len(settings.evaluation_points())
@@ -90,15 +96,17 @@ def project(suite_name: str, scale: str, per_agent: pd.DataFrame, workers: int =
 
 def write_costs(runs: Runs, scale: str, out: Path) -> list[Path]:
     frame = run_costs(runs)
-    columns = ["stage1_ms", "stage2_ms", "eval_seconds_per_game"]
+    columns = ["stage1_ms", "stage2_ms", "eval_seconds_per_game", "stage2_length"]
     per_agent = frame.groupby("agent")[columns].mean() if not frame.empty else pd.DataFrame()
     lines = [
         f"Measured training cost per team step (scale `{scale}` runs; seconds from each run's curve, team steps "
         "from its training games; greedy evaluations left out where the run timed them, graph probes and "
         "checkpoints included), and the wall time every shipped suite's "
         f"training implies at the cpu and paper scales: stage-1 games taken as {STAGE1_LENGTH:.0f} steps "
-        f"(heuristic vs heuristic), decision-stage games as {STAGE2_LENGTH:.0f} (an untrained greedy MAGnet team "
-        "against the heuristic team); greedy evaluations at the runs' measured seconds per game; both teams' costs "
+        f"(heuristic vs heuristic), decision-stage games from their measured length (exploring play: low) to "
+        f"{STAGE2_LENGTH:.0f} steps (an untrained greedy MAGnet team against the heuristic team: high); greedy "
+        "evaluations at the runs' measured seconds per game (a run evaluating a few games at a time prices them high: "
+        "the per-step network cost is shared by fewer games); both teams' costs "
         "where both learn; 2 workers, units spread evenly. Engine time is in the figures.",
         "",
         "| agent | runs | stage-1 ms / team step | stage-2 ms / team step | evaluation s / game | stage-1 game "
@@ -109,15 +117,17 @@ def write_costs(runs: Runs, scale: str, out: Path) -> list[Path]:
         lines.append(f"| `{agent}` | {len(g)} | {g['stage1_ms'].mean():.1f} | {g['stage2_ms'].mean():.1f} | "
                      f"{g['eval_seconds_per_game'].mean():.2f} | "
                      f"{g['stage1_length'].mean():.0f} | {g['stage2_length'].mean():.0f} |")  # fmt: skip
-    lines += ["", "| suite | scale | core-hours | wall hours (2 cores) | agents not measured |"]
+    lines += ["", "| suite | scale | core-hours (low – high) | wall hours on 2 cores (low – high) "
+              "| agents not measured |"]
     lines.append("|---|---|---|---|---|")
     for path in sorted(SUITES_DIR.glob("*.toml")):
         for target in ("cpu", "paper"):
-            p = project(path.stem, target, per_agent)
-            if "core_hours" not in p:
+            low, high = project(path.stem, target, per_agent), project(path.stem, target, per_agent, 2, STAGE2_LENGTH)
+            if "core_hours" not in low:
                 continue
-            lines.append(f"| {path.stem} | {target} | {p['core_hours']:,.1f} | {p['wall_hours']:,.1f} | "
-                         f"{', '.join(p['missing']) or '-'} |")  # fmt: skip
+            lines.append(f"| {path.stem} | {target} | {low['core_hours']:,.1f} – {high['core_hours']:,.1f} | "
+                         f"{low['wall_hours']:,.1f} – {high['wall_hours']:,.1f} | "
+                         f"{', '.join(low['missing']) or '-'} |")  # fmt: skip
     md, csv = out / "costs.md", out / "costs.csv"
     md.write_text("\n".join(lines) + "\n")
     csv.write_text(frame.to_csv(index=False))
