@@ -130,7 +130,8 @@ class Suite:
 
     def budget_with_note(self, scale: str) -> Budget:
         """The scale's budget, its note naming every config override the groups make at this scale."""
-        notes = [f"{', '.join(g.agents)}: " + ", ".join(f"{k} = {v}" for k, v in g.scale_config[scale].items())
+        notes = [f"{', '.join(g.agents + ((g.opponent,) if g.opponent_learns else ()))}: "
+                 + ", ".join(f"{k} = {v}" for k, v in g.scale_config[scale].items())
                  for g in self.train if g.scale_config.get(scale)]  # fmt: skip
         note = f" Config at this scale: {'; '.join(notes)}." if notes else ""
         return dataclasses.replace(self.budget(scale), note=note)

@@ -115,7 +115,9 @@ def test_scale_config_overrides_the_group_config_at_that_scale_only(tmp_path):
     assert at["cpu"]["overrides"] == {"graph_batch": 16, "stage1_episodes": 4}
     assert at["cpu"]["opponent_overrides"] == {"graph_batch": 8, "stage1_episodes": 4}
     assert at["smoke"]["out"] != at["cpu"]["out"]
-    assert suite.budget_with_note("smoke").note == " Config at this scale: magnet: warmup_steps = 50, graph_batch = 32."
+    assert suite.budget_with_note("smoke").note == (
+        " Config at this scale: magnet, magnet-gs: warmup_steps = 50, graph_batch = 32."
+    )
     assert suite.budget_with_note("cpu").note == ""
 
 
