@@ -122,7 +122,8 @@ def write_costs(runs: Runs, scale: str, out: Path) -> list[Path]:
     lines.append("|---|---|---|---|---|")
     for path in sorted(SUITES_DIR.glob("*.toml")):
         for target in ("cpu", "paper"):
-            low, high = project(path.stem, target, per_agent), project(path.stem, target, per_agent, 2, STAGE2_LENGTH)
+            low = project(path.stem, target, per_agent)
+            high = project(path.stem, target, per_agent, stage2_length=STAGE2_LENGTH)
             if "core_hours" not in low:
                 continue
             lines.append(f"| {path.stem} | {target} | {low['core_hours']:,.1f} – {high['core_hours']:,.1f} | "
