@@ -32,6 +32,7 @@ test: $(STAMP)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check magnet baselines tests
+	$(VENV)/bin/ruff format --check magnet baselines tests
 
 bench: $(STAMP)
 	$(PY) -m magnet.bench

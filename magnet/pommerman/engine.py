@@ -291,13 +291,7 @@ def _step_game(
             if 0 <= tr < n and 0 <= tc < n:
                 t_cell = tr * n + tc
                 v = board[g, tr, tc]
-                if (
-                    occ_a[t_cell] == 0
-                    and occ_b[t_cell] == 0
-                    and not _is_powerup(v)
-                    and v != RIGID
-                    and v != WOOD
-                ):
+                if occ_a[t_cell] == 0 and occ_b[t_cell] == 0 and not _is_powerup(v) and v != RIGID and v != WOOD:
                     occ_b[d_cell] = 0
                     scr[S_SCHED_B, n_sched_b] = j
                     scr[S_SCHED_B_TO, n_sched_b] = t_cell

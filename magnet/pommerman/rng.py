@@ -72,18 +72,18 @@ def mt_seed(mt, key):
     mt[0] = np.uint32(19650218)
     for i in range(1, MT_N):
         prev = np.uint64(mt[i - 1])
-        mt[i] = np.uint32(
-            (np.uint64(1812433253) * (prev ^ (prev >> np.uint64(30))) + np.uint64(i)) & _MASK32
-        )
+        mt[i] = np.uint32((np.uint64(1812433253) * (prev ^ (prev >> np.uint64(30))) + np.uint64(i)) & _MASK32)
     n_key = key.shape[0]
     i = 1
     j = 0
     k = MT_N if MT_N > n_key else n_key
     while k > 0:
         prev = np.uint64(mt[i - 1])
-        v = (np.uint64(mt[i]) ^ ((prev ^ (prev >> np.uint64(30))) * np.uint64(1664525))) + np.uint64(
-            key[j]
-        ) + np.uint64(j)
+        v = (
+            (np.uint64(mt[i]) ^ ((prev ^ (prev >> np.uint64(30))) * np.uint64(1664525)))
+            + np.uint64(key[j])
+            + np.uint64(j)
+        )
         mt[i] = np.uint32(v & _MASK32)
         i += 1
         j += 1
@@ -114,9 +114,7 @@ def _mt_twist(mt, g):
         mt[g, kk] = np.uint32(np.uint64(mt[g, kk + _M]) ^ (y >> np.uint64(1)) ^ (_MATRIX_A * (y & np.uint64(1))))
     for kk in range(MT_N - _M, MT_N - 1):
         y = (np.uint64(mt[g, kk]) & _UPPER) | (np.uint64(mt[g, kk + 1]) & _LOWER)
-        mt[g, kk] = np.uint32(
-            np.uint64(mt[g, kk + _M - MT_N]) ^ (y >> np.uint64(1)) ^ (_MATRIX_A * (y & np.uint64(1)))
-        )
+        mt[g, kk] = np.uint32(np.uint64(mt[g, kk + _M - MT_N]) ^ (y >> np.uint64(1)) ^ (_MATRIX_A * (y & np.uint64(1))))
     y = (np.uint64(mt[g, MT_N - 1]) & _UPPER) | (np.uint64(mt[g, 0]) & _LOWER)
     mt[g, MT_N - 1] = np.uint32(np.uint64(mt[g, _M - 1]) ^ (y >> np.uint64(1)) ^ (_MATRIX_A * (y & np.uint64(1))))
 
@@ -159,9 +157,7 @@ def next_float(mt, g, p):
     """(random.random(), new position): 53 random bits from two outputs."""
     a, p = next_uint32(mt, g, p)
     b, p = next_uint32(mt, g, p)
-    return (np.float64(a >> np.uint64(5)) * 67108864.0 + np.float64(b >> np.uint64(6))) * (
-        1.0 / 9007199254740992.0
-    ), p
+    return (np.float64(a >> np.uint64(5)) * 67108864.0 + np.float64(b >> np.uint64(6))) * (1.0 / 9007199254740992.0), p
 
 
 @njit(cache=True)

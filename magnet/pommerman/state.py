@@ -102,8 +102,10 @@ def _list(obj: Any, where: str) -> list:
 
 def _board(rows: Any, where: str) -> np.ndarray:
     """An 11x11 grid of board codes (never fog or the dummy agent)."""
-    if not isinstance(rows, list) or len(rows) != BOARD_SIZE or any(
-        not isinstance(r, list) or len(r) != BOARD_SIZE for r in rows
+    if (
+        not isinstance(rows, list)
+        or len(rows) != BOARD_SIZE
+        or any(not isinstance(r, list) or len(r) != BOARD_SIZE for r in rows)
     ):
         raise ValueError(f"{where}: expected {BOARD_SIZE} rows of {BOARD_SIZE} cells")
     grid = np.array(rows, dtype=object)

@@ -117,8 +117,10 @@ def write_costs(runs: Runs, scale: str, out: Path) -> list[Path]:
         lines.append(f"| `{agent}` | {len(g)} | {g['stage1_ms'].mean():.1f} | {g['stage2_ms'].mean():.1f} | "
                      f"{g['eval_seconds_per_game'].mean():.2f} | "
                      f"{g['stage1_length'].mean():.0f} | {g['stage2_length'].mean():.0f} |")  # fmt: skip
-    lines += ["", "| suite | scale | core-hours (low – high) | wall hours on 2 cores (low – high) "
-              "| agents not measured |"]
+    lines += [
+        "",
+        "| suite | scale | core-hours (low – high) | wall hours on 2 cores (low – high) | agents not measured |",
+    ]
     lines.append("|---|---|---|---|---|")
     for path in sorted(SUITES_DIR.glob("*.toml")):
         for target in ("cpu", "paper"):

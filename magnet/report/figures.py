@@ -131,8 +131,11 @@ def figure_graph_loss(runs: Runs, budget: Budget, scale: str, out: Path) -> list
             raw.fill_between(group["episodes"], group["lo"], group["hi"], color=line.get_color(), alpha=0.2)
             label = LABELS.get(agent, agent)
             norm.plot(group["episodes"], group["mean"] / first, marker="o", markersize=3, label=label)
-    for ax, title in ((raw, "Graph loss per graph row (Eq. 5), training games"),
-                      (norm, "Normalised by the first block"), (fixed, "On fixed games (same steps every point)")):
+    for ax, title in (
+        (raw, "Graph loss per graph row (Eq. 5), training games"),
+        (norm, "Normalised by the first block"),
+        (fixed, "On fixed games (same steps every point)"),
+    ):
         ax.set_xlabel("Stage-1 episodes")
         ax.set_title(title)
         ax.grid(alpha=0.3)
