@@ -197,13 +197,13 @@ def test_costs_per_team_step_come_from_the_runs_and_price_the_suites(tmp_path):
     suite = load_suite(write(tmp_path, COSTS, "tinycosts.toml"))
     results = tmp_path / "results"
     run_suite(suite, "smoke", results=results, workers=1, progress=False)
-    costs = pd.read_csv(results / "smoke" / "costs.csv")
+    costs = pd.read_csv(results / "smoke" / "tinycosts-costs.csv")
     (row,) = costs.to_dict("records")
     (unit,) = train_units(suite, "smoke", results)
     episodes = pd.read_parquet(Path(unit["out"]) / "episodes.parquet")
     assert row["stage1_steps"] + row["stage2_steps"] == episodes["length"].sum()
     assert row["stage1_steps"] > 0 and row["stage2_steps"] > 0 and row["stage1_ms"] > 0 and row["stage2_ms"] > 0
-    text = (results / "smoke" / "costs.md").read_text()
+    text = (results / "smoke" / "tinycosts-costs.md").read_text()
     assert "| table1 | cpu |" in text and "| table1 | paper |" in text
     table1 = next(line for line in text.splitlines() if line.startswith("| table1 | cpu |"))
     assert "magnet-sa-gs-mg" in table1  # measured only `magnet`: the others are named as not measured

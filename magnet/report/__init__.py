@@ -17,7 +17,7 @@ def write_products(suite: Suite | str, scale: str, results: Path = RESULTS_DIR) 
     from . import costs, figures, graphvis, tables
 
     suite = suite if isinstance(suite, Suite) else load_suite(suite)
-    budget = suite.budget_with_note(scale)
+    budget, name = suite.budget_with_note(scale), suite.name
     runs = load_runs(suite, scale, results)
     out = Path(results) / scale
     out.mkdir(parents=True, exist_ok=True)
@@ -30,7 +30,8 @@ def write_products(suite: Suite | str, scale: str, results: Path = RESULTS_DIR) 
         "figure-graph-loss": lambda: figures.figure_graph_loss(runs, budget, scale, out),
         "figure-graph-evaluation": lambda: figures.figure_graph_evaluation(runs, budget, scale, out),
         "figure-graph-vis": lambda: graphvis.figure_graph_vis(suite, budget, scale, out, results),
-        "costs": lambda: costs.write_costs(runs, scale, out),
+        # the costs suite's own file is costs.md; another suite's runs price the suites in <suite>-costs.md
+        "costs": lambda: costs.write_costs(runs, scale, out, "costs" if name == "costs" else f"{name}-costs"),
     }
     for product in suite.produces:
         if product in makers:

@@ -94,7 +94,8 @@ def project(
     }
 
 
-def write_costs(runs: Runs, scale: str, out: Path) -> list[Path]:
+def write_costs(runs: Runs, scale: str, out: Path, stem: str = "costs") -> list[Path]:
+    """<stem>.md and .csv: the runs' measured costs, and every shipped suite priced by them."""
     frame = run_costs(runs)
     columns = ["stage1_ms", "stage2_ms", "eval_seconds_per_game", "stage2_length"]
     per_agent = frame.groupby("agent")[columns].mean() if not frame.empty else pd.DataFrame()
@@ -131,7 +132,7 @@ def write_costs(runs: Runs, scale: str, out: Path) -> list[Path]:
             lines.append(f"| {path.stem} | {target} | {low['core_hours']:,.1f} – {high['core_hours']:,.1f} | "
                          f"{low['wall_hours']:,.1f} – {high['wall_hours']:,.1f} | "
                          f"{', '.join(low['missing']) or '-'} |")  # fmt: skip
-    md, csv = out / "costs.md", out / "costs.csv"
+    md, csv = out / f"{stem}.md", out / f"{stem}.csv"
     md.write_text("\n".join(lines) + "\n")
     csv.write_text(frame.to_csv(index=False))
     return [md, csv]
