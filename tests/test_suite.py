@@ -207,3 +207,49 @@ def test_costs_per_team_step_come_from_the_runs_and_price_the_suites(tmp_path):
     assert "| table1 | cpu |" in text and "| table1 | paper |" in text
     table1 = next(line for line in text.splitlines() if line.startswith("| table1 | cpu |"))
     assert "magnet-sa-gs-mg" in table1  # measured only `magnet`: the others are named as not measured
+
+
+FIGURES = """
+[suite]
+name = "tinyfigures"
+produces = ["table1", "figure-modules", "figure-baselines", "figure-graph-loss", "figure-graph-vis"]
+
+[[train]]
+agents = ["magnet-sa-gs-mg", "magnet-sa-mg"]
+opponent = "random"
+config = {graph_batch = 4, batch_size = 4, warmup_steps = 0, graph_update_every = 16, ddpg_update_every = 16}
+scale_config.smoke = {warmup_steps = 2}
+
+[scale.smoke]
+graph_episodes = 2
+episodes = 4
+seeds = 1
+eval_games = 2
+eval_every = 2
+batch_games = 2
+"""
+
+
+def _png_size(path: Path) -> tuple[int, int]:
+    head = path.read_bytes()[:24]
+    assert head[:8] == b"\x89PNG\r\n\x1a\n", f"{path} is not a PNG"
+    return int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+
+
+def test_every_product_is_drawn_from_real_runs_with_its_caption(tmp_path):
+    suite = load_suite(write(tmp_path, FIGURES, "tinyfigures.toml"))
+    results = tmp_path / "results"
+    out = run_suite(suite, "smoke", results=results, workers=1, progress=False)
+    assert out["missing"] == []
+    written = out["written"]
+    for product in ("figure-modules", "figure-baselines", "figure-graph-loss", "figure-graph-vis"):
+        png, pdf = (Path(p) for p in written[product])
+        assert pdf.read_bytes()[:5] == b"%PDF-", pdf
+        width, height = _png_size(png)
+        assert width > 0 and height > 0
+    # the caption is wrapped to the figure: a 12-inch figure at 120 dpi stays within 1,440 pixels and a margin
+    width, _ = _png_size(Path(written["figure-modules"][0]))
+    assert width <= 1500, width
+    table = (results / "smoke" / "table1.md").read_text()
+    assert "Config at this scale" in table and "warmup_steps = 2" in table
+    assert "| `magnet-sa-gs-mg` |" in table and "| `magnet-sa-mg` |" in table

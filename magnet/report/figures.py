@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import textwrap
 from pathlib import Path
 
 import matplotlib
@@ -27,9 +28,15 @@ def _caption(budget: Budget, scale: str, what: str) -> str:
         f"{what} — scale {scale} ({budget.profile} profile): {budget.episodes:,} training episodes"
         + (f" after {budget.graph_episodes:,} graph episodes" if budget.graph_episodes else "")
         + f", {budget.seeds} run(s), {budget.eval_games} evaluation games per point; bands: 95% "
-        + ("Student-t over runs" if budget.seeds > 1 else "Wilson over games")
+        + ("Student-t over runs." if budget.seeds > 1 else "Wilson over games.")
         + budget.note
     )
+
+
+def caption_title(fig, text: str, fontsize: float = 9) -> None:
+    """The caption as the figure's title, wrapped to the figure's width: on one line it widened the saved image."""
+    chars = max(40, int(fig.get_figwidth() * 130 / fontsize))  # about 14 characters per inch at 9 pt
+    fig.suptitle(textwrap.fill(text, chars), fontsize=fontsize, y=1.0, va="bottom")
 
 
 def _save(fig, out: Path, name: str) -> list[Path]:
@@ -78,7 +85,7 @@ def figure_baselines(runs: Runs, budget: Budget, scale: str, out: Path) -> list[
     paper.set_ylim(0, 100)
     paper.grid(alpha=0.3)
     paper.legend(fontsize=8)
-    fig.suptitle(_caption(budget, scale, "Win % against the heuristic team"), fontsize=9)
+    caption_title(fig, _caption(budget, scale, "Win % against the heuristic team"))
     return _save(fig, out, "figure-baselines")
 
 
@@ -92,7 +99,7 @@ def figure_modules(runs: Runs, budget: Budget, scale: str, out: Path) -> list[Pa
     _curves(right, runs, every)
     right.set_title("All eight module combinations")
     right.legend(fontsize=7, ncol=2)
-    fig.suptitle(_caption(budget, scale, "Win % vs stage-2 episodes"), fontsize=9)
+    caption_title(fig, _caption(budget, scale, "Win % vs stage-2 episodes"))
     return _save(fig, out, "figure-modules")
 
 
@@ -140,7 +147,7 @@ def figure_graph_loss(runs: Runs, budget: Budget, scale: str, out: Path) -> list
         ax.set_title(title)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    fig.suptitle(_caption(budget, scale, "Graph loss during graph pre-training"), fontsize=9)
+    caption_title(fig, _caption(budget, scale, "Graph loss during graph pre-training"))
     return _save(fig, out, "figure-graph-loss")
 
 
@@ -181,6 +188,5 @@ def figure_graph_evaluation(runs: Runs, budget: Budget, scale: str, out: Path) -
     ax.set_ylim(0, 100)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    fig.suptitle(_caption(budget, scale, f"Shared vs individual graphs, blocks of {budget.block_episodes}"),
-                 fontsize=8)  # fmt: skip
+    caption_title(fig, _caption(budget, scale, f"Shared vs individual graphs, blocks of {budget.block_episodes}"), 8)
     return _save(fig, out, "figure-graph-evaluation")

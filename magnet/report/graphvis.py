@@ -22,6 +22,7 @@ import numpy as np  # noqa: E402
 
 from ..pommerman.render import render_rgb  # noqa: E402
 from ..suite import Budget, Suite, train_units  # noqa: E402
+from .figures import caption_title  # noqa: E402
 
 # vertex type -> colour (agents.md §7.3: own team red, opponents purple, walls green, bombs black)
 TYPE_COLOURS = {0: "red", 1: "purple", 2: "black", 3: "orange", 4: "deepskyblue", 5: "gold", 6: "green"}
@@ -105,10 +106,13 @@ def figure_graph_vis(suite: Suite, budget: Budget, scale: str, out: Path, result
                     _draw_graph(ax, graphs[j], budget.vis_top, f"{agent}: {kind} ({rows})")
                 else:
                     ax.axis("off")
-    fig.suptitle(
-        f"Relevance graphs, scale {scale}: evaluation game 0 against the heuristic team; the {budget.vis_top} "
-        "strongest edges per agent; red: own team, purple: opponents, green: wood, black: bombs", fontsize=9,
-    )  # fmt: skip
+    caption_title(
+        fig,
+        f"Relevance graphs, scale {scale} ({budget.profile} profile; the seed-{suite.seed} runs after "
+        f"{budget.graph_episodes:,} graph and {budget.episodes:,} training episodes): evaluation game 0 against the "
+        f"heuristic team; the {budget.vis_top} strongest edges per agent; red: own team, purple: opponents, "
+        "green: wood, black: bombs." + budget.note,
+    )
     paths = [out / "figure-graph-vis.png", out / "figure-graph-vis.pdf"]
     for path in paths:
         fig.savefig(path, dpi=110, bbox_inches="tight")
