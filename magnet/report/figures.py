@@ -23,10 +23,12 @@ LABELS = {
 }  # fmt: skip
 
 
-def _caption(budget: Budget, scale: str, what: str) -> str:
+def _caption(budget: Budget, scale: str, what: str, staged: str = "") -> str:
+    """`staged`: who plays the graph episodes first, where not every curve's learner does (Fig. 2a: MAGnet)."""
+    graph = f"{budget.graph_episodes:,} graph episodes"
     return (
         f"{what} — scale {scale} ({budget.profile} profile): {budget.episodes:,} training episodes"
-        + (f" after {budget.graph_episodes:,} graph episodes" if budget.graph_episodes else "")
+        + ((f" ({staged} after {graph})" if staged else f" after {graph}") if budget.graph_episodes else "")
         + f", {budget.seeds} run(s), {budget.eval_games} evaluation games per point; bands: 95% "
         + ("Student-t over runs." if budget.seeds > 1 else "Wilson over games.")
         + budget.note
@@ -85,7 +87,7 @@ def figure_baselines(runs: Runs, budget: Budget, scale: str, out: Path) -> list[
     paper.set_ylim(0, 100)
     paper.grid(alpha=0.3)
     paper.legend(fontsize=8)
-    caption_title(fig, _caption(budget, scale, "Win % against the heuristic team"))
+    caption_title(fig, _caption(budget, scale, "Win % against the heuristic team", staged="MAGnet's"))
     return _save(fig, out, "figure-baselines")
 
 
