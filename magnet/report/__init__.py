@@ -17,11 +17,13 @@ def write_products(suite: Suite | str, scale: str, results: Path = RESULTS_DIR) 
     from . import costs, figures, graphvis, tables
 
     suite = suite if isinstance(suite, Suite) else load_suite(suite)
-    budget, name = suite.budget_with_note(scale), suite.name
+    budget = suite.budget_with_note(scale)
     runs = load_runs(suite, scale, results)
     out = Path(results) / scale
     out.mkdir(parents=True, exist_ok=True)
     written: dict[str, list[str]] = {}
+    # the costs suite's own file is costs.md; another suite's runs price the suites in <suite>-costs.md
+    costs_stem = "costs" if suite.name == "costs" else f"{suite.name}-costs"
     makers = {
         "table1": lambda: tables.write_table1(runs, suite.agents(), budget, scale, out),
         "learning-check": lambda: tables.write_learning_check(runs, budget, scale, out),
@@ -30,8 +32,7 @@ def write_products(suite: Suite | str, scale: str, results: Path = RESULTS_DIR) 
         "figure-graph-loss": lambda: figures.figure_graph_loss(runs, budget, scale, out),
         "figure-graph-evaluation": lambda: figures.figure_graph_evaluation(runs, budget, scale, out),
         "figure-graph-vis": lambda: graphvis.figure_graph_vis(suite, budget, scale, out, results),
-        # the costs suite's own file is costs.md; another suite's runs price the suites in <suite>-costs.md
-        "costs": lambda: costs.write_costs(runs, scale, out, "costs" if name == "costs" else f"{name}-costs"),
+        "costs": lambda: costs.write_costs(runs, scale, out, costs_stem),
     }
     for product in suite.produces:
         if product in makers:

@@ -25,10 +25,12 @@ LABELS = {
 
 def _caption(budget: Budget, scale: str, what: str, staged: str = "") -> str:
     """`staged`: who plays the graph episodes first, where not every curve's learner does (Fig. 2a: MAGnet)."""
-    graph = f"{budget.graph_episodes:,} graph episodes"
+    after = f"after {budget.graph_episodes:,} graph episodes" if budget.graph_episodes else ""
+    if after:
+        after = f" ({staged} {after})" if staged else f" {after}"
     return (
         f"{what} — scale {scale} ({budget.profile} profile): {budget.episodes:,} training episodes"
-        + ((f" ({staged} after {graph})" if staged else f" after {graph}") if budget.graph_episodes else "")
+        + after
         + f", {budget.seeds} run(s), {budget.eval_games} evaluation games per point; bands: 95% "
         + ("Student-t over runs." if budget.seeds > 1 else "Wilson over games.")
         + budget.note
@@ -41,10 +43,10 @@ def caption_title(fig, text: str, fontsize: float = 9) -> None:
     fig.suptitle(textwrap.fill(text, chars), fontsize=fontsize, y=1.0, va="bottom")
 
 
-def _save(fig, out: Path, name: str) -> list[Path]:
+def save_figure(fig, out: Path, name: str, dpi: int = 120) -> list[Path]:
     paths = [out / f"{name}.png", out / f"{name}.pdf"]
     for path in paths:
-        fig.savefig(path, dpi=120, bbox_inches="tight")
+        fig.savefig(path, dpi=dpi, bbox_inches="tight")
     plt.close(fig)
     return paths
 
@@ -88,7 +90,7 @@ def figure_baselines(runs: Runs, budget: Budget, scale: str, out: Path) -> list[
     paper.grid(alpha=0.3)
     paper.legend(fontsize=8)
     caption_title(fig, _caption(budget, scale, "Win % against the heuristic team", staged="MAGnet's"))
-    return _save(fig, out, "figure-baselines")
+    return save_figure(fig, out, "figure-baselines")
 
 
 def figure_modules(runs: Runs, budget: Budget, scale: str, out: Path) -> list[Path]:
@@ -102,7 +104,7 @@ def figure_modules(runs: Runs, budget: Budget, scale: str, out: Path) -> list[Pa
     right.set_title("All eight module combinations")
     right.legend(fontsize=7, ncol=2)
     caption_title(fig, _caption(budget, scale, "Win % vs stage-2 episodes"))
-    return _save(fig, out, "figure-modules")
+    return save_figure(fig, out, "figure-modules")
 
 
 def graph_loss_blocks(frame: pd.DataFrame) -> pd.DataFrame:
@@ -150,7 +152,7 @@ def figure_graph_loss(runs: Runs, budget: Budget, scale: str, out: Path) -> list
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     caption_title(fig, _caption(budget, scale, "Graph loss during graph pre-training"))
-    return _save(fig, out, "figure-graph-loss")
+    return save_figure(fig, out, "figure-graph-loss")
 
 
 def head_to_head_blocks(episodes: pd.DataFrame, block: int) -> pd.DataFrame:
@@ -191,4 +193,4 @@ def figure_graph_evaluation(runs: Runs, budget: Budget, scale: str, out: Path) -
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     caption_title(fig, _caption(budget, scale, f"Shared vs individual graphs, blocks of {budget.block_episodes}"), 8)
-    return _save(fig, out, "figure-graph-evaluation")
+    return save_figure(fig, out, "figure-graph-evaluation")

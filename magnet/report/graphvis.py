@@ -22,7 +22,7 @@ import numpy as np  # noqa: E402
 
 from ..pommerman.render import render_rgb  # noqa: E402
 from ..suite import Budget, Suite, train_units  # noqa: E402
-from .figures import caption_title  # noqa: E402
+from .figures import caption_title, save_figure  # noqa: E402
 
 # vertex type -> colour (agents.md §7.3: own team red, opponents purple, walls green, bombs black)
 TYPE_COLOURS = {0: "red", 1: "purple", 2: "black", 3: "orange", 4: "deepskyblue", 5: "gold", 6: "green"}
@@ -113,8 +113,4 @@ def figure_graph_vis(suite: Suite, budget: Budget, scale: str, out: Path, result
         f"heuristic team; the {budget.vis_top} strongest edges per agent; red: own team, purple: opponents, "
         "green: wood, black: bombs." + budget.note,
     )
-    paths = [out / "figure-graph-vis.png", out / "figure-graph-vis.pdf"]
-    for path in paths:
-        fig.savefig(path, dpi=110, bbox_inches="tight")
-    plt.close(fig)
-    return paths
+    return save_figure(fig, out, "figure-graph-vis", dpi=110)
