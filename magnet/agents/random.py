@@ -12,12 +12,13 @@ from .base import Agent
 
 
 @njit(cache=True)
-def _random_actions(acting, mt, pos, out):
+def _random_actions(acting, mt, pos, num_actions, out):
+    """One draw below num_actions per acting seat, in game order then seat order."""
     for g in range(acting.shape[0]):
         p = pos[g]
         for j in range(acting.shape[1]):
             if acting[g, j]:
-                out[g, j], p = next_below(mt, g, p, NUM_ACTIONS)
+                out[g, j], p = next_below(mt, g, p, num_actions)
         pos[g] = p
 
 
@@ -26,8 +27,9 @@ class RandomAgent(Agent):
 
     description = "uniformly random actions, drawn from each game's own stream"
     uses_game_stream = True
+    num_actions = NUM_ACTIONS  # actions 0 .. num_actions - 1; a subclass may leave out the last ones
 
     def act(self, obs: Observations, seats: np.ndarray, acting: np.ndarray, streams: GameStreams) -> np.ndarray:
         out = np.zeros(acting.shape, dtype=np.int64)
-        _random_actions(np.ascontiguousarray(acting, dtype=np.bool_), streams.mt, streams.pos, out)
+        _random_actions(np.ascontiguousarray(acting, dtype=np.bool_), streams.mt, streams.pos, self.num_actions, out)
         return out

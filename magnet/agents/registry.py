@@ -35,6 +35,9 @@ class _Entry:
 _BUILTIN = {
     "heuristic": "baselines.heuristic:HeuristicAgent",
     "random": "magnet.agents.random:RandomAgent",
+    "static": "magnet.agents.reference:StaticAgent",
+    "mover": "magnet.agents.reference:MoverAgent",
+    "dodger": "baselines.dodger:DodgerAgent",
     "dqn": "baselines.dqn:DQNLearner",
     "mctsnet": "baselines.mctsnet:MCTSNetLearner",
     "checkpoint": "magnet.harness.training:checkpoint_agent",
