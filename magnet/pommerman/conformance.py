@@ -15,6 +15,7 @@ import gzip
 import json
 import sys
 from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -81,6 +82,8 @@ def iter_lines(path: str | Path) -> Iterator[dict]:
                     line = json.loads(text)
                 except json.JSONDecodeError as exc:
                     raise ValueError(f"{where}: not valid JSON ({exc.msg})") from None
+                except RecursionError:  # json recurses into nested lists and objects
+                    raise ValueError(f"{where}: not valid JSON (nested too deeply)") from None
                 _check_line(line, where)
                 line[WHERE] = where
                 yield line
@@ -181,28 +184,40 @@ def _check_chunk(lines: list[dict]) -> list[Mismatch]:
         where = f"{line.get(WHERE, f'line {g + 1}')} ({line['game_id']} step {line['step']}): state_before"
         env.set_state(g, line["state_before"], where=where)
     for g, line in enumerate(lines):
-        for field, detail in _compare_obs(env, g, line["obs_before"], "obs_before"):
-            out.append(Mismatch(line["game_id"], line["step"], field, detail))
+        with _recorded(line):
+            for field, detail in _compare_obs(env, g, line["obs_before"], "obs_before"):
+                out.append(Mismatch(line["game_id"], line["step"], field, detail))
     result = env.step(np.array([line["actions"] for line in lines], dtype=np.int64))
     for g, line in enumerate(lines):
-        diffs = _compare_state(env.get_state(g), line["state_after"])
-        rewards = result.rewards[g].tolist()
-        if rewards != line["rewards"]:
-            diffs.append(("rewards", f"engine {rewards}, reference {line['rewards']}"))
-        if bool(result.done[g]) != line["done"]:
-            diffs.append(("done", f"engine {bool(result.done[g])}, reference {line['done']}"))
-        info = line["info"]
-        if int(result.result[g]) != info["result"]:
-            diffs.append(("info.result", f"engine {int(result.result[g])}, reference {info['result']}"))
-        if info["result"] == RESULT_WIN:
-            team = int(result.winner[g])
-            winners = [team, team + 2] if team >= 0 else []
-            if winners != info["winners"]:
-                diffs.append(("info.winners", f"engine {winners}, reference {info['winners']}"))
-        if "obs_after" in line:
-            diffs += _compare_obs(env, g, line["obs_after"], "obs_after")
-        out += [Mismatch(line["game_id"], line["step"], field, detail) for field, detail in diffs]
+        with _recorded(line):
+            diffs = _compare_state(env.get_state(g), line["state_after"])
+            rewards = result.rewards[g].tolist()
+            if rewards != line["rewards"]:
+                diffs.append(("rewards", f"engine {rewards}, reference {line['rewards']}"))
+            if bool(result.done[g]) != line["done"]:
+                diffs.append(("done", f"engine {bool(result.done[g])}, reference {line['done']}"))
+            info = line["info"]
+            if int(result.result[g]) != info["result"]:
+                diffs.append(("info.result", f"engine {int(result.result[g])}, reference {info['result']}"))
+            if info["result"] == RESULT_WIN:
+                team = int(result.winner[g])
+                winners = [team, team + 2] if team >= 0 else []
+                if winners != info["winners"]:
+                    diffs.append(("info.winners", f"engine {winners}, reference {info['winners']}"))
+            if "obs_after" in line:
+                diffs += _compare_obs(env, g, line["obs_after"], "obs_after")
+            out += [Mismatch(line["game_id"], line["step"], field, detail) for field, detail in diffs]
     return out
+
+
+@contextmanager
+def _recorded(line: dict) -> Iterator[None]:
+    """A recorded value of the wrong shape or type (a damaged file) is an error naming its file and line."""
+    try:
+        yield
+    except (TypeError, ValueError, KeyError, IndexError, AttributeError) as e:
+        where = line.get(WHERE, "a transition")
+        raise ValueError(f"{where}: a recorded value has the wrong shape or type ({type(e).__name__}: {e})") from None
 
 
 def conformance_files(paths: Iterable[str | Path]) -> list[Path]:

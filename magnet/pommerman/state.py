@@ -109,8 +109,10 @@ def _board(rows: Any, where: str) -> np.ndarray:
     ):
         raise ValueError(f"{where}: expected {BOARD_SIZE} rows of {BOARD_SIZE} cells")
     grid = np.array(rows, dtype=object)
-    is_int = np.vectorize(lambda v: isinstance(v, (int, np.integer)) and not isinstance(v, bool), otypes=[bool])
-    if grid.shape != (BOARD_SIZE, BOARD_SIZE) or not is_int(grid).all():
+    in_range = np.vectorize(  # a number like 2**70 fits no int64: checked before the conversion
+        lambda v: isinstance(v, (int, np.integer)) and not isinstance(v, bool) and 0 <= v <= AGENT0 + 3, otypes=[bool]
+    )
+    if grid.shape != (BOARD_SIZE, BOARD_SIZE) or not in_range(grid).all():
         for r in range(BOARD_SIZE):
             for c in range(BOARD_SIZE):
                 _int(rows[r][c], f"{where}[{r}][{c}]", 0, AGENT0 + 3)

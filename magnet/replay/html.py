@@ -16,6 +16,7 @@ import base64
 import html
 import io
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -82,10 +83,13 @@ def page_data(replay: Replay, cell_px: int = DEFAULT_CELL_PX) -> dict:
 
 def render_page(replay: Replay, cell_px: int = DEFAULT_CELL_PX) -> str:
     """The page's text."""
-    data = json.dumps(page_data(replay, cell_px), separators=(",", ":")).replace("</", "<\\/")
-    title = html.escape(f"{Path(replay.source).name}: Pommerman replay")
-    size = str(BOARD_SIZE * cell_px)
-    return TEMPLATE.replace("__TITLE__", title).replace("__BOARD__", size).replace("__DATA__", data)
+    # the data sits in a <script>: with <, > and & written as JSON escapes no string in it (an agent's name, an
+    # error) can end the script or start markup; the page shows every string through textContent
+    data = json.dumps(page_data(replay, cell_px), separators=(",", ":"))
+    data = data.replace("<", "\\u003c").replace(">", "\\u003e").replace("&", "\\u0026")
+    fill = {"TITLE": html.escape(f"{Path(replay.source).name}: Pommerman replay"), "BOARD": str(BOARD_SIZE * cell_px),
+            "DATA": data}  # fmt: skip
+    return re.sub(r"__(TITLE|BOARD|DATA)__", lambda m: fill[m.group(1)], TEMPLATE)  # one pass: no value is re-read
 
 
 def save_html(replay: Replay, path: str | Path, cell_px: int = DEFAULT_CELL_PX) -> Path:

@@ -229,6 +229,8 @@ def load(path: str | Path) -> Replay:
         header = json.loads(head)
     except json.JSONDecodeError:
         header = None
+    except RecursionError:  # json recurses into nested lists and objects
+        raise ReplayError(f"{path}: step 0: not valid JSON (nested too deeply)") from None
     if header is None and head.startswith('{"format":"magnet-bench replay'):
         raise ReplayError(f"{path}: step 0: the file ends inside the header line (truncated)")
     if isinstance(header, dict) and header.get("format") == FORMAT:
@@ -238,6 +240,12 @@ def load(path: str | Path) -> Replay:
     from .reference import parse_reference
 
     return parse_reference(text, complete, str(path))
+
+
+def _result_ok(result: Any) -> bool:
+    """A header's result: {"id": a result code, "name": its name (optional)}."""
+    return (isinstance(result, dict) and type(result.get("id")) is int and result["id"] in RESULT_NAMES
+            and isinstance(result.get("name", ""), str))  # fmt: skip
 
 
 def _actions(value: Any, where: str) -> list[int]:
@@ -283,10 +291,11 @@ def parse(text: str, source: str) -> Replay:
     steps = header.get("steps")
     if type(steps) is not int or steps < 0:
         raise ReplayError(f"{source}: header: steps must be a non-negative integer, got {steps!r}")
-    if not isinstance(header.get("agents"), list) or len(header["agents"]) != 4:
+    agents = header.get("agents")
+    if not isinstance(agents, list) or len(agents) != 4 or not all(isinstance(a, str) for a in agents):
         raise ReplayError(f"{source}: header: agents must list 4 names")
     result = header.get("result")
-    if result is not None and (not isinstance(result, dict) or result.get("id") not in RESULT_NAMES):
+    if result is not None and not _result_ok(result):
         raise ReplayError(f"{source}: header: result must be null or {{'id': 0..3, 'name': ...}}, got {result!r}")
     winners = header.get("winners", [])
     if not isinstance(winners, list) or not all(type(w) is int and 0 <= w <= 3 for w in winners):
@@ -307,6 +316,8 @@ def parse(text: str, source: str) -> Replay:
             line = json.loads(body[k])
         except json.JSONDecodeError as e:
             raise ReplayError(f"{where}: not valid JSON ({e.msg})") from None
+        except RecursionError:
+            raise ReplayError(f"{where}: not valid JSON (nested too deeply)") from None
         if not isinstance(line, dict) or line.get("step") != k or "state" not in line:
             raise ReplayError(f"{where}: expected {{'step': {k}, 'state': ...}}, got {str(line)[:80]}")
         try:

@@ -30,7 +30,7 @@ import numpy as np
 
 from ..pommerman import state as state_json
 from ..pommerman.constants import RESULT_NAMES, RESULT_TIE, RESULT_WIN
-from .record import MAX_BLAST_ANY, TEAM_CONFIG, Replay, ReplayError, make_header
+from .record import MAX_BLAST_ANY, TEAM_CONFIG, Replay, ReplayError, _result_ok, make_header
 
 STEP_KEYS = ("board", "agents", "bombs", "flames", "items", "step_count")
 ACTION_KEY = "intended_actions"
@@ -51,7 +51,7 @@ def _complete_states(text: str) -> list[Any] | None:
             return found
         try:
             obj, i = decoder.raw_decode(text, i)
-        except json.JSONDecodeError:
+        except (json.JSONDecodeError, RecursionError):
             return found
         found.append(obj)
 
@@ -63,6 +63,8 @@ def _decoded(step: Any, key: str, where: str) -> Any:
             return json.loads(value)
         except json.JSONDecodeError as e:
             raise ReplayError(f"{where}.{key}: not valid JSON ({e.msg})") from None
+        except RecursionError:  # json recurses into nested lists and objects
+            raise ReplayError(f"{where}.{key}: not valid JSON (nested too deeply)") from None
     return value
 
 
@@ -96,6 +98,8 @@ def parse_reference(text: str, complete: bool, source: str) -> Replay:
     """A Replay from the text of a reference `game_state.json` (see the module docstring)."""
     try:
         obj = json.loads(text)
+    except RecursionError:
+        raise ReplayError(f"{source}: not a replay: not valid JSON (nested too deeply)") from None
     except json.JSONDecodeError as e:
         found = _complete_states(text)
         if found is None:
@@ -121,7 +125,7 @@ def parse_reference(text: str, complete: bool, source: str) -> Replay:
     result = obj.get("result")
     result_id = None
     if result is not None:
-        if not isinstance(result, dict) or result.get("id") not in RESULT_NAMES:
+        if not _result_ok(result):
             raise ReplayError(f"{source}: result: expected {{'id': 0..3, 'name': ...}}, got {result!r}")
         result_id = int(result["id"])
     winners = obj.get("winners", (result or {}).get("winners", []))
