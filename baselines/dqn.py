@@ -54,7 +54,9 @@ class DQNConfig:
     target_every: int = 1_000  # hard target copy every this many gradient steps
     eps_start: float = 1.0
     eps_end: float = 0.05
-    eps_fraction: float = 0.1  # eps decays linearly over this fraction of total_episodes
+    # eps stays eps_start until learning starts (the first round after the first gradient step), then decays
+    # linearly over this fraction of the episodes left: exploring before there is anything to exploit
+    eps_fraction: float = 0.1
     total_episodes: int = 2_000  # the run's training budget (the harness passes its own)
     huber_delta: float = 1.0
 
@@ -63,7 +65,11 @@ PROFILES = {
     "paper": DQNConfig(
         profile="paper", round_length=1_000, replay_capacity=1_000_000, learning_starts=10_000, total_episodes=500_000
     ),
-    "cpu": DQNConfig(profile="cpu"),
+    "cpu": DQNConfig(
+        profile="cpu",
+        learning_starts=500,  # cpu-profile departure (spec 5,000): a cpu run stores a few thousand transitions
+        target_every=100,  # cpu-profile departure (spec 1,000): a cpu run takes a few hundred gradient steps
+    ),
 }
 
 # Generator keys under the run's seed (magnet.agents.learning): initialisation, exploration, replay sampling.
@@ -190,6 +196,7 @@ class DQNLearner(Learner):
         self.explore_rng = numpy_generator(self.seed, EXPLORE_KEY)
         self.replay_rng = numpy_generator(self.seed, REPLAY_KEY)
         self.gradient_steps = 0
+        self.decay_from: int | None = None  # the episode where eps starts to decay (see `epsilon`)
         self.fixed_round = 0  # the Egorov round whose start last copied theta into theta_fixed
         self.training = True
         self.slots = SlotState()
@@ -199,10 +206,15 @@ class DQNLearner(Learner):
     # -- schedule --------------------------------------------------------------
 
     def epsilon(self, episode: np.ndarray | int) -> np.ndarray:
-        """Linear from eps_start to eps_end over the first eps_fraction of total_episodes, then eps_end."""
+        """eps_start until `decay_from` (the first round to start after the first gradient step), then linear to
+        eps_end over eps_fraction of the episodes left, then eps_end: a decay before learning would fill the
+        replay with the untrained greedy policy's play."""
         c = self.config
-        span = max(c.eps_fraction * c.total_episodes, 1e-9)
-        frac = np.clip(np.asarray(episode, dtype=np.float64) / span, 0.0, 1.0)
+        episode = np.asarray(episode, dtype=np.float64)
+        if self.decay_from is None:
+            return np.full(episode.shape, c.eps_start)
+        span = max(c.eps_fraction * (c.total_episodes - self.decay_from), 1e-9)
+        frac = np.clip((episode - self.decay_from) / span, 0.0, 1.0)
         return c.eps_start + (c.eps_end - c.eps_start) * frac
 
     def trainee_column(self, episode: np.ndarray) -> np.ndarray:
@@ -223,9 +235,17 @@ class DQNLearner(Learner):
             self.slots.grow(int(games.max()) + 1)
             self.slots.clear(games)
 
+    def milestones(self) -> list[int]:
+        """Every Egorov round's start: the harness ends its batches there, so a batch never mixes two rounds."""
+        k = self.config.round_length
+        return list(range(k, self.config.total_episodes, k))
+
     def start_round(self, first_episode: int, num_episodes: int) -> None:
-        """New episodes in slots 0..n-1; when one of them opens a new Egorov round, theta_fixed <- theta."""
+        """New episodes in slots 0..n-1; when they open a new Egorov round, theta_fixed <- theta; the first round
+        after the first gradient step starts the eps decay."""
         n = int(num_episodes)
+        if self.decay_from is None and self.gradient_steps > 0:
+            self.decay_from = int(first_episode)
         self.slots.grow(n)
         self.slots.episode[:n] = int(first_episode) + np.arange(n)
         self.slots.clear(np.arange(n))
@@ -373,6 +393,7 @@ class DQNLearner(Learner):
         return checkpoint_parts(self, self.CHECKPOINT_PARTS) | {
             "seed": self.seed,
             "gradient_steps": self.gradient_steps,
+            "decay_from": self.decay_from,
             "fixed_round": self.fixed_round,
             "training": self.training,
             "slots": {k: v.copy() for k, v in self.slots.arrays().items()},
@@ -383,6 +404,7 @@ class DQNLearner(Learner):
     def load_state_dict(self, state: dict) -> None:
         restore_parts(self, state, self.CHECKPOINT_PARTS, "DQN")
         self.gradient_steps = int(state["gradient_steps"])
+        self.decay_from = None if state["decay_from"] is None else int(state["decay_from"])
         self.fixed_round = int(state["fixed_round"])
         self.training = bool(state["training"])
         self.slots = SlotState()

@@ -69,7 +69,12 @@ class MADDPGConfig:
 
 PROFILES = {
     "paper": MADDPGConfig(),
-    "cpu": MADDPGConfig(profile="cpu", replay_capacity=200_000),  # the only reduction: replay 1e6 -> 2e5
+    "cpu": MADDPGConfig(
+        profile="cpu",
+        replay_capacity=200_000,  # the spec's cpu reduction: replay 1e6 -> 2e5
+        warmup=500,  # cpu-profile departure (spec 10,000): a cpu run plays 1,500-3,000 team steps in all
+        update_every=4,  # cpu-profile departure (spec 100): a few hundred updates in such a run, not a handful
+    ),
 }
 CRITIC_SCOPES = ("all", "team", "paper")
 
@@ -194,7 +199,8 @@ class MADDPGLearner(Learner):
     Updates: one update (a critic step and an actor step for both learners,
     then polyak steps of both targets) per `update_every` environment steps
     (team steps of one game, summed over the batch), once `warmup` entries are
-    stored: the reference's "every 100 steps after the buffer holds enough".
+    stored: the reference's "every 100 steps after the buffer holds enough"
+    (the cpu profile: every 4 after 500, sized to its runs' few thousand steps).
     Both learners' targets are computed before either trains (a simultaneous
     update; the reference updates agents one after another).
     """

@@ -84,7 +84,11 @@ class MCTSNetConfig:
 
 PROFILES = {
     "paper": MCTSNetConfig(profile="paper", simulations=10),
-    "cpu": MCTSNetConfig(profile="cpu", simulations=4),
+    "cpu": MCTSNetConfig(
+        profile="cpu",
+        simulations=4,
+        episodes_per_update=4,  # cpu-profile departure (spec 8): 20 gradient steps in 80 episodes, not 10
+    ),
 }
 
 # Keys under the run's seed (magnet.agents.learning): initialisation, training searches, evaluation searches.

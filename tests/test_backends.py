@@ -46,6 +46,7 @@ class TinyConfig:
     profile: str = "cpu"
     lr: float = 0.05
     entropy: float = 0.01
+    gamma: float = 0.99  # the harness discounts a dead agent's final reward by it
 
 
 DELAY = [0.0]  # seconds slept per update (not config: the same run, slowed so a test can kill it mid-way)

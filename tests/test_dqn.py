@@ -16,9 +16,10 @@ import torch
 from conftest import learner_step
 
 from baselines.dqn import PROFILES, DQNLearner, QNetwork, encode_stored, greedy_actions
-from magnet.agents import make
+from magnet.agents import make, register
 from magnet.agents.encodings import encode_e4
 from magnet.agents.learning import generator_state
+from magnet.harness.checkpoint import from_plain, to_plain
 from magnet.harness.play import GameSpec, play_games
 from magnet.harness.seeding import TRAINING, game_seeds
 from magnet.pommerman import BatchedPommerman
@@ -83,14 +84,49 @@ def test_profiles_follow_the_spec():
     paper, cpu = PROFILES["paper"], PROFILES["cpu"]
     assert (paper.round_length, cpu.round_length) == (1000, 100)
     assert (paper.replay_capacity, cpu.replay_capacity) == (1_000_000, 100_000)
-    assert (paper.learning_starts, cpu.learning_starts) == (10_000, 5_000)
+    assert (paper.learning_starts, cpu.learning_starts) == (10_000, 500)  # cpu: a departure sized to its runs
+    assert (paper.target_every, cpu.target_every) == (1000, 100)  # likewise
     for c in (paper, cpu):
-        assert (c.learning_rate, c.gamma, c.batch_size, c.train_every, c.target_every) == (1e-4, 0.99, 32, 4, 1000)
+        assert (c.learning_rate, c.gamma, c.batch_size, c.train_every) == (1e-4, 0.99, 32, 4)
         assert (c.eps_start, c.eps_end, c.eps_fraction) == (1.0, 0.05, 0.1)
-    learner = DQNLearner(total_episodes=1000)
-    assert learner.epsilon(np.array([0, 50, 100, 500])) == pytest.approx([1.0, 0.525, 0.05, 0.05])
     with pytest.raises(ValueError, match="unknown config key"):
         DQNLearner(round_lenght=3)
+
+
+def test_epsilon_decays_only_from_the_first_round_after_learning_starts():
+    learner = DQNLearner(seed=2, round_length=2, learning_starts=8, total_episodes=22, batch_size=8)
+    assert learner.epsilon(np.array([0, 5, 21])) == pytest.approx([1.0, 1.0, 1.0])  # no decay before learning
+    play_round(learner, 0, 2)
+    assert learner.gradient_steps > 0 and learner.decay_from is None  # episodes in flight keep their eps
+    learner.start_round(2, 2)
+    assert learner.decay_from == 2  # then over 10% of the 20 episodes left
+    assert learner.epsilon(np.array([2, 3, 4, 21])) == pytest.approx([1.0, 0.525, 0.05, 0.05])
+    idle = DQNLearner(seed=2, round_length=2, learning_starts=10**9, total_episodes=22)
+    for first in (0, 2, 4):
+        play_round(idle, first, 2)
+    assert idle.decay_from is None and idle.epsilon(np.array([6, 21])) == pytest.approx([1.0, 1.0])
+
+
+class BatchLoggingDQN(DQNLearner):
+    """DQN that keeps the (first episode, count) of every batch of games the harness starts."""
+
+    def start_round(self, first_episode: int, num_episodes: int) -> None:
+        self.batches = [*getattr(self, "batches", []), (first_episode, num_episodes)]
+        super().start_round(first_episode, num_episodes)
+
+
+register("test-dqn-batches", BatchLoggingDQN)
+
+
+def test_harness_batches_never_straddle_an_egorov_round():
+    from magnet.harness.training import train
+
+    result = train("test-dqn-batches", episodes=8, batch_games=4, eval_every=8, eval_games=2, opponent="random",
+                   overrides={"round_length": 3, "learning_starts": 10**9})  # fmt: skip
+    learner = result.learner
+    assert learner.milestones() == [3, 6]
+    assert learner.batches == [(0, 3), (3, 3), (6, 2)]  # batches of 4 would mix rounds (episodes 0-2 and 3)
+    assert learner.fixed_round == 2
 
 
 def test_network_shapes_and_parameter_count():
@@ -225,16 +261,17 @@ def test_same_seed_same_run_same_weights_and_actions():
 
 
 def test_state_dict_round_trip_resumes_bit_for_bit():
-    config = {"learning_starts": 30, "round_length": 2, "total_episodes": 8, "batch_size": 8}
+    config = {"learning_starts": 10, "round_length": 2, "total_episodes": 8, "batch_size": 8}
     learner = DQNLearner(seed=7, **config)
     play_round(learner, 0, 2)
     play_round(learner, 2, 2)
     assert learner.gradient_steps > 0
     buffer = io.BytesIO()
-    torch.save(learner.state_dict(), buffer)
+    torch.save(to_plain(learner.state_dict()), buffer)  # the checkpoint's safe form, read as checkpoints are
     buffer.seek(0)
     resumed = DQNLearner(seed=99, **config)  # another seed: everything must come from the state
-    resumed.load_state_dict(torch.load(buffer, weights_only=False))
+    resumed.load_state_dict(from_plain(torch.load(buffer, weights_only=True)))
+    assert learner.decay_from is not None and resumed.decay_from == learner.decay_from  # the eps schedule
     for net in ("q", "target", "fixed"):
         assert same(weights(getattr(learner, net)), weights(getattr(resumed, net)))
     a = play_round(learner, 4, 2)

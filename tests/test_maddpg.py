@@ -17,6 +17,7 @@ from baselines.maddpg import PROFILES, MADDPGLearner, flat_numerators
 from magnet.agents import make
 from magnet.agents.encodings import encode_flat
 from magnet.agents.learning import generator_state
+from magnet.harness.checkpoint import from_plain, to_plain
 from magnet.harness.training import TIMING_COLUMNS, evaluate_agent, train
 from magnet.pommerman import BatchedPommerman
 
@@ -70,7 +71,10 @@ def test_networks_have_the_specified_sizes():
     learner = make("maddpg", profile="cpu", seed=0)
     assert isinstance(learner, MADDPGLearner)
     assert learner.config.replay_capacity == 200_000 and PROFILES["paper"].replay_capacity == 1_000_000
-    assert (learner.config.minibatch, learner.config.update_every, learner.config.warmup) == (1024, 100, 10_000)
+    paper = PROFILES["paper"]
+    assert (paper.minibatch, paper.update_every, paper.warmup, paper.tau) == (1024, 100, 10_000, 0.01)
+    # the cpu profile's departures: a few hundred updates in a run of a few thousand team steps
+    assert (learner.config.minibatch, learner.config.update_every, learner.config.warmup) == (1024, 4, 500)
     assert learner.actor.member_parameters() == 372 * 128 + 128 + 4 * (128 * 128 + 128) + 128 * 6 + 6  # 114,566
     assert learner.critic.member_parameters() == 1512 * 128 + 128 + 2 * (128 * 128 + 128) + 128 + 1  # 226,817
     assert MADDPGLearner(critic_scope="team").critic_in == 2 * 372 + 2 * 6
@@ -116,7 +120,8 @@ def test_replay_numerators_decode_to_exactly_encode_flat():
 
 
 def test_dead_agent_rule_in_the_joint_entries(stored):
-    """Each learner's last transition is terminal with the team's final reward, also when it died early."""
+    """Each learner's last transition is terminal with the team's final reward, discounted by gamma^(T - t_death)
+    when it died early (the step of the game's last actions T is the chain's last entry)."""
     learner, records = stored.learner, stored.episodes
     data = {k: v[: len(learner.replay)] for k, v in learner.replay.data.items()}
     pointed = set(data["next"][data["next"] >= 0].tolist())
@@ -137,7 +142,8 @@ def test_dead_agent_rule_in_the_joint_entries(stored):
             assert acted[: last + 1].all() and not acted[last + 1 :].any()  # acts until it dies, never after
             assert data["done"][chain, j].tolist() == [k == last for k in range(len(chain))]
             assert data["ready"][chain, j].tolist() == acted.tolist()  # every transition it made is stored
-            assert data["reward"][chain[last], j] == team_reward and (data["reward"][chain, j][acted][:-1] == 0).all()
+            final = np.float32(team_reward * learner.config.gamma ** (len(chain) - 1 - last))
+            assert data["reward"][chain[last], j] == final and (data["reward"][chain, j][acted][:-1] == 0).all()
             if last < len(chain) - 1:
                 early_deaths += 1
                 later = chain[last + 1 :]
@@ -148,13 +154,15 @@ def test_dead_agent_rule_in_the_joint_entries(stored):
 
 
 def test_one_update_changes_the_networks_and_lowers_the_critic_loss_on_its_batch(stored):
-    """On a batch of terminal transitions (target = the team's +1 / -1, no bootstrap) one update must fit better."""
+    """On a batch of terminal transitions (target = the team's +1 / -1, discounted for an early death; no bootstrap)
+    one update must fit better."""
     learner = MADDPGLearner(seed=2, minibatch=256)
     learner.replay.load_state_dict(stored.learner.replay.state_dict())
     data = {k: v[: len(learner.replay)] for k, v in learner.replay.data.items()}
     batch = learner._batch(data["ready"] & data["done"])
     target = learner._target(batch)
-    assert torch.equal(target, batch["reward"]) and set(target.unique().tolist()) == {-1.0, 1.0}
+    assert torch.equal(target, batch["reward"]) and {-1.0, 1.0} <= set(target.unique().tolist())
+    assert ((target.abs() > 0) & (target.abs() <= 1)).all()
     with torch.no_grad():
         before, _ = learner._critic_loss(batch, target)
     weights = _weights(learner)
@@ -203,8 +211,8 @@ def test_resumed_run_equals_the_uninterrupted_run(runs):
 def test_state_dict_round_trip_gives_the_same_actions_and_next_update(runs):
     source = runs[0].learner
     buffer = io.BytesIO()
-    torch.save(source.state_dict(), buffer)
-    state = torch.load(io.BytesIO(buffer.getvalue()), weights_only=False)
+    torch.save(to_plain(source.state_dict()), buffer)  # the checkpoint's safe form, read as checkpoints are
+    state = from_plain(torch.load(io.BytesIO(buffer.getvalue()), weights_only=True))
     twin = MADDPGLearner(seed=99, **SMALL)  # other seed: everything must come from the state
     twin.load_state_dict(state)
     env = _game_obs(steps=25, seed=9)

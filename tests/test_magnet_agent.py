@@ -12,6 +12,7 @@ from conftest import learner_step
 
 from magnet.agents import make, names
 from magnet.agents.registry import describe
+from magnet.harness.checkpoint import from_plain, to_plain
 from magnet.harness.play import GameSpec, play_games
 from magnet.harness.training import train
 from magnet.model.agent import SWITCHES, VARIANTS, MAGnetLearner, MAGnetPlayer
@@ -65,9 +66,9 @@ def same_params(a: dict, b: dict) -> bool:
 
 def roundtrip(state: dict) -> dict:
     buffer = io.BytesIO()
-    torch.save(state, buffer)
+    torch.save(to_plain(state), buffer)  # the checkpoint's safe form, read as checkpoints are
     buffer.seek(0)
-    return torch.load(buffer, weights_only=False)
+    return from_plain(torch.load(buffer, weights_only=True))
 
 
 @pytest.mark.parametrize("name", list(VARIANTS))
@@ -129,6 +130,13 @@ def test_stage_one_lets_the_heuristic_play_and_trains_the_graph_only():
     curves = learner.curves()
     assert [p["stage"] for p in curves["graph_loss"]] == [1, 2]
     assert curves["graph_loss"][0]["episodes"] == 2 and curves["graph_loss"][0]["graph_loss_per_row"] > 0
+
+
+def test_cpu_profile_sizes_its_targets_and_warm_up_to_its_runs():
+    paper, cpu = make("magnet", profile="paper").config, make("magnet", profile="cpu").config
+    assert (paper.tau, paper.warmup_steps, paper.ddpg_update_every) == (1e-3, 10_000, 1)
+    assert (cpu.tau, cpu.warmup_steps, cpu.ddpg_update_every) == (0.01, 1_000, 4)
+    assert (1 - cpu.tau) ** 200 < 0.15  # 200 updates leave under 15% of the initial weights in the targets
 
 
 def test_epsilon_and_warm_up():

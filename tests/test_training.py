@@ -25,6 +25,7 @@ class AuditLearner(Learner):
     """Acts from its own generator; asserts every action completes exactly once and logs the terminals."""
 
     description = "test learner that audits the harness"
+    gamma = 1.0  # undiscounted: every terminal reward is the team's +1 / -1 (the discount: test_dead_agent_rule.py)
 
     def __init__(self, profile="cpu", seed=0, device="cpu", delegate=None, milestone=None, **_):
         self.milestone = milestone

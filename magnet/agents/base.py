@@ -50,9 +50,13 @@ class TrainStep:
     seat last acted to `obs`. It `complete`s at the next step for a living
     agent; an agent that dies before its game ends takes no more actions and
     its transition completes only when the game ends, terminal, with the
-    team's final reward (the dead-agent rule of agents.md §1.3). So a learner
-    stores (its remembered state and action of (g, j), reward, terminal,
-    encoding of `obs` for (g, j)) wherever `complete` is set, and nothing else.
+    team's final reward discounted by the learner's gamma^(T - t_death) (T the
+    step of the game's last actions, t_death that of the agent's last action):
+    what the reward is worth where the agent last acted, as a survivor's
+    return there would discount it, so an early death is worth no more than
+    surviving to the same end. So a learner stores (its remembered state and
+    action of (g, j), reward, terminal, encoding of `obs` for (g, j)) wherever
+    `complete` is set, and nothing else.
     """
 
     obs: Any  # Observations after the step: read-only views, copy what you keep
@@ -61,7 +65,7 @@ class TrainStep:
     acted: np.ndarray  # bool[B, 2]: that seat was alive and acted at this step
     actions: np.ndarray  # int64[B, 4]: the actions executed by all four seats
     complete: np.ndarray  # bool[B, 2]: a transition of that seat completes now
-    reward: np.ndarray  # float32[B, 2]: its reward (0 unless terminal: the team's final +1 / -1)
+    reward: np.ndarray  # float32[B, 2]: its reward (0 unless terminal: the team's final +1 / -1, discounted if dead)
     terminal: np.ndarray  # bool[B, 2]: it ends the seat's episode
     game_done: np.ndarray  # bool[B]: the game ended at this step
     episode: np.ndarray  # int64[B]: the training episode index of each slot's game
@@ -82,6 +86,12 @@ class Learner(Agent):
     """
 
     config: Any = None
+
+    @property
+    def gamma(self) -> float:
+        """The learner's discount (its config's `gamma`; override it without one): the harness discounts a dead
+        agent's final reward by it (see `TrainStep`)."""
+        return float(self.config.gamma)
 
     def train(self) -> None:  # noqa: B027
         """Switch to training behaviour (exploration, dropout)."""

@@ -69,7 +69,8 @@ class MAGnetConfig:
     """Hyper-parameters (agents.md §3.3-§3.7). The cpu profile's reductions: replay 200,000 team steps,
     one DDPG gradient step per 4 team steps, eps decaying over 10% of the stage-2 budget (of `total_episodes`
     - `stage1_episodes`, 100 episodes when the run length is unknown), a 200-episode stage 1 and 20-episode
-    graph-loss blocks; budgets are set per run."""
+    graph-loss blocks; its departures, sized to a few hundred DDPG updates: tau 0.01 and a 1,000-step warm-up;
+    budgets are set per run."""
 
     profile: str
     # The three switches (fixed by the variant's registry name).
@@ -124,6 +125,8 @@ PROFILES = {
         replay_capacity=200_000,
         exploration_episodes=None,
         ddpg_update_every=4,
+        tau=0.01,  # cpu-profile departure (spec 1e-3): a few hundred updates at 1e-3 leave targets ~60% initial
+        warmup_steps=1_000,  # cpu-profile departure (spec 10,000): stage 2 at the cpu scale is ~2,000 team steps
     ),
 }
 SWITCHES = ("self_attention", "graph_sharing", "message_generation")
