@@ -18,8 +18,30 @@ def _pct(rate: float | None, ci: list[float] | None) -> str:
     return f"{100 * rate:6.1f} [{100 * ci[0]:5.1f}, {100 * ci[1]:5.1f}]"
 
 
+def _num(value: float | None, digits: int, scale: float = 1.0) -> str:
+    return "-" if value is None else f"{scale * value:.{digits}f}"
+
+
+def _diagnostics_table(rows: list[tuple[str, dict]]) -> list[str]:
+    """How team A played, per row: bombs laid, deaths and own-bomb deaths per agent, kills per game, both
+    agents alive at the end (with the Wilson 95% interval) and the mix of actions chosen."""
+    head = f"{'team A seats':<13}{'bombs/agent':>12}{'deaths %':>10}{'own-bomb %':>12}{'kills/game':>12}  "
+    head += f"{'both alive %  [95% CI]':>22}  actions % stop/up/down/left/right/bomb"
+    lines = ["", "How team A played (per agent-game, kills per game)", head, "-" * len(head)]
+    for label, s in rows:
+        hist = s.get("action_hist")
+        mix = "-" if hist is None else "/".join(f"{100 * x:.0f}" for x in hist)
+        lines.append(
+            f"{label:<13}{_num(s.get('bombs_per_agent'), 2):>12}{_num(s.get('deaths_per_agent'), 1, 100):>10}"
+            f"{_num(s.get('own_bomb_deaths'), 1, 100):>12}{_num(s.get('opponent_kills'), 2):>12}  "
+            f"{_pct(s.get('both_alive_rate'), s.get('both_alive_ci')):>22}  {mix}"
+        )
+    return lines
+
+
 def tournament_table(summary: dict, team_a: str, team_b: str, seed: int) -> str:
-    """Team A's win / tie / loss % with Wilson 95% intervals and mean length, overall and per seat assignment."""
+    """Team A's win / tie / loss % with Wilson 95% intervals and mean length, overall and per seat assignment,
+    then how team A played (`_diagnostics_table`)."""
     head = f"{'team A seats':<13}{'games':>7}  {'win %  [95% CI]':>22}  {'tie %  [95% CI]':>22}  "
     head += f"{'loss %  [95% CI]':>22}  {'mean length':>11}"
     lines = [f"{team_a} (team A) vs {team_b} (team B), root seed {seed}", head, "-" * len(head)]
@@ -30,6 +52,7 @@ def tournament_table(summary: dict, team_a: str, team_b: str, seed: int) -> str:
             f"{label:<13}{s['games']:>7}  {_pct(s['win_rate'], s['win_ci']):>22}  "
             f"{_pct(s['tie_rate'], s['tie_ci']):>22}  {_pct(s['loss_rate'], s['loss_ci']):>22}  {length:>11}"
         )
+    lines += _diagnostics_table(rows)
     if summary["errors"]:
         lines.append(f"{summary['errors']} games ended by an agent error (counted as that team's losses)")
     return "\n".join(lines)
@@ -125,7 +148,7 @@ def _train(args: argparse.Namespace, parser: argparse.ArgumentParser, argv: list
             args.agent, episodes=args.episodes, profile=args.profile, seed=args.seed, out=out,
             batch_games=args.batch_games, eval_every=args.eval_every, eval_games=args.eval_games,
             eval_seed=args.eval_seed, eval_start=args.eval_start, opponent=args.opponent,
-            overrides=_key_values(args.set, parser),
+            overrides=_key_values(args.set, parser), task=args.task, learn=not args.no_learning,
             device=args.device, resume=args.resume, progress=not args.no_progress,
             command=shlex.join(["magnet-bench", *argv]),
         )  # fmt: skip
@@ -228,6 +251,8 @@ def _report(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    from .harness.tasks import TASKS
+
     parser = argparse.ArgumentParser(prog="magnet-bench", description="Pommerman MARL reproducibility benchmark")
     sub = parser.add_subparsers(dest="command", required=True)
     conf = sub.add_parser("conformance", help="check the engine against recorded reference transitions")
@@ -284,6 +309,9 @@ def main(argv: list[str] | None = None) -> int:
                     "budget, where its curve begins; default 0)")  # fmt: skip
     tr.add_argument("--opponent", default="heuristic", help="the fixed team (default heuristic)")
     tr.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config value")
+    tr.add_argument("--task", choices=TASKS, default="standard", help="how games start (default standard; escape: "
+                    "all four agents on a fresh bomb, a learning check)")  # fmt: skip
+    tr.add_argument("--no-learning", action="store_true", help="the negative control: play the same run, never update")
     tr.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto", help="torch device (default auto)")
     tr.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     tr.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -138,6 +138,60 @@ def stratified_bootstrap(
 # -- tournament summaries -------------------------------------------------------
 
 SEAT_ASSIGNMENTS = ("02", "13")
+NUM_ACTIONS = 6  # Stop, Up, Down, Left, Right, Bomb
+
+
+def _team_a(df: pd.DataFrame, column: str) -> np.ndarray | None:
+    """Team A's two seats' values of the per-seat `column` (`column_s`), float[games, 2] (NaN where a record
+    lacks it); None when the records have no such column."""
+    names = [f"{column}_{s}" for s in range(4)]
+    if not set(names) <= set(df.columns):
+        return None
+    values = df[names].astype(np.float64).to_numpy()
+    seats = np.where((df["seats_a"] == "13").to_numpy()[:, None], [1, 3], [0, 2])
+    return np.take_along_axis(values, seats, axis=1)
+
+
+def _complete(x: np.ndarray) -> np.ndarray:
+    """The games (rows of x) recorded in full: records written before a column existed hold NaN there."""
+    return ~np.isnan(x).any(axis=tuple(range(1, x.ndim)))
+
+
+def _mean(x: np.ndarray | None) -> float | None:
+    if x is None or not _complete(x).any():
+        return None
+    return float(x[_complete(x)].mean())
+
+
+def _diagnostics(df: pd.DataFrame) -> dict:
+    """How team A's agents played (passive, suicidal or fighting) and whether both lived to the end.
+
+    Per agent-game: bombs laid, death, death in a blast of its own bomb; per game: opponents killed by A's
+    bombs, both of A's agents alive at the end; and the fractions of the actions A's agents chose while alive,
+    Stop..Bomb. Each figure is taken over the records that hold its columns (None if none does), so records
+    written before a column existed still summarize.
+    """
+    death = _team_a(df, "death_step")
+    dead = None if death is None else np.where(np.isnan(death), np.nan, death >= 0)
+    kills = _team_a(df, "kills")
+    out: dict = {
+        "bombs_per_agent": _mean(_team_a(df, "bombs")),
+        "deaths_per_agent": _mean(dead),
+        "own_bomb_deaths": _mean(_team_a(df, "own_bomb_death")),
+        "opponent_kills": None if kills is None else _mean(kills.sum(axis=1)),
+        "action_hist": None,
+        "both_alive": None,
+    }
+    acts = [_team_a(df, f"act{a}") for a in range(NUM_ACTIONS)]
+    if all(a is not None for a in acts):
+        counts = np.stack(acts, axis=-1)  # [games, 2, 6]
+        total = counts[_complete(counts)].sum(axis=(0, 1))
+        out["action_hist"] = (total / total.sum()).tolist() if total.sum() else None
+    n = 0 if dead is None else int(_complete(dead).sum())
+    if n:
+        out["both_alive"] = int((dead[_complete(dead)] == 0).all(axis=1).sum())
+    out["both_alive_rate"], out["both_alive_ci"] = proportion(out["both_alive"] or 0, n)
+    return out
 
 
 def _counts(df: pd.DataFrame) -> dict:
@@ -150,16 +204,21 @@ def _counts(df: pd.DataFrame) -> dict:
         out[f"{key}_rate"], out[f"{key}_ci"] = proportion(k, n)
     out["mean_length"] = float(df["length"].mean()) if n else None
     out["errors"] = int(df["error"].notna().sum()) if "error" in df else 0
+    out.update(_diagnostics(df))
     return out
 
 
 def summarize(records: pd.DataFrame | Iterable[dict]) -> dict:
-    """Team A's games, wins, ties, losses, rates with Wilson 95% intervals, mean length and errors.
+    """Team A's games, wins, ties, losses, rates with Wilson 95% intervals, mean length, errors and diagnostics.
 
     The unit is the game (fixed agents). The same figures follow per seat
     assignment under `by_seats` ("02": team A on seats 0 and 2; "13": on 1 and
     3), since the game is not symmetric between the two. Games lost through
     an agent error count as losses (or wins) and are also counted in `errors`.
+    The diagnostics (`_diagnostics`) say how A's agents played: `bombs_per_agent`,
+    `deaths_per_agent`, `own_bomb_deaths`, `opponent_kills`, `action_hist` and
+    `both_alive` (games with both of A's agents alive at the end; with its rate
+    and Wilson interval).
     """
     df = records if isinstance(records, pd.DataFrame) else pd.DataFrame(list(records))
     if df.empty:

@@ -14,7 +14,11 @@ A record (one row, `SCHEMA`): `root_seed`, `game` (index), `game_seed`,
 (0..3): `death_step_s` (-1 if alive at the end), `death_cause_s`
 ("died_in_blast"/"died_in_flames"/null), `bombs_s` (laid), `kicks_s` (bombs
 kicked), `powerups_s` (picked); `error` and `error_team` when an agent fault
-ended the game.
+ended the game; then the diagnostics per seat s: `act0_s`..`act5_s` (how often
+the seat chose each action, Stop..Bomb, while alive), `own_bomb_death_s` (died
+in a blast its own bomb's flames reached) and `kills_s` (opponents killed by
+blasts its bombs' flames reached). Parts written before the diagnostics
+existed still load, with those columns null.
 
 Every file is written under a hidden temporary name and renamed into place, and
 each block is committed as it finishes, so an interrupted tournament keeps every
@@ -44,7 +48,7 @@ GAMES = "games.parquet"
 SUMMARY = "summary.json"
 
 _STR, _INT = pa.string(), pa.int64()
-SCHEMA = pa.schema(
+_BASE_SCHEMA = pa.schema(
     [
         ("root_seed", _INT),
         ("game", _INT),
@@ -63,6 +67,12 @@ SCHEMA = pa.schema(
     ]
     + [("error", _STR), ("error_team", _STR)]
 )
+DIAGNOSTIC_COLUMNS = [
+    (f"{k}_{s}", pa.bool_() if k == "own_bomb_death" else _INT)
+    for s in range(4)
+    for k in (*(f"act{a}" for a in range(6)), "own_bomb_death", "kills")
+]
+SCHEMA = pa.schema([*_BASE_SCHEMA, *(pa.field(name, kind) for name, kind in DIAGNOSTIC_COLUMNS)])
 
 
 class StoreError(Exception):
@@ -201,6 +211,9 @@ class TournamentStore:
                 table = pq.read_table(path)
             except Exception as e:  # noqa: BLE001 - any failure to read is a corrupt file
                 raise StoreError(f"{path}: not a readable parquet file ({type(e).__name__}: {e})") from e
+            if table.schema.names == _BASE_SCHEMA.names:  # written before the diagnostics: null there
+                for name, kind in DIAGNOSTIC_COLUMNS:
+                    table = table.append_column(pa.field(name, kind), pa.nulls(table.num_rows, kind))
             if table.schema.names != SCHEMA.names:
                 raise StoreError(f"{path}: not a tournament records file (columns {table.schema.names})")
             try:

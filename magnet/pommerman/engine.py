@@ -75,10 +75,11 @@ def _is_powerup(v):
 
 
 @njit(cache=True, inline="always")
-def _clear_events(g, events):
+def _clear_events(g, events, killed_by):
     for a in range(4):
         for e in range(NUM_EVENTS):
             events[g, a, e] = 0
+        killed_by[g, a] = 0
 
 
 @njit(cache=True, inline="always")
@@ -106,14 +107,17 @@ S_SCHED_A = 7
 S_CLAIM_KEY = 8
 S_CLAIM_IDX = 9
 S_MARKED = 10
-SCRATCH_ROWS = 11
+S_BLAST_BY = 11  # per cell marked by this step's explosions: bit s set when a bomb of agent s blew flames there
+SCRATCH_ROWS = 12
 
 
 @njit(cache=True)
 def _step_game(
-    g, board, items, flames, nflames, agents, bombs, nbombs, actions, max_blast, events, occ_a, occ_b, blast, scr
-):
-    """One step of game g (phases 1-10), in place; events[g] (int8[4, NUM_EVENTS]) says what each agent did.
+    g, board, items, flames, nflames, agents, bombs, nbombs, actions, max_blast, events, killed_by, occ_a, occ_b,
+    blast, scr,
+):  # fmt: skip
+    """One step of game g (phases 1-10), in place; events[g] (int8[4, NUM_EVENTS]) says what each agent did,
+    killed_by[g] (int8[4]) whose bombs killed an agent that died in this step's blast (see `step_batch`).
 
     Everything is indexed from the batch arrays directly (no per-game views,
     which would cost reference counting on the hot path). occ_a, occ_b
@@ -123,7 +127,7 @@ def _step_game(
     n = BOARD_SIZE
     nb = nbombs[g]
     nf = nflames[g]
-    _clear_events(g, events)
+    _clear_events(g, events, killed_by)
 
     # Phase 1: flames age; a dying flame reveals its hidden item, survivors repaint.
     w = 0
@@ -405,6 +409,7 @@ def _step_game(
                 continue
             bomber = bombs[g, j, B_BOMBER]
             agents[g, bomber, A_AMMO] = min(agents[g, bomber, A_AMMO] + 1, MAX_AMMO)
+            by = np.int64(1) << bomber
             r = np.int64(bombs[g, j, B_ROW])
             c = np.int64(bombs[g, j, B_COL])
             cell = r * n + c
@@ -412,6 +417,9 @@ def _step_game(
                 blast[cell] = True
                 scr[S_MARKED, n_marked] = cell
                 n_marked += 1
+                scr[S_BLAST_BY, cell] = by
+            else:
+                scr[S_BLAST_BY, cell] |= by
             reach = np.int64(bombs[g, j, B_BLAST])
             for d in range(1, 5):
                 for i in range(1, reach):
@@ -427,6 +435,9 @@ def _step_game(
                         blast[cell] = True
                         scr[S_MARKED, n_marked] = cell
                         n_marked += 1
+                        scr[S_BLAST_BY, cell] = by
+                    else:
+                        scr[S_BLAST_BY, cell] |= by
                     if v == WOOD:
                         break
         nb = w
@@ -460,7 +471,12 @@ def _step_game(
         c = agents[g, a, A_COL]
         if board[g, r, c] == FLAMES:
             agents[g, a, A_ALIVE] = 0
-            events[g, a, EV_DIED_IN_BLAST if blast[r * n + c] else EV_DIED_IN_FLAMES] = 1
+            cell = r * n + c
+            if blast[cell]:
+                events[g, a, EV_DIED_IN_BLAST] = 1
+                killed_by[g, a] = scr[S_BLAST_BY, cell]
+            else:
+                events[g, a, EV_DIED_IN_FLAMES] = 1
         else:
             board[g, r, c] = AGENT0 + a
     for i in range(n_marked):
@@ -522,13 +538,19 @@ def reset_batch(mask, board, items, nflames, agents, nbombs, step_count, mt, pos
 @njit(cache=True)
 def step_batch(
     actions, board, board_flat, items, flames, nflames, agents, bombs, nbombs, step_count, finished,
-    max_blast, full_view, auto_reset, mt, pos, obs, rewards, done, result, winner, length, events,
+    max_blast, full_view, auto_reset, mt, pos, obs, rewards, done, result, winner, length, events, killed_by,
 ):  # fmt: skip
     """Step every unfinished game and refill its observations.
 
     Finished games are left as they are. Writes rewards, done (ended at this
-    step), result, winner, length (steps played after this step) and events
-    (int8[B, 4, NUM_EVENTS], what each agent did in this step) per game.
+    step), result, winner, length (steps played after this step), events
+    (int8[B, 4, NUM_EVENTS], what each agent did in this step) and killed_by
+    (int8[B, 4]) per game. killed_by[g, a] is set only in the step agent a
+    dies in a blast (EV_DIED_IN_BLAST), else 0: bit s is set when a bomb laid
+    by agent s exploded in that step and its flames covered a's cell. In a
+    chain every exploding bomb whose flames reach the cell counts, whoever's
+    bomb set it off; a kicked bomb stays its layer's; a death on flames of
+    an earlier step (EV_DIED_IN_FLAMES) is credited to nobody.
     With auto_reset an ended game is dealt a new board from its own stream at
     once (its observations show the new game); otherwise it is marked finished.
     board_flat is board viewed as int8[B, 121]; obs must hold the
@@ -545,7 +567,7 @@ def step_batch(
         if finished[g]:  # frozen: no reward, no event, no new result
             for a in range(4):
                 rewards[g, a] = 0
-            _clear_events(g, events)
+            _clear_events(g, events, killed_by)
             done[g] = False
             result[g] = RESULT_INCOMPLETE
             winner[g] = NO_WINNER
@@ -554,8 +576,8 @@ def step_batch(
         stepped += 1
         clear_bombs_and_flames(g, flames, nflames, bombs, nbombs, obs)
         _step_game(
-            g, board, items, flames, nflames, agents, bombs, nbombs, actions, max_blast, events, occ_a, occ_b, blast,
-            scr,
+            g, board, items, flames, nflames, agents, bombs, nbombs, actions, max_blast, events, killed_by, occ_a,
+            occ_b, blast, scr,
         )  # fmt: skip
         step_count[g] += 1
         is_done, res, win = game_outcome(g, agents, step_count[g], rewards)
