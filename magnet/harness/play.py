@@ -32,6 +32,7 @@ from ..pommerman.constants import (
     NUM_ACTIONS,
     RESULT_WIN,
 )
+from .tasks import check_task, start_games
 
 SEATS = {"02": (0, 2), "13": (1, 3)}
 TEAMS = ("A", "B")
@@ -102,12 +103,20 @@ def _scatter(actions, out, acting, seats) -> None:
 
 
 @njit(cache=True)
-def _tally(events, running, step_count, bombs, kicks, powerups, death_step, death_cause) -> None:
-    """Add one step's events of the running games to the per-slot counts; note each first death and its cause."""
+def _tally(
+    events, killed_by, running, may_act, actions, owner, step_count, bombs, kicks, powerups, death_step, death_cause,
+    acts, own_bomb_death, kills,
+) -> None:  # fmt: skip
+    """Add one step of the running games to the per-slot counts: the action of each seat that acted (alive
+    before the step), its events; note each first death and its cause, and credit a blast death to the bombs
+    whose flames covered the cell (`StepResult.killed_by`): to the dead seat itself when its own bomb is among
+    them, as a kill to every opponent whose bomb is (a chain credits every bomb in it; teammates score none)."""
     for g in range(events.shape[0]):
         if not running[g]:
             continue
         for s in range(4):
+            if may_act[g, s]:
+                acts[g, s, actions[g, s]] += 1
             e = events[g, s]
             bombs[g, s] += e[EV_LAID_BOMB]
             kicks[g, s] += e[EV_KICKED_BOMB]
@@ -115,6 +124,11 @@ def _tally(events, running, step_count, bombs, kicks, powerups, death_step, deat
             if death_step[g, s] < 0 and (e[EV_DIED_IN_BLAST] > 0 or e[EV_DIED_IN_FLAMES] > 0):
                 death_step[g, s] = step_count[g]
                 death_cause[g, s] = 1 if e[EV_DIED_IN_BLAST] > 0 else 2
+                by = killed_by[g, s]
+                own_bomb_death[g, s] = (by >> s) & 1 == 1
+                for k in range(4):
+                    if (by >> k) & 1 and owner[g, k] != owner[g, s]:
+                        kills[g, k] += 1
 
 
 def warm_up() -> None:
@@ -129,8 +143,11 @@ def warm_up() -> None:
     _scatter(np.zeros((B, 4), dtype=np.int64), seats, acting, seats)
     env = BatchedPommerman(B, auto_reset=False, seeds=[0])
     env.reset()
-    res = env.step(np.zeros((B, 4), dtype=np.int64))
-    _tally(res.events, ~env.finished, env.step_count, *counts)
+    actions = np.zeros((B, 4), dtype=np.int64)
+    res = env.step(actions)
+    acts, own_bomb_death = np.zeros((B, 4, NUM_ACTIONS), dtype=np.int64), np.zeros((B, 4), dtype=np.bool_)
+    _tally(res.events, res.killed_by, ~env.finished, may_act, actions, owner, env.step_count, *counts, acts,
+           own_bomb_death, counts[0].copy())  # fmt: skip
 
 
 def play_games(
@@ -143,6 +160,7 @@ def play_games(
     team_names: tuple[str, str] = ("A", "B"),
     on_game: Callable[[dict], None] | None = None,
     recorder=None,
+    task: str = "standard",
 ) -> list[dict]:
     """Play `games` between team A (`agent_a`) and team B on one batch; one record per game, sorted by game.
 
@@ -154,7 +172,9 @@ def play_games(
     only a fault-free tournament is independent of batch size and workers.
     `on_game(record)` is called as each game ends (progress, incremental commits).
     `recorder` (a `magnet.replay.Recorder`) keeps replays of the games it selects.
+    `task` (`magnet.harness.tasks`) sets how each game starts.
     """
+    check_task(task)
     if int(batch_size) < 1:
         raise ValueError(f"batch_size must be at least 1, got {batch_size}")
     B = int(batch_size)
@@ -177,6 +197,9 @@ def play_games(
     bombs = np.zeros((B, 4), dtype=np.int64)
     kicks = np.zeros((B, 4), dtype=np.int64)
     powerups = np.zeros((B, 4), dtype=np.int64)
+    acts = np.zeros((B, 4, NUM_ACTIONS), dtype=np.int64)  # acts[slot, seat, a]: times the seat chose action a
+    own_bomb_death = np.zeros((B, 4), dtype=np.bool_)
+    kills = np.zeros((B, 4), dtype=np.int64)
     records: list[dict] = []
 
     def deal(slots: Iterable[int]) -> np.ndarray:
@@ -198,8 +221,10 @@ def play_games(
         if take:
             death_step[idx] = -1
             death_cause[idx] = 0
-            bombs[idx] = kicks[idx] = powerups[idx] = 0
-            env.reset_games(idx, [spec.seed for spec in specs])
+            bombs[idx] = kicks[idx] = powerups[idx] = kills[idx] = 0
+            acts[idx] = 0
+            own_bomb_death[idx] = False
+            start_games(env, idx, [spec.seed for spec in specs], task)
             if recorder is not None:
                 recorder.dealt(take, specs)
         return idx
@@ -243,6 +268,11 @@ def play_games(
             record[f"powerups_{s}"] = int(powerups[slot, s])
         record["error"] = error
         record["error_team"] = None if error_team is None else TEAMS[error_team]
+        for s in range(4):  # the diagnostics (store.DIAGNOSTIC_COLUMNS)
+            for a in range(NUM_ACTIONS):
+                record[f"act{a}_{s}"] = int(acts[slot, s, a])
+            record[f"own_bomb_death_{s}"] = bool(own_bomb_death[slot, s])
+            record[f"kills_{s}"] = int(kills[slot, s])
         records.append(record)
         slot_spec[slot] = None
         if recorder is not None:
@@ -285,7 +315,8 @@ def play_games(
         res = env.step(actions)
         if recorder is not None:
             recorder.stepped(actions, running)
-        _tally(res.events, running, env.step_count, bombs, kicks, powerups, death_step, death_cause)
+        _tally(res.events, res.killed_by, running, may_act, actions, owner, env.step_count, bombs, kicks, powerups,
+               death_step, death_cause, acts, own_bomb_death, kills)  # fmt: skip
         ended = np.flatnonzero(res.done)
         if ended.size:
             for slot in ended:

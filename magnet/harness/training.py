@@ -7,9 +7,12 @@ A run plays rounds of `batch_games` episodes side by side on one
 acts for both its seats in every game in one call, the fixed team acts, the
 engine steps, and the learner `observe`s the step and `update`s. The reward
 is the game's (+1 / -1 for the team at the end, a tie -1 to all), with the
-dead-agent rule of §1.3 applied here once for every learner: a learner that
-dies before its game ends completes its last transition at the end, terminal,
-with the team's final reward.
+dead-agent rule applied here once for every learner: a learner that dies
+before its game ends completes its last transition at the end, terminal, with
+the team's final reward discounted by the learner's gamma^(T - t_death) (T the
+step of the game's last actions, t_death that of its own last action), which
+is what a survivor's return would make of it at that state; undiscounted, an
+early death in a won game would be worth more than surviving.
 
 Every `eval_every` episodes (and before the first and after the last) the
 learner's greedy agent plays `eval_games` games against the fixed team on a
@@ -39,12 +42,14 @@ from .. import agents as registry
 from ..agents import Agent, Learner, TrainStep
 from ..agents.learning import deterministic_torch, resolve_device
 from ..pommerman import BatchedPommerman
+from ..pommerman.constants import ACTION_NAMES
 from ..provenance import provenance
 from ..stats import summarize
 from .checkpoint import CheckpointError, compare, list_checkpoints, load_checkpoint, save_checkpoint
 from .play import GameSpec, _scatter, _seat_acting, play_games
 from .seeding import EVALUATION, TRAINING, game_seeds
 from .store import atomic_write_bytes, atomic_write_json
+from .tasks import check_task, start_games
 
 PROFILES = ("paper", "cpu")
 LEARNER_SEATS = np.array([[0, 2], [1, 3]], dtype=np.int64)  # by episode parity
@@ -69,6 +74,8 @@ class TrainSettings:
     opponent_learns: bool = False  # the other team is a learner too (head-to-head training, Fig. 3a)
     opponent_overrides: dict = field(default_factory=dict)
     eval_opponent: str | None = None  # the greedy games' opponent: default the fixed team, or heuristic
+    task: str = "standard"  # how every training and evaluation game starts (magnet.harness.tasks)
+    learn: bool = True  # False: the negative control, the same run with no `update` (no gradient step at all)
 
     def check(self) -> TrainSettings:
         if self.profile not in PROFILES:
@@ -80,6 +87,7 @@ class TrainSettings:
             raise ValueError(f"eval_every must be at least 1, got {self.eval_every}")
         if not 0 <= int(self.eval_start) <= int(self.episodes):
             raise ValueError(f"eval_start must be in 0..episodes ({self.episodes}), got {self.eval_start}")
+        check_task(self.task)
         return self
 
     def evaluation_points(self) -> list[int]:
@@ -166,12 +174,16 @@ def evaluation_games(eval_seed: int, games: int) -> list[GameSpec]:
     return [GameSpec(i, s, "02" if i % 2 == 0 else "13") for i, s in enumerate(seeds)]
 
 
-def evaluate_agent(agent: Agent, opponent: Agent, games: int, eval_seed: int = 0, batch: int = 64) -> dict:
-    """Greedy games of `agent` (team A) against `opponent`: the tournament summary with Wilson intervals.
+def evaluate_agent(
+    agent: Agent, opponent: Agent, games: int, eval_seed: int = 0, batch: int = 64, task: str = "standard"
+) -> dict:
+    """Greedy games of `agent` (team A) against `opponent` on the fixed evaluation games of `task`: the
+    tournament summary with Wilson intervals.
 
     A game lost to an agent's error is a bug here, not a result (it would count as a win for the other team):
     it raises, naming the game, the team and the error."""
-    records = play_games(agent, opponent, evaluation_games(eval_seed, games), batch_size=batch, root_seed=eval_seed)
+    records = play_games(agent, opponent, evaluation_games(eval_seed, games), batch_size=batch, root_seed=eval_seed,
+                         task=task)  # fmt: skip
     failed = [r for r in records if r["error"] is not None]
     if failed:
         r = failed[0]
@@ -190,6 +202,13 @@ def _curve_row(episodes: int, summary: dict, seconds: float) -> dict:
         row[f"{key}_rate"] = summary[f"{key}_rate"]
         row[f"{key}_lo"], row[f"{key}_hi"] = summary[f"{key}_ci"]
     row["mean_length"] = summary["mean_length"]
+    for key in ("bombs_per_agent", "deaths_per_agent", "own_bomb_deaths", "opponent_kills"):  # passive, suicidal...
+        row[key] = summary[key]
+    hist = summary["action_hist"] or [None] * len(ACTION_NAMES)
+    for name, share in zip(ACTION_NAMES, hist, strict=True):
+        row[f"act_{name}"] = share
+    row["both_alive"], row["both_alive_rate"] = summary["both_alive"], summary["both_alive_rate"]
+    row["both_alive_lo"], row["both_alive_hi"] = summary["both_alive_ci"] or (None, None)
     row["train_seconds"] = round(float(seconds), 3)
     return row
 
@@ -204,17 +223,23 @@ class _Team:
     learner: Learner | None
     actor: Agent
     pending: np.ndarray | None = None  # bool[B, 2]: died before the end, transition completes at game end
+    died_at: np.ndarray | None = None  # int64[B, 2]: the step of a pending seat's last action
 
 
 def _transitions(team: _Team, seats, acted, running, actions, res, alive_after, episode, obs) -> TrainStep:
-    """The step as the team's learner sees it, with the dead-agent rule (agents.md §1.3) applied."""
+    """The step as the team's learner sees it, with the dead-agent rule applied: a seat that died before the end
+    completes at game end with the final reward times gamma^(T - t_death) (`obs`: after the step)."""
     done = res.done
+    t = obs.step_count.astype(np.int64) - 1  # [B]: the step at which these actions were taken
     died = acted & ~alive_after & ~done[:, None]  # dead before the end: completes at game end
-    complete = (acted & ~died) | (team.pending & done[:, None])
+    late = team.pending & done[:, None]  # dead seats whose game ends now
+    complete = (acted & ~died) | late
+    team.died_at = np.where(died, t[:, None], team.died_at)
     team.pending = (team.pending | died) & ~done[:, None]
-    team_reward = np.take_along_axis(res.rewards, seats[:, :1], axis=1).astype(np.float32)  # [B, 1]
+    team_reward = np.take_along_axis(res.rewards, seats[:, :1], axis=1).astype(np.float64)  # [B, 1]
     terminal = complete & done[:, None]
-    reward = np.where(terminal, team_reward, np.float32(0)).astype(np.float32)
+    discount = float(team.learner.gamma) ** np.where(late, t[:, None] - team.died_at, 0)  # 1 for a survivor
+    reward = np.where(terminal, team_reward * discount, 0.0).astype(np.float32)
     return TrainStep(
         obs=obs, seats=seats, running=running, acted=acted, actions=actions, complete=complete, reward=reward,
         terminal=terminal, game_done=done, episode=episode, events=res.events,
@@ -224,8 +249,10 @@ def _transitions(team: _Team, seats, acted, running, actions, res, alive_after, 
 class _Round:
     """Plays one round of episodes on the run's batch: team 0 is the learner, team 1 a fixed agent or a learner."""
 
-    def __init__(self, env: BatchedPommerman, teams: tuple[_Team, _Team]) -> None:
-        self.env, self.teams = env, teams
+    def __init__(
+        self, env: BatchedPommerman, teams: tuple[_Team, _Team], task: str = "standard", learn: bool = True
+    ) -> None:
+        self.env, self.teams, self.task, self.learn = env, teams, task, learn
 
     def play(self, first: int, n: int, seeds: list[int], on_step=None) -> tuple[list[dict], int]:
         env, teams = self.env, self.teams
@@ -238,9 +265,10 @@ class _Round:
         owner = np.zeros((B, 4), dtype=np.int64)  # 0 = learners, 1 = the other team
         np.put_along_axis(owner, team_seats[1], 1, axis=1)
         env.end_games(np.arange(B))
-        env.reset_games(slots, seeds)
+        start_games(env, slots, seeds, self.task)
         for team in teams:
             team.pending = np.zeros((B, 2), dtype=np.bool_)
+            team.died_at = np.zeros((B, 2), dtype=np.int64)
             agents = {id(a): a for a in (team.learner, team.actor) if a is not None}
             for agent in agents.values():
                 if hasattr(agent, "bind_env"):
@@ -281,7 +309,8 @@ class _Round:
                 alive_after = np.take_along_axis(after.alive, team_seats[t], axis=1) == 1
                 step = _transitions(team, team_seats[t], acted[t], running, actions, res, alive_after, episode, after)
                 team.learner.observe(step)
-                team.learner.update()
+                if self.learn:
+                    team.learner.update()
             for g in np.flatnonzero(res.done):
                 r = int(res.rewards[g, team_seats[0][g, 0]])
                 outcome = "win" if r > 0 else ("tie" if int(res.winner[g]) < 0 else "loss")
@@ -314,6 +343,8 @@ def train(
     opponent_learns: bool = False,
     opponent_overrides: dict | None = None,
     eval_opponent: str | None = None,
+    task: str = "standard",
+    learn: bool = True,
     device: str = "cpu",
     resume: bool = False,
     progress: bool = False,
@@ -331,7 +362,7 @@ def train(
         eval_every=eval_every, eval_games=int(eval_games), eval_seed=int(eval_seed), eval_batch=int(eval_batch),
         eval_start=int(eval_start), opponent=opponent, overrides=dict(overrides or {}),
         opponent_learns=bool(opponent_learns), opponent_overrides=dict(opponent_overrides or {}),
-        eval_opponent=eval_opponent,
+        eval_opponent=eval_opponent, task=task, learn=bool(learn),
     ).check()  # fmt: skip
     torch_device = resolve_device(device)
     deterministic_torch()
@@ -410,7 +441,7 @@ def train(
         learner.eval()
         begun = time.perf_counter()
         summary = evaluate_agent(learner.greedy_agent(), eval_opponent, settings.eval_games, settings.eval_seed,
-                                 settings.eval_batch)  # fmt: skip
+                                 settings.eval_batch, settings.task)  # fmt: skip
         learner.train()
         row = _curve_row(at, summary, elapsed + time.perf_counter() - started)
         curve.append(row | {"eval_seconds": round(time.perf_counter() - begun, 3)})
@@ -450,7 +481,7 @@ def train(
                     teams.append(_Team(agent_t, actor))
                 else:
                     teams.append(_Team(None, agent_t))
-            rnd = _Round(env, (teams[0], teams[1]))
+            rnd = _Round(env, (teams[0], teams[1]), settings.task, settings.learn)
 
             def on_step(k: int) -> None:
                 nonlocal steps_total

@@ -81,6 +81,7 @@ class StepResult:
     winner: np.ndarray  # int8[B]: winning team 0 or 1, NO_WINNER otherwise
     length: np.ndarray  # int16[B]: steps played in the game after this step
     events: np.ndarray  # int8[B, 4, NUM_EVENTS]: what each agent did in this step (constants.EV_*)
+    killed_by: np.ndarray  # int8[B, 4]: in the step an agent dies in a blast, bit s = agent s's bomb hit it (engine)
 
 
 class BatchedPommerman:
@@ -176,25 +177,34 @@ class BatchedPommerman:
 
     # -- stepping -----------------------------------------------------------
 
-    def step(self, actions: Any) -> StepResult:
-        """Play one step of every unfinished game with actions int[B, 4] (0..5)."""
+    def step(self, actions: Any, games: Sequence[int] | None = None) -> StepResult:
+        """Play one step of every unfinished game with actions int[B, 4] (0..5); of the given ones only when
+        `games` is given (the others stay frozen, as if finished, and report nothing)."""
         actions = self._check_actions(actions)
         B = self.num_games
+        finished = self.finished
+        if games is not None:
+            finished = np.ones(B, dtype=np.bool_)
+            finished[self._game_indices(games)] = False
+            finished |= self.finished
         rewards = np.empty((B, 4), dtype=np.int8)  # the kernel writes every entry
         done = np.empty(B, dtype=np.bool_)
         result = np.empty(B, dtype=np.int8)
         winner = np.empty(B, dtype=np.int8)
         length = np.empty(B, dtype=np.int16)
         events = np.empty((B, 4, NUM_EVENTS), dtype=np.int8)
+        killed_by = np.empty((B, 4), dtype=np.int8)
         stepped = step_batch(
             actions, self.board, self.board.reshape(B, NUM_CELLS), self.items, self.flames, self.num_flames,
-            self.agents, self.bombs, self.num_bombs, self.step_count, self.finished, self.max_blast,
+            self.agents, self.bombs, self.num_bombs, self.step_count, finished, self.max_blast,
             self.full_observability, self.auto_reset, self.mt, self.mt_pos, self._obs,
-            rewards, done, result, winner, length, events,
+            rewards, done, result, winner, length, events, killed_by,
         )  # fmt: skip
+        if games is not None and not self.auto_reset:
+            self.finished |= done  # the kernel marked the games it ended in the stand-in mask
         if stepped == 0:
             raise RuntimeError("every game of the batch has finished: call reset() or reset_games()")
-        return StepResult(rewards, done, result, winner, length, events)
+        return StepResult(rewards, done, result, winner, length, events, killed_by)
 
     def observe(self, games: Sequence[int] | None = None) -> Observations:
         """Recompute the observations (of all games, or of the given ones)."""
