@@ -22,6 +22,7 @@ import hashlib
 import json
 import re
 import tomllib
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -39,11 +40,16 @@ PRODUCTS = (
     "figure-graph-vis",
     "learning-check",
     "costs",
+    "levels",
+    "ladder",
 )
 _KEYS = {
-    "suite": {"name", "title", "description", "produces", "seed"},
-    "train": {"agents", "opponent", "config", "label", "opponent_learns", "opponent_config", "budget", "scale_config"},
-    "tournament": {"label", "team_a", "team_b"},
+    "suite": {"name", "title", "description", "produces", "seed", "gated"},
+    "train": {
+        *("agents", "opponent", "config", "label", "opponent_learns", "opponent_config", "budget", "scale_config"),
+        *("task", "controls"),
+    },
+    "tournament": {"label", "team_a", "team_b", "task"},
     "scale": {
         "profile",
         "episodes",
@@ -60,6 +66,7 @@ _KEYS = {
     },
 }
 _TOP = {"suite", "train", "tournament", "scale"}
+_TRAINING_KEYS = ("episodes", "seeds", "eval_every", "batch_games")  # needed only by suites that train
 
 
 class SuiteError(ValueError):
@@ -97,6 +104,8 @@ class TrainGroup:
     # scale -> config overrides at that scale only, over `config` (and over `opponent_config` when the opponent
     # learns): a warm-up of 10,000 steps is right for 500,000 episodes and leaves 40 without a single update
     scale_config: dict = field(default_factory=dict)
+    task: str = "standard"  # how its games start (magnet.harness.tasks)
+    controls: bool = False  # also train each run's negative control: the same run with no update at all
 
     def overrides(self, scale: str) -> tuple[dict, dict]:
         """The learner's and the learning opponent's config overrides at `scale`."""
@@ -109,6 +118,7 @@ class Match:
     label: str
     team_a: str
     team_b: str
+    task: str = "standard"
 
 
 @dataclass(frozen=True)
@@ -122,6 +132,7 @@ class Suite:
     train: tuple[TrainGroup, ...]
     tournaments: tuple[Match, ...]
     scales: dict[str, Budget]
+    gated: bool = False  # a group's learners train only where they passed every earlier group (the ladder)
 
     def budget(self, scale: str) -> Budget:
         if scale not in self.scales:
@@ -173,6 +184,8 @@ def load_suite(path: str | Path) -> Suite:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise SuiteError(f"{path}: not valid TOML: {e}") from e
+    except RecursionError:  # tomllib recurses into nested arrays and tables
+        raise SuiteError(f"{path}: not valid TOML: nested too deeply") from None
 
     def fail(key: str, message: str, table: str | None = None) -> SuiteError:
         line = _line_of(text, key, table)
@@ -191,6 +204,10 @@ def load_suite(path: str | Path) -> Suite:
     if not isinstance(head, dict) or "name" not in head:
         raise fail("suite", "the file needs a [suite] table with a name")
     check_keys(head, "suite", "suite")
+    if not isinstance(head.get("produces", []), list):
+        raise fail("produces", "produces must be a list of product names", "suite")
+    if type(head.get("seed", 0)) is not int:
+        raise fail("seed", f"seed must be a whole number, got {head['seed']!r}", "suite")
     produces = tuple(head.get("produces", ()))
     for product in produces:
         if product not in PRODUCTS:
@@ -199,6 +216,15 @@ def load_suite(path: str | Path) -> Suite:
     from . import agents as registry
 
     known_agents = set(registry.names())
+
+    def check_task_key(table: dict, where: str) -> str:
+        from .harness.tasks import TASKS
+
+        task = table.get("task", "standard")
+        if task not in TASKS:
+            raise fail("task", f"unknown task {task!r}; known: {', '.join(TASKS)}", where)
+        return task
+
     groups = []
     for group in data.get("train", []):
         check_keys(group, "train", "train")
@@ -206,7 +232,7 @@ def load_suite(path: str | Path) -> Suite:
         if not isinstance(names, list) or not names:
             raise fail("agents", "[[train]] needs a non-empty list of agents", "train")
         for name in [*names, group.get("opponent", "heuristic")]:
-            if name not in known_agents:
+            if not isinstance(name, str) or name not in known_agents:
                 raise fail(
                     "agents" if name in names else "opponent",
                     f"unknown agent {name!r}; known: {', '.join(sorted(known_agents))}", "train",
@@ -217,10 +243,12 @@ def load_suite(path: str | Path) -> Suite:
             tables = group.get(key, {})
             if not isinstance(tables, dict) or not all(isinstance(t, dict) for t in tables.values()):
                 raise fail(key, f"{key} must be a table of scale tables, e.g. {example}", "train")
+        task = check_task_key(group, "train")
         groups.append(TrainGroup(tuple(names), group.get("opponent", "heuristic"), dict(group.get("config", {})),
                                  str(group.get("label", "")), bool(group.get("opponent_learns", False)),
                                  dict(group.get("opponent_config", {})), dict(group.get("budget", {})),
-                                 dict(group.get("scale_config", {}))))  # fmt: skip
+                                 dict(group.get("scale_config", {})), task,
+                                 bool(group.get("controls", False))))  # fmt: skip
     matches = []
     for match in data.get("tournament", []):
         check_keys(match, "tournament", "tournament")
@@ -229,24 +257,29 @@ def load_suite(path: str | Path) -> Suite:
             if name not in known_agents:
                 raise fail(side, f"unknown agent {name!r} in [[tournament]] {side}", "tournament")
         matches.append(Match(str(match.get("label", f"{match['team_a']} vs {match['team_b']}")), match["team_a"],
-                             match["team_b"]))  # fmt: skip
+                             match["team_b"], check_task_key(match, "tournament")))  # fmt: skip
+
+    training = bool(groups)  # a tournament-only suite needs no training budget
 
     def budget_of(table: dict, where: str) -> Budget:
         check_keys(table, "scale", where)
         values = {"profile": "paper" if where.endswith("paper") else "cpu", "graph_episodes": 0, "eval_batch": 64,
                   "block_episodes": 500, **table}  # fmt: skip
-        for key in ("episodes", "seeds", "eval_games", "eval_every", "batch_games"):
+        for key in ("eval_games", *_TRAINING_KEYS) if training else ("eval_games",):
             if key not in values:
-                raise fail(where.split(".")[-1], f"[{where}] needs {key}", "scale")
+                why = " (the suite has [[train]] groups)" if key in _TRAINING_KEYS else ""
+                raise fail(where.split(".")[-1], f"[{where}] needs {key}{why}", "scale")
+        if not training:  # training keys a tournament-only suite leaves out are 0 and unchecked
+            values = {**dict.fromkeys(_TRAINING_KEYS, 0), **values}
         if not isinstance(values["graph_episodes"], int) or values["graph_episodes"] < 0:
             raise fail("graph_episodes", "graph_episodes must be a whole number >= 0", where)
         stage1_only = values["episodes"] == 0 and values["graph_episodes"] > 0  # graph pre-training alone
         for key in ("episodes", "seeds", "eval_games", "eval_every", "batch_games", "eval_batch", "block_episodes"):
-            if key == "episodes" and stage1_only:
+            if (key == "episodes" and stage1_only) or (not training and key in _TRAINING_KEYS and key not in table):
                 continue
             if not isinstance(values[key], int) or isinstance(values[key], bool) or values[key] < 1:
                 raise fail(key, f"{key} must be a positive whole number, got {values[key]!r}", where)
-        if values["eval_every"] > values["episodes"] and not stage1_only:
+        if values["eval_every"] > values["episodes"] and not stage1_only and training:
             raise fail("eval_every", f"eval_every ({values['eval_every']}) is longer than the training budget "
                        f"({values['episodes']} episodes): no evaluation would happen", where)  # fmt: skip
         if values["profile"] not in ("cpu", "paper"):
@@ -280,7 +313,7 @@ def load_suite(path: str | Path) -> Suite:
     return Suite(
         path=path, name=str(head["name"]), title=str(head.get("title", head["name"])),
         description=str(head.get("description", "")), produces=produces, seed=int(head.get("seed", 0)),
-        train=tuple(groups), tournaments=tuple(matches), scales=scales,
+        train=tuple(groups), tournaments=tuple(matches), scales=scales, gated=bool(head.get("gated", False)),
     )  # fmt: skip
 
 
@@ -307,31 +340,43 @@ def run_dir(unit: dict, scale: str, results: Path = RESULTS_DIR) -> Path:
 def train_units(suite: Suite, scale: str, results: Path = RESULTS_DIR) -> list[dict]:
     """One unit per (group, agent, seed): the keyword arguments of `magnet.harness.training.train`."""
     suite.budget(scale)
+    return [unit for group in suite.train for unit in group_units(suite, group, scale, results)]
+
+
+def group_units(
+    suite: Suite, group: TrainGroup, scale: str, results: Path = RESULTS_DIR, agents: Iterable[str] | None = None
+) -> list[dict]:
+    """The training units of one group (of its `agents` only, when given), negative controls included."""
     units = []
-    for group in suite.train:
-        budget = suite.group_budget(group, scale)
-        for agent in group.agents:
-            for k in range(budget.seeds):
-                overrides, rival_overrides = group.overrides(scale)
-                episodes = budget.episodes
-                eval_start = 0
-                if is_staged(agent):
-                    overrides["stage1_episodes"] = budget.graph_episodes
-                    episodes += budget.graph_episodes
-                    eval_start = budget.graph_episodes
-                if group.opponent_learns and is_staged(group.opponent):
-                    rival_overrides["stage1_episodes"] = budget.graph_episodes
-                run = f"{agent}-vs-{group.opponent}-seed{k}"
-                unit = {
-                    "key": run, "agent": agent, "profile": budget.profile, "episodes": episodes,
-                    "seed": suite.seed + k, "batch_games": budget.batch_games, "eval_every": budget.eval_every,
-                    "eval_games": budget.eval_games, "eval_batch": budget.eval_batch, "eval_start": eval_start,
-                    "opponent": group.opponent, "overrides": overrides,
-                }  # fmt: skip
-                if group.opponent_learns:
-                    unit.update(opponent_learns=True, opponent_overrides=rival_overrides)
-                unit["out"] = str(run_dir(unit, scale, results).resolve())
-                units.append(unit)
+    budget = suite.group_budget(group, scale)
+    for agent in group.agents if agents is None else [a for a in group.agents if a in set(agents)]:
+        for k in range(budget.seeds):
+            overrides, rival_overrides = group.overrides(scale)
+            episodes = budget.episodes
+            eval_start = 0
+            if is_staged(agent):
+                overrides["stage1_episodes"] = budget.graph_episodes
+                episodes += budget.graph_episodes
+                eval_start = budget.graph_episodes
+            if group.opponent_learns and is_staged(group.opponent):
+                rival_overrides["stage1_episodes"] = budget.graph_episodes
+            run = f"{agent}-vs-{group.opponent}-seed{k}"
+            unit = {
+                "key": run, "agent": agent, "profile": budget.profile, "episodes": episodes,
+                "seed": suite.seed + k, "batch_games": budget.batch_games, "eval_every": budget.eval_every,
+                "eval_games": budget.eval_games, "eval_batch": budget.eval_batch, "eval_start": eval_start,
+                "opponent": group.opponent, "overrides": overrides,
+            }  # fmt: skip
+            if group.opponent_learns:
+                unit.update(opponent_learns=True, opponent_overrides=rival_overrides)
+            if group.task != "standard":
+                unit["task"] = group.task
+            unit["out"] = str(run_dir(unit, scale, results).resolve())
+            units.append(unit)
+            if group.controls:
+                control = {**unit, "key": f"{run}-control", "learn": False}
+                control["out"] = str(run_dir(control, scale, results).resolve())
+                units.append(control)
     return units
 
 
@@ -363,6 +408,7 @@ def tournament_units(suite: Suite, scale: str, results: Path = RESULTS_DIR) -> l
     return [
         {"key": f"match-{re.sub(r'[^A-Za-z0-9]+', '-', m.label).strip('-').lower()}", "label": m.label,
          "team_a": m.team_a, "team_b": m.team_b, "games": budget.eval_games, "batch": budget.eval_batch,
+         "task": m.task,
          "out": str((suite_dir(suite, scale, results) / "matches" / re.sub(r"[^A-Za-z0-9]+", "-", m.label).lower())
                     .resolve())}
         for m in suite.tournaments
@@ -378,9 +424,10 @@ def run_match_unit(**unit: Any) -> dict:
     out = Path(unit["out"])
     out.mkdir(parents=True, exist_ok=True)
     a, b = parse_team(unit["team_a"]).build(), parse_team(unit["team_b"]).build()
-    summary = evaluate_agent(a, b, unit["games"], 0, unit["batch"])
+    summary = evaluate_agent(a, b, unit["games"], 0, unit["batch"], unit.get("task", "standard"))
     atomic_write_json(out / "summary.json", {"label": unit["label"], "team_a": unit["team_a"],
-                                             "team_b": unit["team_b"], **summary})  # fmt: skip
+                                             "team_b": unit["team_b"], "task": unit.get("task", "standard"),
+                                             **summary})  # fmt: skip
     return {"win_rate": summary["win_rate"]}
 
 
@@ -411,13 +458,26 @@ def run_suite(
     suite.budget(scale)
     base = suite_dir(suite, scale, results)
     base.mkdir(parents=True, exist_ok=True)
-    pending = [Unit(u["key"], "magnet.suite:run_training_unit", u)
-               for u in train_units(suite, scale, results) if not unit_done(u)]  # fmt: skip
-    pending += [Unit(u["key"], "magnet.suite:run_match_unit", u)
-                for u in tournament_units(suite, scale, results) if not match_done(u)]  # fmt: skip
-    if pending:
-        run_units(pending, backend=backend, workers=workers, ray_address=ray_address, progress=progress,
-                  log_dir=base / "logs")  # fmt: skip
+
+    def run(units: list[dict], matches: list[dict]) -> None:
+        pending = [Unit(u["key"], "magnet.suite:run_training_unit", u) for u in units if not unit_done(u)]
+        pending += [Unit(u["key"], "magnet.suite:run_match_unit", u) for u in matches if not match_done(u)]
+        if pending:
+            run_units(pending, backend=backend, workers=workers, ray_address=ray_address, progress=progress,
+                      log_dir=base / "logs")  # fmt: skip
+
+    if not suite.gated:
+        run(train_units(suite, scale, results), tournament_units(suite, scale, results))
+    else:  # the matches first (the rungs are judged against them), then one group at a time
+        from .report.ladder import passed_group
+        from .report.runs import load_runs
+
+        run([], tournament_units(suite, scale, results))
+        failed: set[str] = set()
+        for group in suite.train:
+            taking = [a for a in group.agents if a not in failed]
+            run(group_units(suite, group, scale, results, taking), [])
+            failed |= set(taking) - passed_group(suite, load_runs(suite, scale, results), group)
     from .report import write_products
 
     return write_products(suite, scale, results)

@@ -342,6 +342,7 @@ def test_save_and_load_resume_bit_for_bit_with_unlearned_episodes_stored(tmp_pat
 
 def test_profiles_registry_and_network_sizes():
     assert PROFILES["paper"].simulations == 10 and PROFILES["cpu"].simulations == 4
+    assert PROFILES["paper"].episodes_per_update == 8 and PROFILES["cpu"].episodes_per_update == 4  # cpu: departure
     learner = make("mctsnet", profile="paper", seed=0)
     assert isinstance(learner, MCTSNetLearner) and learner.config.simulations == 10
     net = learner.net

@@ -144,13 +144,22 @@ def test_every_shipped_suite_loads():
         assert suite.scales, path
 
 
+# TINY with the learning check's protocol: the escape task, a negative control per run, the random team's level
+TINY_CHECK = TINY.replace('opponent = "random"', 'opponent = "static"\ntask = "escape"\ncontrols = true').replace(
+    "[[tournament]]",
+    '[[tournament]]\nlabel = "random team"\nteam_a = "random"\nteam_b = "static"\ntask = "escape"\n\n[[tournament]]',
+    1,
+)
+
+
 def test_suite_runs_skips_finished_units_and_checks_against_its_reference(tmp_path):
-    suite = load_suite(write(tmp_path, TINY))
+    suite = load_suite(write(tmp_path, TINY_CHECK))
     results, reference = tmp_path / "results", tmp_path / "reference"
     out = run_suite(suite, "smoke", results=results, workers=2, progress=False)
     assert out["missing"] == []
     check = pd.read_csv(results / "smoke" / "learning-check.csv")
-    assert list(check["agent"]) == ["dqn"] and int(check["games"].iloc[0]) == 6
+    assert list(check["agent"]) == ["dqn"] and int(check["trained_games"].iloc[0]) == 6
+    assert int(check["random_games"].iloc[0]) == 6 and not check["control_passes"].iloc[0]
     unit = train_units(suite, "smoke", results)[0]
     (checkpoint,) = list_checkpoints(tmp_path / unit["out"] / "checkpoints")[-1:]
     stamp = checkpoint.stat().st_mtime_ns
@@ -253,3 +262,12 @@ def test_every_product_is_drawn_from_real_runs_with_its_caption(tmp_path):
     table = (results / "smoke" / "table1.md").read_text()
     assert "Config at this scale" in table and "warmup_steps = 2" in table
     assert "| `magnet-sa-gs-mg` |" in table and "| `magnet-sa-mg` |" in table
+
+
+def test_a_tournament_only_suite_needs_no_training_budget(tmp_path):
+    text = '[suite]\nname = "only"\n\n[[tournament]]\nteam_a = "static"\nteam_b = "heuristic"\n'
+    suite = load_suite(write(tmp_path, text + "\n[scale.smoke]\neval_games = 5\n", "only.toml"))
+    assert suite.train == () and suite.budget("smoke").eval_games == 5 and train_units(suite, "smoke") == []
+    assert load_suite("levels").budget("cpu").eval_games == 1000
+    with pytest.raises(SuiteError, match=r"\[scale\.smoke\] needs episodes \(the suite has \[\[train\]\] groups\)"):
+        load_suite(write(tmp_path, TINY.replace("episodes = 8\n", ""), "tiny.toml"))

@@ -14,7 +14,7 @@ from .runs import load_runs
 
 def write_products(suite: Suite | str, scale: str, results: Path = RESULTS_DIR) -> dict:
     """Write what the suite produces under results/<scale>/ (tables, figures, checks); the paths written."""
-    from . import costs, figures, graphvis, tables
+    from . import checks, costs, figures, graphvis, ladder, levels, tables
 
     suite = suite if isinstance(suite, Suite) else load_suite(suite)
     budget = suite.budget_with_note(scale)
@@ -26,13 +26,15 @@ def write_products(suite: Suite | str, scale: str, results: Path = RESULTS_DIR) 
     costs_stem = "costs" if suite.name == "costs" else f"{suite.name}-costs"
     makers = {
         "table1": lambda: tables.write_table1(runs, suite.agents(), budget, scale, out),
-        "learning-check": lambda: tables.write_learning_check(runs, budget, scale, out),
+        "learning-check": lambda: checks.write_learning_check(suite, runs, budget, scale, out),
         "figure-baselines": lambda: figures.figure_baselines(runs, budget, scale, out),
         "figure-modules": lambda: figures.figure_modules(runs, budget, scale, out),
         "figure-graph-loss": lambda: figures.figure_graph_loss(runs, budget, scale, out),
         "figure-graph-evaluation": lambda: figures.figure_graph_evaluation(runs, budget, scale, out),
         "figure-graph-vis": lambda: graphvis.figure_graph_vis(suite, budget, scale, out, results),
         "costs": lambda: costs.write_costs(runs, scale, out, costs_stem),
+        "levels": lambda: levels.write_levels(suite, runs, budget, scale, out),
+        "ladder": lambda: ladder.write_ladder(suite, runs, budget, scale, out),
     }
     for product in suite.produces:
         if product in makers:

@@ -14,7 +14,9 @@ import pandas as pd  # noqa: E402
 
 from ..stats import t_interval, wilson  # noqa: E402
 from ..suite import Budget  # noqa: E402
-from .runs import Runs, aggregate, paper_results  # noqa: E402
+from .gate import BOOTSTRAP_METHOD, LEVEL_LABELS, runs_interval  # noqa: E402
+from .levels import level, read_levels  # noqa: E402
+from .runs import Runs, paper_results  # noqa: E402
 
 LABELS = {
     "magnet-sa-gs-mg": "MAGNet-SA-GS-MG", "magnet-sa-gs": "MAGNet-SA-GS", "magnet-sa-mg": "MAGNet-SA-MG",
@@ -23,16 +25,19 @@ LABELS = {
 }  # fmt: skip
 
 
-def _caption(budget: Budget, scale: str, what: str, staged: str = "") -> str:
-    """`staged`: who plays the graph episodes first, where not every curve's learner does (Fig. 2a: MAGnet)."""
+LEVELS_DRAWN = ("static", "dodger")  # the reference levels drawn beside the Default line
+
+
+def _caption(budget: Budget, scale: str, what: str, staged: str = "", bands: str = BOOTSTRAP_METHOD) -> str:
+    """`staged`: who plays the graph episodes first, where not every curve's learner does (Fig. 2a: MAGnet);
+    `bands`: how the bands over runs are taken."""
     after = f"after {budget.graph_episodes:,} graph episodes" if budget.graph_episodes else ""
     if after:
         after = f" ({staged} {after})" if staged else f" {after}"
     return (
         f"{what} — scale {scale} ({budget.profile} profile): {budget.episodes:,} training episodes"
         + after
-        + f", {budget.seeds} run(s), {budget.eval_games} evaluation games per point; bands: 95% "
-        + ("Student-t over runs." if budget.seeds > 1 else "Wilson over games.")
+        + f", {budget.seeds} run(s), {budget.eval_games} evaluation games per point; bands: 95% {bands}."
         + budget.note
     )
 
@@ -51,9 +56,19 @@ def save_figure(fig, out: Path, name: str, dpi: int = 120) -> list[Path]:
     return paths
 
 
+def curve_bands(curves: pd.DataFrame, agent: str) -> pd.DataFrame:
+    """Per evaluation point of `agent`: mean win % over runs with its 95% bootstrap band (`gate.runs_interval`)."""
+    rows = []
+    for episodes, group in curves[curves["agent"] == agent].groupby("episodes"):
+        ci = runs_interval(group["wins"].to_numpy(), group["games"].to_numpy())
+        rows.append({"episodes": int(episodes), "mean": ci["mean"], "lo": ci["lo"], "hi": ci["hi"],
+                     "runs": len(group)})  # fmt: skip
+    return pd.DataFrame(rows)
+
+
 def _curves(ax, runs: Runs, agents: list[str]) -> None:
     for agent in agents:
-        agg = aggregate(runs.curves, agent) if not runs.curves.empty else pd.DataFrame()
+        agg = curve_bands(runs.curves, agent) if not runs.curves.empty else pd.DataFrame()
         if agg.empty:
             continue
         (line,) = ax.plot(agg["episodes"], agg["mean"], label=LABELS.get(agent, agent), marker="o", markersize=3)
@@ -74,11 +89,31 @@ def _default_line(ax, runs: Runs, label: str = "Default") -> None:
     ax.axhspan(lo, hi, color="black", alpha=0.1, linewidth=0)
 
 
+def _level_lines(ax, levels: pd.DataFrame | None) -> None:
+    """The reference levels a learner must clear (always stop, dodger) as labelled horizontal lines."""
+    for name, style in zip(LEVELS_DRAWN, (":", "-."), strict=True):
+        row = level(levels, name)
+        if row is None:
+            continue
+        label = f"level: {LEVEL_LABELS.get(name, name)}, {row['win']:.1f}%"
+        ax.axhline(row["win"], color="dimgrey", linestyle=style, linewidth=1.2, label=label)
+        ax.axhspan(row["win_lo"], row["win_hi"], color="dimgrey", alpha=0.08, linewidth=0)
+
+
+def _levels_caption(levels: pd.DataFrame | None, scale: str) -> str:
+    if levels is None:
+        return f" Reference levels not measured at this scale (make levels SCALE={scale})."
+    return (f" Grey lines: reference levels (fixed agents against the heuristic team on the same evaluation seeds, "
+            f"results/{scale}/levels.csv), shaded: their Wilson 95% intervals.")  # fmt: skip
+
+
 def figure_baselines(runs: Runs, budget: Budget, scale: str, out: Path) -> list[Path]:
     agents = [a for a in ("magnet-sa-gs-mg", "maddpg", "dqn", "mctsnet") if a in set(runs.curves.get("agent", []))]
     fig, (ours, paper) = plt.subplots(1, 2, figsize=(12, 4.5))
+    levels = read_levels(Path(out).parent, scale)
     _curves(ours, runs, agents)
     _default_line(ours, runs)
+    _level_lines(ours, levels)
     ours.set_title("This suite")
     ours.legend(fontsize=8)
     data = paper_results()["figure2a"]
@@ -89,21 +124,25 @@ def figure_baselines(runs: Runs, budget: Budget, scale: str, out: Path) -> list[
     paper.set_ylim(0, 100)
     paper.grid(alpha=0.3)
     paper.legend(fontsize=8)
-    caption_title(fig, _caption(budget, scale, "Win % against the heuristic team", staged="MAGnet's"))
+    caption = _caption(budget, scale, "Win % against the heuristic team", staged="MAGnet's")
+    caption_title(fig, caption + _levels_caption(levels, scale))
     return save_figure(fig, out, "figure-baselines")
 
 
 def figure_modules(runs: Runs, budget: Budget, scale: str, out: Path) -> list[Path]:
     sa = ["magnet-sa-gs-mg", "magnet-sa-gs", "magnet-sa-mg", "magnet-sa"]
     every = sa + ["magnet-gs-mg", "magnet-gs", "magnet-mg", "magnet"]
+    levels = read_levels(Path(out).parent, scale)
     fig, (left, right) = plt.subplots(1, 2, figsize=(12, 4.5))
-    _curves(left, runs, sa)
+    for ax, agents in ((left, sa), (right, every)):
+        _curves(ax, runs, agents)
+        _default_line(ax, runs)
+        _level_lines(ax, levels)
     left.set_title("Self-attention variants (the paper's Fig. 2b)")
     left.legend(fontsize=8)
-    _curves(right, runs, every)
     right.set_title("All eight module combinations")
     right.legend(fontsize=7, ncol=2)
-    caption_title(fig, _caption(budget, scale, "Win % vs stage-2 episodes"))
+    caption_title(fig, _caption(budget, scale, "Win % vs stage-2 episodes") + _levels_caption(levels, scale))
     return save_figure(fig, out, "figure-modules")
 
 
@@ -151,12 +190,13 @@ def figure_graph_loss(runs: Runs, budget: Budget, scale: str, out: Path) -> list
         ax.set_title(title)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    caption_title(fig, _caption(budget, scale, "Graph loss during graph pre-training"))
+    bands = "Student-t over runs of the loss (none with one run)"
+    caption_title(fig, _caption(budget, scale, "Graph loss during graph pre-training", bands=bands))
     return save_figure(fig, out, "figure-graph-loss")
 
 
 def head_to_head_blocks(episodes: pd.DataFrame, block: int) -> pd.DataFrame:
-    """Team A's win % per block of training episodes after stage 1: per run (Wilson) and over runs (t)."""
+    """Team A's win % per block of training episodes after stage 1, over runs with its bootstrap band."""
     df = episodes[episodes["episode"] >= 0].assign(block=lambda d: d["episode"] // block)
     per_run = (
         df.groupby(["agent", "opponent", "seed", "block"])["result"]
@@ -165,13 +205,9 @@ def head_to_head_blocks(episodes: pd.DataFrame, block: int) -> pd.DataFrame:
     )
     rows = []
     for (agent, opponent, b), group in per_run.groupby(["agent", "opponent", "block"]):
-        rates = 100 * group["wins"] / group["games"]
-        if len(group) >= 2:
-            lo, hi = t_interval(rates)["ci"]
-        else:
-            lo, hi = (100 * v for v in wilson(int(group["wins"].iloc[0]), int(group["games"].iloc[0])))
-        rows.append({"agent": agent, "opponent": opponent, "episodes": int((b + 1) * block), "mean": rates.mean(),
-                     "lo": lo, "hi": hi, "runs": len(group)})  # fmt: skip
+        ci = runs_interval(group["wins"].to_numpy(), group["games"].to_numpy())
+        rows.append({"agent": agent, "opponent": opponent, "episodes": int((b + 1) * block), "mean": ci["mean"],
+                     "lo": ci["lo"], "hi": ci["hi"], "runs": len(group)})  # fmt: skip
     return pd.DataFrame(rows)
 
 

@@ -3,7 +3,11 @@
 Each claim is tested on what the suites stored: Welch's t over runs when each
 side has at least two runs, otherwise a two-proportion z-test over the
 evaluation games; the verdict is "holds", "does not hold" or "undecided at
-this budget" (p >= 0.05), never a judgement call.
+this budget" (p >= 0.05), never a judgement call. A claim that compares
+learned agents is tested only when every agent it compares passes the
+learning gate at that scale (`gate.learning_gate`: its pooled final win %
+against the heuristic team lies above always-stop's); otherwise its verdict
+says why it is not testable. Claims about the stage-1 graph loss are not gated.
 """
 
 from __future__ import annotations
@@ -16,8 +20,12 @@ import pandas as pd
 from ..provenance import provenance
 from ..stats import binomial_vs_half, two_proportions, verdict, welch
 from ..suite import RESULTS_DIR, SUITES_DIR, Suite, load_suite
+from .gate import NO_LEARNING, gate_row, heuristic_curves, learning_gate, levels_not_measured, runs_text
+from .levels import level, read_levels
 from .runs import Runs, final_points, load_runs
 from .tables import SWITCHES, switches
+
+LEVELS_SHOWN = ("static", "dodger", "heuristic")  # the levels a not-testable claim's row shows
 
 
 def _compare_agents(curves: pd.DataFrame, better: list[str], worse: list[str]) -> dict | None:
@@ -31,24 +39,64 @@ def _compare_agents(curves: pd.DataFrame, better: list[str], worse: list[str]) -
     return two_proportions(int(a["wins"].sum()), int(a["games"].sum()), int(b["wins"].sum()), int(b["games"].sum()))
 
 
-def _claims(loaded: dict[str, tuple[Suite, Runs]], scale: str) -> list[dict]:
+def learning_gates(loaded: dict[str, tuple[Suite, Runs]], levels: pd.DataFrame | None) -> dict[str, pd.DataFrame]:
+    """Per suite: the learning gate of each agent whose runs were evaluated against the heuristic team."""
+    return {name: learning_gate(heuristic_curves(suite, runs), levels) for name, (suite, runs) in loaded.items()}
+
+
+def _find_gate(gates: dict[str, pd.DataFrame], where: str, agent: str, opponent: str = "heuristic") -> dict | None:
+    """The gate row of `agent` in suite `where`, else in any suite at the scale that evaluates it the same way."""
+    found = gate_row(gates[where], agent, opponent) if where in gates else None
+    for gate in [] if found is not None else gates.values():
+        found = gate_row(gate, agent, opponent)
+        if found is not None:
+            break
+    return found
+
+
+def _gate_claim(claim: dict, gates: dict[str, pd.DataFrame], levels: pd.DataFrame | None, scale: str) -> dict:
+    """Set `blocked` (the verdict instead of the test) and `shown` (levels and pooled rates) where a compared agent
+    does not pass the learning gate; a claim whose runs are missing stays "not run"."""
+    if claim["test"] is None or not claim.get("compares"):
+        return claim
+    rows = {f"{agent}" + (f" (vs {opp})" if opp != "heuristic" else ""): _find_gate(gates, where, agent, opp)
+            for where, agent, opp in claim["compares"]}  # fmt: skip
+    pooled = [f"`{name}` {r['win']:.1f} [{r['win_lo']:.1f}, {r['win_hi']:.1f}]" for name, r in rows.items() if r]
+    shown = [f"{name} {r['win']:.1f} [{r['win_lo']:.1f}, {r['win_hi']:.1f}]"
+             for name, r in ((n, level(levels, n)) for n in LEVELS_SHOWN) if r]  # fmt: skip
+    claim["shown"] = ("levels: " + ", ".join(shown) + "; " if shown else "") + "pooled win %: " + ", ".join(pooled)
+    absent = [name for name, r in rows.items() if r is None]
+    if absent:
+        claim["blocked"] = f"not testable: no evaluation against the heuristic team for {', '.join(absent)}"
+    elif levels is None or any(r["passed"] is None for r in rows.values()):
+        claim["blocked"] = levels_not_measured(scale)
+    elif not all(r["passed"] for r in rows.values()):
+        claim["blocked"] = NO_LEARNING
+    return claim
+
+
+def _claims(loaded: dict[str, tuple[Suite, Runs]], scale: str, levels: pd.DataFrame | None = None) -> list[dict]:
+    """The paper's claims with their tests; `compares` names (suite, agent, training opponent) of each learned agent
+    a claim compares, and `blocked` says why the test is not read where one of them did not learn."""
     claims = []
     modules = loaded.get("table1")
+    agents = sorted(set(modules[1].curves["agent"])) if modules is not None and not modules[1].curves.empty else []
     for key, label in SWITCHES:
         test = None
-        if modules is not None and not modules[1].curves.empty:
-            agents = sorted(set(modules[1].curves["agent"]))
+        if agents:
             on = [a for a in agents if switches(a)[key]]
             off = [a for a in agents if not switches(a)[key]]
             test = _compare_agents(modules[1].curves, on, off)
         claims.append({"claim": f"the {label} module raises the win rate (Table 1, variants with vs without)",
-                       "test": test})  # fmt: skip
+                       "test": test, "compares": [("table1", a, "heuristic") for a in agents]})  # fmt: skip
     baselines = loaded.get("figure-baselines")
     for other in ("dqn", "mctsnet", "maddpg"):
         test = None
         if baselines is not None and not baselines[1].curves.empty:
             test = _compare_agents(baselines[1].curves, ["magnet-sa-gs-mg"], [other])
-        claims.append({"claim": f"MAGnet-SA-GS-MG beats {other} (final win rate, Fig. 2a)", "test": test})
+        compares = [("figure-baselines", a, "heuristic") for a in ("magnet-sa-gs-mg", other)]
+        claims.append({"claim": f"MAGnet-SA-GS-MG beats {other} (final win rate, Fig. 2a)", "test": test,
+                       "compares": compares})  # fmt: skip
     loss = loaded.get("figure-graph-loss")
     for key, label in (("sa", "self-attention"), ("gs", "graph sharing")):
         test = None
@@ -60,25 +108,87 @@ def _claims(loaded: dict[str, tuple[Suite, Runs]], scale: str) -> list[dict]:
             test = welch(without, with_it)  # positive difference: the module lowers the loss
         claims.append({"claim": f"{label} lowers the final graph loss (Fig. 3b)", "test": test})
     h2h = loaded.get("figure-graph-evaluation")
-    test = None
+    test, compares = None, []
     if h2h is not None and not h2h[1].episodes.empty:
         ep = h2h[1].episodes
         block = h2h[0].budget(scale).block_episodes
         last = ep[ep["episode"] >= max(0, int(ep["episode"].max()) + 1 - block)]
         test = binomial_vs_half(int((last["result"] == "win").sum()), len(last))
+        # the shared-graph team is evaluated against the heuristic team in its own head-to-head runs; the
+        # individual-graph team is not, so its gate is that of its runs trained against the heuristic team
+        for group in (g for g in h2h[0].train if g.opponent_learns):
+            compares += [("figure-graph-evaluation", a, group.opponent) for a in group.agents]
+            compares.append(("table1", group.opponent, "heuristic"))
     claims.append({"claim": "the shared graph beats individual graphs head to head (Fig. 3a, last block)",
-                   "test": test})  # fmt: skip
+                   "test": test, "compares": compares})  # fmt: skip
     return claims
 
 
-def write_report(scale: str, results: Path = RESULTS_DIR) -> Path:
+def _levels_lines(levels: pd.DataFrame | None, scale: str) -> list[str]:
+    lines = ["## Reference levels", ""]
+    if levels is None:
+        return lines + [f"Not measured at this scale (make levels SCALE={scale}): no claim about learned agents is "
+                        "testable.", ""]  # fmt: skip
+    lines += [f"Fixed agents as team A against the heuristic team on the evaluation seeds (results/{scale}/levels.csv);"
+              " win % with its Wilson 95% interval over games.", "",
+              "| agent | games | win % [95% CI] | tie % | loss % | mean length |",
+              "|---|---|---|---|---|---|"]  # fmt: skip
+    for r in levels.to_dict("records"):
+        lines.append(f"| `{r['agent']}` | {int(r['games']):,} | {r['win']:.1f} [{r['win_lo']:.1f}, {r['win_hi']:.1f}] "
+                     f"| {r['tie']:.1f} | {r['loss']:.1f} | {r['mean_length']:.1f} |")  # fmt: skip
+    return lines + [""]
+
+
+def _gate_lines(gates: dict[str, pd.DataFrame], levels: pd.DataFrame | None) -> list[str]:
+    lines = [
+        "## Learning gate", "",
+        "Rung (b), beats always-stop: an agent passes when the Wilson 95% lower bound of its pooled final greedy "
+        "evaluation games against the heuristic team (every run's last curve point, wins / games) lies above the "
+        "upper bound of the always-stop (`static`) level. Only claims whose compared agents all pass are tested.",
+        "", "| suite | agent | trained against | runs (win % each) | pooled wins / games | pooled win % [95% CI] "
+        "| always stop's upper bound | passed |", "|---|---|---|---|---|---|---|---|",
+    ]  # fmt: skip
+    for name, gate in gates.items():
+        for r in gate.to_dict("records"):
+            bound = "-" if r["static_hi"] is None or pd.isna(r["static_hi"]) else f"{r['static_hi']:.1f}"
+            passed = "levels not measured" if r["passed"] is None else ("yes" if r["passed"] else "no")
+            lines.append(f"| {name} | `{r['agent']}` | {r['opponent']} | {runs_text(r['per_run'])} | {r['wins']} / "
+                         f"{r['games']} | {r['win']:.1f} [{r['win_lo']:.1f}, {r['win_hi']:.1f}] | {bound} | "
+                         f"{passed} |")  # fmt: skip
+    if not any(len(g) for g in gates.values()):
+        lines.append("| - | no runs evaluated against the heuristic team at this scale | - | - | - | - | - | - |")
+    return lines + [""]
+
+
+def _claim_line(c: dict) -> str:
+    t = c["test"]
+    if t is None:
+        return f"| {c['claim']} | not run{': ' + c['note'] if 'note' in c else ''} | - | - | not tested |"
+    if "blocked" in c:
+        return f"| {c['claim']} | {c['shown']} | - | - | {c['blocked']} |"
+    p = "-" if t["p"] is None else f"{t['p']:.3g}"
+    v = verdict(t)
+    return (f"| {c['claim']} | {t['test']} (n = {t['n']}) | {t['difference']:+.3f} | {p} | "
+            f"{v if v != 'undecided' else 'undecided at this budget'} |")  # fmt: skip
+
+
+def write_report(scale: str, results: Path = RESULTS_DIR, suites: list[Suite] | None = None) -> Path:
+    """REPORT.md at `scale` over `suites` (default: every shipped suite); a suite with no folder there is "not run"."""
     out = Path(results) / scale
     out.mkdir(parents=True, exist_ok=True)
+    if suites is None:
+        suites = [load_suite(path) for path in sorted(SUITES_DIR.glob("*.toml"))]
     loaded: dict[str, tuple[Suite, Runs]] = {}
-    for path in sorted(SUITES_DIR.glob("*.toml")):
-        suite = load_suite(path)
-        if scale in suite.scales and (out / suite.name).is_dir():
+    not_run = []
+    for suite in suites:
+        if scale not in suite.scales:
+            continue
+        if (out / suite.name).is_dir():
             loaded[suite.name] = (suite, load_runs(suite, scale, results))
+        else:
+            not_run.append(suite.name)
+    levels = read_levels(results, scale)
+    gates = learning_gates(loaded, levels)
     prov = provenance()
     lines = [f"# magnet-bench report, scale `{scale}`", ""]
     lines += [f"Machine: {prov['machine']}", "", f"Versions: {json.dumps(prov['versions'])}; commit "
@@ -89,22 +199,17 @@ def write_report(scale: str, results: Path = RESULTS_DIR) -> Path:
         b = suite.budget(scale)
         lines.append(f"| {name} | {b.profile} | {b.graph_episodes:,} | {b.episodes:,} | {b.seeds} | "
                      f"{b.eval_games:,} | {len(runs.missing)} | {runs.seconds / 3600:.2f} h |")  # fmt: skip
-    lines += ["", "## Tables and figures", ""]
+    for name in not_run:
+        lines.append(f"| {name} | not run at this scale | - | - | - | - | all | - |")
+    lines += [""] + _levels_lines(levels, scale) + _gate_lines(gates, levels)
+    lines += ["## Tables and figures", ""]
     for path in sorted(out.glob("*.md")):
-        if path.name != "REPORT.md":
+        if path.name not in ("REPORT.md", "levels.md"):  # the levels are their own section above
             lines += [f"### {path.stem}", "", path.read_text(), ""]
     for path in sorted(out.glob("*.png")):
         lines += [f"![{path.stem}]({path.name})", ""]
     lines += ["## The paper's claims", "", "| claim | test | difference | p | verdict |", "|---|---|---|---|---|"]
-    for c in _claims(loaded, scale):
-        t = c["test"]
-        if t is None:
-            lines.append(f"| {c['claim']} | not run{': ' + c['note'] if 'note' in c else ''} | - | - | not tested |")
-            continue
-        p = "-" if t["p"] is None else f"{t['p']:.3g}"
-        v = verdict(t)
-        lines.append(f"| {c['claim']} | {t['test']} (n = {t['n']}) | {t['difference']:+.3f} | {p} | "
-                     f"{v if v != 'undecided' else 'undecided at this budget'} |")  # fmt: skip
+    lines += [_claim_line(_gate_claim(c, gates, levels, scale)) for c in _claims(loaded, scale, levels)]
     path = out / "REPORT.md"
     path.write_text("\n".join(lines) + "\n")
     return path

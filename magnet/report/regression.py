@@ -16,9 +16,11 @@ from pathlib import Path
 
 import pandas as pd
 
+from ..harness.tasks import MEASURES
 from ..provenance import git_commit
 from ..stats import wilson
 from ..suite import RESULTS_DIR, Suite, train_units
+from .checks import learning_check_frame, verdicts
 from .runs import load_runs
 from .tables import graph_loss_check_frame
 
@@ -39,17 +41,26 @@ def snapshot(suite: Suite, scale: str, results: Path = RESULTS_DIR) -> dict:
         episodes = pd.read_parquet(Path(unit["out"]) / "episodes.parquet").sort_values("episode")
         first = episodes.head(unit["batch_games"])
         exact[f"first round {unit['key']}"] = {"results": list(first["result"]), "lengths": list(first["length"])}
-        curve = runs.curves[(runs.curves["agent"] == unit["agent"]) & (runs.curves["seed"] == unit["seed"])]
+        kept = runs.curves if unit.get("learn", True) else runs.controls
+        curve = kept[(kept["agent"] == unit["agent"]) & (kept["seed"] == unit["seed"])
+                     & (kept["opponent"] == unit["opponent"])]  # fmt: skip
+        measure = MEASURES[unit.get("task", "standard")]
+        count = "wins" if measure == "win" else measure
         q = max(1, len(episodes) // 4)
         for name, part in (("first", episodes.head(q)), ("last", episodes.tail(q))):
             wins = int((part["result"] == "win").sum())
             statistical[f"training games, {name} quarter, {unit['key']}"] = {"wins": wins, "games": len(part)}
         for name, row in (("untrained", curve.loc[curve["episodes"].idxmin()]),
                           ("trained", curve.loc[curve["episodes"].idxmax()])):  # fmt: skip
-            statistical[f"{name} win rate {unit['key']}"] = {"wins": int(row["wins"]), "games": int(row["games"])}
+            statistical[f"{name} {measure} rate {unit['key']}"] = {"wins": int(row[count]), "games": int(row["games"])}
     holds = {}
     for r in graph_loss_check_frame(runs).to_dict("records"):
         holds[f"stage-1 graph loss falls ({r['measure']}), {r['agent']}"] = r["falls"]
+    checked = learning_check_frame(suite, runs)
+    if not checked.empty:
+        for v in verdicts(checked).to_dict("records"):
+            holds[f"learning check passes ({v['task']}), {v['agent']}"] = v["passes"]
+            holds[f"negative control fails ({v['task']}), {v['agent']}"] = v["control_fails"]
     return {"suite": suite.name, "scale": scale, "exact": exact, "statistical": statistical, "holds": holds}
 
 

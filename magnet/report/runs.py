@@ -29,10 +29,11 @@ class Runs:
     missing: list[str]  # units with no results yet
     seconds: float  # training wall time summed over runs
     episodes: pd.DataFrame  # every training episode: agent, opponent, seed, episode (from the curve's start), result
+    controls: pd.DataFrame  # the negative controls' curves (same runs, no update), kept apart from `curves`
 
 
 def load_runs(suite: Suite, scale: str, results: Path) -> Runs:
-    frames, extra, missing, seconds, played = [], {}, [], 0.0, []
+    frames, extra, missing, seconds, played, controls = [], {}, [], 0.0, [], []
     for unit in train_units(suite, scale, results):
         out = Path(unit["out"])
         if not (out / "curve.parquet").is_file():
@@ -47,6 +48,9 @@ def load_runs(suite: Suite, scale: str, results: Path) -> Runs:
             episodes=curve["episodes"] - unit["eval_start"],
         )  # fmt: skip
         seconds += float(curve["train_seconds"].max())
+        if not unit.get("learn", True):
+            controls.append(curve)
+            continue
         frames.append(curve)
         if (out / "episodes.parquet").is_file():
             ep = pd.read_parquet(out / "episodes.parquet")
@@ -65,7 +69,8 @@ def load_runs(suite: Suite, scale: str, results: Path) -> Runs:
     curves = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
     extra_frames = {k: pd.concat(v, ignore_index=True) for k, v in extra.items()}
     episodes = pd.concat(played, ignore_index=True) if played else pd.DataFrame()
-    return Runs(curves, extra_frames, matches, missing, seconds, episodes)
+    control_curves = pd.concat(controls, ignore_index=True) if controls else pd.DataFrame()
+    return Runs(curves, extra_frames, matches, missing, seconds, episodes, control_curves)
 
 
 def aggregate(curves: pd.DataFrame, agent: str, opponent: str | None = None) -> pd.DataFrame:

@@ -6,8 +6,9 @@ from pathlib import Path
 
 import pandas as pd
 
-from ..stats import t_interval, wilson
 from ..suite import Budget
+from .gate import BOOTSTRAP_METHOD, LEVEL_LABELS, gate_row, learning_gate, runs_interval, runs_text
+from .levels import read_levels
 from .runs import Runs, final_points, paper_results
 
 SWITCHES = (("sa", "SA"), ("gs", "GS"), ("mg", "MG"))
@@ -18,30 +19,45 @@ def switches(agent: str) -> dict[str, bool]:
     return {key: key in parts for key, _ in SWITCHES}
 
 
-def _interval(points: pd.DataFrame) -> tuple[float, float, float, str]:
-    """Mean win % over runs and its 95% interval (t over runs; Wilson over games with one run)."""
-    rates = 100 * points["win_rate"].to_numpy()
-    if len(points) >= 2:
-        ti = t_interval(rates)
-        return ti["mean"], ti["ci"][0], ti["ci"][1], f"t, {len(points)} runs"
-    g = points.iloc[0]
-    lo, hi = wilson(int(g["wins"]), int(g["games"]))
-    return float(rates[0]), 100 * lo, 100 * hi, f"Wilson, 1 run of {int(g['games'])} games"
+def _interval(points: pd.DataFrame) -> dict:
+    """Mean win % over runs, its 95% percentile bootstrap interval over runs (`gate.runs_interval`), each run's."""
+    return runs_interval(points["wins"].to_numpy(), points["games"].to_numpy())
 
 
-def table1_frame(runs: Runs, agents: list[str], at: int | None = None) -> pd.DataFrame:
+def _level_rows(levels: pd.DataFrame | None) -> list[dict]:
+    """The reference levels as rows under the learners: Wilson 95% over their games, nothing to compare in the paper."""
+    rows = []
+    for r in [] if levels is None else levels.to_dict("records"):
+        rows.append({"kind": "level", "agent": r["agent"], "SA": "-", "GS": "-", "MG": "-", "episodes": None,
+                     "win": r["win"], "lo": r["win_lo"], "hi": r["win_hi"], "runs": "-",
+                     "interval": f"Wilson, {int(r['games'])} games", "beats_static": None, "gate": "-", "paper": None,
+                     "paper_pm": None, "difference": None, "paper_inside": None})  # fmt: skip
+    return rows
+
+
+def table1_frame(
+    runs: Runs, agents: list[str], at: int | None = None, levels: pd.DataFrame | None = None
+) -> pd.DataFrame:
+    """One row per agent (its final or `at` points over runs), then one per reference level when they are measured.
+
+    `beats_static` is the learning gate (`gate.learning_gate`): True or False, None without levels."""
     paper = paper_results()["table1"]["rows"]
     rows = []
     for agent in agents:
         points = final_points(runs.curves, agent, at) if not runs.curves.empty else pd.DataFrame()
-        row = {"agent": agent, **{label: "+" if on else "-" for (key, label), on in
-                                  zip(SWITCHES, switches(agent).values(), strict=True)}}  # fmt: skip
+        row = {"kind": "learner", "agent": agent, **{label: "+" if on else "-" for (key, label), on in
+                                                     zip(SWITCHES, switches(agent).values(), strict=True)}}  # fmt: skip
         if points is None or len(points) == 0:
-            row.update(episodes=None, win=None, lo=None, hi=None, interval="not run")
+            row.update(episodes=None, win=None, lo=None, hi=None, runs="-", interval="not run", beats_static=None,
+                       gate="-")  # fmt: skip
         else:
-            mean, lo, hi, how = _interval(points)
-            row.update(episodes=int(points["episodes"].max()), win=round(mean, 1), lo=round(lo, 1), hi=round(hi, 1),
-                       interval=how)  # fmt: skip
+            points = points.sort_values("seed")
+            ci = _interval(points)
+            heuristic = gate_row(learning_gate(points, levels, at), agent)
+            row.update(episodes=int(points["episodes"].max()), win=round(ci["mean"], 1), lo=round(ci["lo"], 1),
+                       hi=round(ci["hi"], 1), runs=runs_text(ci["runs"]), interval=f"bootstrap, {len(points)} runs",
+                       beats_static=None if heuristic is None else heuristic["passed"],
+                       gate=_gate_text(heuristic, levels))  # fmt: skip
         p = paper.get(agent)
         row["paper"] = p["win"] if p else None
         row["paper_pm"] = p["pm"] if p else None
@@ -51,90 +67,81 @@ def table1_frame(runs: Runs, agents: list[str], at: int | None = None) -> pd.Dat
         else:
             row["difference"] = row["paper_inside"] = None
         rows.append(row)
-    return pd.DataFrame(rows)
+    return pd.DataFrame(rows + _level_rows(levels))
+
+
+def _gate_text(row: dict | None, levels: pd.DataFrame | None) -> str:
+    if row is None:
+        return "not evaluated against the heuristic team"
+    if row["passed"] is None:
+        return "levels not measured" if levels is None else "no always-stop level"
+    return "yes" if row["passed"] else "no"
+
+
+def _missing(value) -> bool:
+    return value is None or (not isinstance(value, str) and pd.isna(value))
 
 
 def _markdown(frame: pd.DataFrame, caption: str) -> str:
-    head = "| agent | SA | GS | MG | episodes | win % [95% CI] | paper win % | difference | paper inside CI |"
-    lines = [caption, "", head, "|" + "---|" * 9]
+    head = ("| agent | SA | GS | MG | episodes | win % [95% CI] | runs (win % each) | beats always stop | "
+            "paper win % | difference | paper inside CI |")  # fmt: skip
+    lines = [caption, "", head, "|" + "---|" * 11]
     for r in frame.itertuples():
-        ours = "not run" if r.win is None or pd.isna(r.win) else f"{r.win:.1f} [{r.lo:.1f}, {r.hi:.1f}]"
-        paper = "-" if r.paper is None or pd.isna(r.paper) else f"{r.paper:.1f} ± {r.paper_pm:.1f}"
-        diff = "-" if r.difference is None or pd.isna(r.difference) else f"{r.difference:+.1f}"
-        inside = "-" if r.paper_inside is None or pd.isna(r.paper_inside) else ("yes" if r.paper_inside else "no")
-        episodes = "-" if r.episodes is None or pd.isna(r.episodes) else f"{int(r.episodes):,}"
-        lines.append(f"| `{r.agent}` | {r.SA} | {r.GS} | {r.MG} | {episodes} | {ours} | {paper} | {diff} | {inside} |")
+        ours = "not run" if _missing(r.win) else f"{r.win:.1f} [{r.lo:.1f}, {r.hi:.1f}]"
+        paper = "-" if _missing(r.paper) else f"{r.paper:.1f} ± {r.paper_pm:.1f}"
+        diff = "-" if _missing(r.difference) else f"{r.difference:+.1f}"
+        inside = "-" if _missing(r.paper_inside) else ("yes" if r.paper_inside else "no")
+        episodes = "-" if _missing(r.episodes) else f"{int(r.episodes):,}"
+        name = f"level: {LEVEL_LABELS.get(r.agent, r.agent)}" if r.kind == "level" else f"`{r.agent}`"
+        lines.append(f"| {name} | {r.SA} | {r.GS} | {r.MG} | {episodes} | {ours} | {r.runs} | {r.gate} | {paper} | "
+                     f"{diff} | {inside} |")  # fmt: skip
     return "\n".join(lines) + "\n"
 
 
 def _latex(frame: pd.DataFrame, caption: str) -> str:
-    lines = [r"\begin{table}[t]", r"\centering", r"\begin{tabular}{cccrr}", r"\hline",
-             r"SA & GS & MG & win \% (this suite) & win \% (paper) \\", r"\hline"]  # fmt: skip
+    lines = [r"\begin{table}[t]", r"\centering", r"\begin{tabular}{cccrrr}", r"\hline",
+             r"SA & GS & MG & win \% (this suite) & runs & win \% (paper) \\", r"\hline"]  # fmt: skip
     for r in frame.itertuples():
-        ours = "--" if r.win is None or pd.isna(r.win) else f"{r.win:.1f} [{r.lo:.1f}, {r.hi:.1f}]"
-        paper = "--" if r.paper is None or pd.isna(r.paper) else f"{r.paper:.1f} $\\pm$ {r.paper_pm:.1f}"
-        lines.append(f"{r.SA} & {r.GS} & {r.MG} & {ours} & {paper} \\\\")
+        ours = "--" if _missing(r.win) else f"{r.win:.1f} [{r.lo:.1f}, {r.hi:.1f}]"
+        paper = "--" if _missing(r.paper) else f"{r.paper:.1f} $\\pm$ {r.paper_pm:.1f}"
+        if r.kind == "level":
+            lines.append(f"\\multicolumn{{3}}{{l}}{{level: {LEVEL_LABELS.get(r.agent, r.agent)}}} & {ours} & "
+                         f"-- & {paper} \\\\")  # fmt: skip
+        else:
+            lines.append(f"{r.SA} & {r.GS} & {r.MG} & {ours} & {r.runs} & {paper} \\\\")
     lines += [r"\hline", r"\end{tabular}", f"\\caption{{{caption.replace('%', chr(92) + '%')}}}", r"\end{table}"]
     return "\n".join(lines) + "\n"
 
 
 def write_table1(runs: Runs, agents: list[str], budget: Budget, scale: str, out: Path) -> list[Path]:
+    levels = read_levels(Path(out).parent, scale)
+    where = (
+        f" Levels: fixed agents as team A against the heuristic team on the same evaluation seeds (the levels "
+        f"suite, results/{scale}/levels.csv), Wilson 95% over their games."
+        if levels is not None
+        else f" Reference levels not measured at this scale (make levels SCALE={scale}): no learner is gated."
+    )
     caption = (
         f"Table 1 at scale `{scale}` ({budget.profile} profile): win % against the heuristic team after "
         f"{budget.episodes:,} stage-2 episodes (stage 1: {budget.graph_episodes:,} graph episodes), "
-        f"{budget.seeds} run(s), {budget.eval_games:,} greedy evaluation games per run; 95% interval: Student-t "
-        "over runs (Wilson over games with one run). Paper: 50,000 graph episodes, then 50,000 or 500,000 "
-        "decision episodes (ambiguity 1); its ± is unexplained." + budget.note
+        f"{budget.seeds} run(s), {budget.eval_games:,} greedy evaluation games per run; 95% interval: "
+        f"{BOOTSTRAP_METHOD}; 'runs' lists each run's win %. 'beats always stop': the Wilson 95% lower bound of "
+        "the runs' pooled final evaluation games lies above the always-stop level's upper bound (the learning "
+        "gate; only agents that pass it are compared in REPORT.md)." + where + " Paper: 50,000 graph episodes, "
+        "then 50,000 or 500,000 decision episodes (ambiguity 1); its ± is unexplained." + budget.note
     )
-    frame = table1_frame(runs, agents)
+    frame = table1_frame(runs, agents, levels=levels)
     written = []
     tables = [("table1", frame, caption)]
     for at in budget.checkpoint_episodes:
-        tables.append((f"table1-at-{at}", table1_frame(runs, agents, at), caption + f" Here: at {at:,} episodes."))
+        tables.append((f"table1-at-{at}", table1_frame(runs, agents, at, levels),
+                       caption + f" Here: at {at:,} episodes."))  # fmt: skip
     for name, df, cap in tables:
         for suffix, text in ((".md", _markdown(df, cap)), (".tex", _latex(df, cap)), (".csv", df.to_csv(index=False))):
             path = out / f"{name}{suffix}"
             path.write_text(text)
             written.append(path)
     return written
-
-
-def _quarter_rates(episodes: pd.DataFrame) -> dict:
-    """Win % with Wilson 95% in the first and the last quarter of a run's training games."""
-    ep = episodes.sort_values("episode")
-    q = max(1, len(ep) // 4)
-    out = {}
-    for name, part in (("first", ep.head(q)), ("last", ep.tail(q))):
-        k, n = int((part["result"] == "win").sum()), len(part)
-        lo, hi = wilson(k, n)
-        out.update({f"train_{name}_win": 100 * k / n, f"train_{name}_lo": 100 * lo, f"train_{name}_hi": 100 * hi})
-    out["train_quarter"] = q
-    return out
-
-
-def learning_check_frame(runs: Runs) -> pd.DataFrame:
-    """Per run: the untrained (first point) and trained (last point) greedy win % with Wilson 95%, and the win %
-    of the training games themselves (the learner's exploring policy) in the first and the last quarter."""
-    rows = []
-    for (agent, opponent, seed), group in runs.curves.groupby(["agent", "opponent", "seed"]):
-        if len(group) < 2:  # no before and after (graph pre-training alone: see the graph-loss check)
-            continue
-        first, last = group.loc[group["episodes"].idxmin()], group.loc[group["episodes"].idxmax()]
-        row = {
-            "agent": agent, "opponent": opponent, "seed": int(seed), "episodes": int(last["episodes"]),
-            "games": int(last["games"]), "untrained_win": 100 * first["win_rate"],
-            "untrained_lo": 100 * first["win_lo"], "untrained_hi": 100 * first["win_hi"],
-            "trained_win": 100 * last["win_rate"], "trained_lo": 100 * last["win_lo"],
-            "trained_hi": 100 * last["win_hi"], "learned": bool(last["win_lo"] > first["win_hi"]),
-        }  # fmt: skip
-        if not runs.episodes.empty:
-            mine = runs.episodes[(runs.episodes["agent"] == agent) & (runs.episodes["opponent"] == opponent)
-                                 & (runs.episodes["seed"] == seed) & (runs.episodes["episode"] >= 0)]  # fmt: skip
-            if len(mine):
-                row.update(_quarter_rates(mine))
-                row["learned_in_training"] = bool(row["train_last_lo"] > row["train_first_hi"])
-        rows.append(row)
-    return pd.DataFrame(rows)
 
 
 def graph_loss_check_frame(runs: Runs) -> pd.DataFrame:
@@ -170,7 +177,7 @@ def graph_loss_check_frame(runs: Runs) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def _graph_loss_lines(frame: pd.DataFrame) -> list[str]:
+def graph_loss_lines(frame: pd.DataFrame) -> list[str]:
     if frame.empty:
         return []
     lines = [
@@ -190,40 +197,3 @@ def _graph_loss_lines(frame: pd.DataFrame) -> list[str]:
         lines.append(f"| `{r['agent']}` | {r['measure']} | {r['seeds']} | {start} | {end} | "
                      f"{'yes' if r['falls'] else 'no'} |")  # fmt: skip
     return lines
-
-
-def write_learning_check(runs: Runs, budget: Budget, scale: str, out: Path) -> list[Path]:
-    frame = learning_check_frame(runs)
-    graph = graph_loss_check_frame(runs)
-    lines = [
-        f"Learning check at scale `{scale}` ({budget.profile} profile, {budget.episodes:,} training episodes unless "
-        "the suite gives a group its own budget): greedy win % of each learner before and after training over "
-        f"{budget.eval_games} evaluation games on fixed seeds, "
-        "and the win % of its training games (its exploring policy) in the first and the last quarter of training; "
-        "Wilson 95% intervals. 'learned' means the later interval lies above the earlier one. The training-game "
-        "measure also moves with an exploration schedule (DQN's epsilon decays), so it is evidence only for learners "
-        "whose exploration is fixed (MADDPG's Gumbel sampling).",
-        "",
-        "| agent | opponent | seed | greedy, untrained | greedy, trained | learned (greedy) | training games, first "
-        "quarter | training games, last quarter | learned (training games) |",
-        "|---|---|---|---|---|---|---|---|---|",
-    ]
-    for r in frame.to_dict("records"):
-        g0 = f"{r['untrained_win']:.1f} [{r['untrained_lo']:.1f}, {r['untrained_hi']:.1f}]"
-        g1 = f"{r['trained_win']:.1f} [{r['trained_lo']:.1f}, {r['trained_hi']:.1f}]"
-        t0 = t1 = "-"
-        if "train_first_win" in r and not pd.isna(r["train_first_win"]):
-            t0 = f"{r['train_first_win']:.1f} [{r['train_first_lo']:.1f}, {r['train_first_hi']:.1f}]"
-            t1 = f"{r['train_last_win']:.1f} [{r['train_last_lo']:.1f}, {r['train_last_hi']:.1f}]"
-        lt = "-" if t0 == "-" else ("yes" if r["learned_in_training"] else "no")
-        lines.append(f"| `{r['agent']}` | {r['opponent']} | {r['seed']} | {g0} | {g1} | "
-                     f"{'yes' if r['learned'] else 'no'} | {t0} | {t1} | {lt} |")  # fmt: skip
-    lines += _graph_loss_lines(graph)
-    md, csv = out / "learning-check.md", out / "learning-check.csv"
-    md.write_text("\n".join(lines) + "\n")
-    csv.write_text(frame.to_csv(index=False))
-    written = [md, csv]
-    if not graph.empty:
-        written.append(out / "graph-loss-check.csv")
-        written[-1].write_text(graph.to_csv(index=False))
-    return written
