@@ -24,6 +24,8 @@ import numpy as np
 import pandas as pd
 from scipy import stats as _stats
 
+from .pommerman.constants import NUM_ACTIONS
+
 CONFIDENCE = 0.95
 
 
@@ -138,7 +140,6 @@ def stratified_bootstrap(
 # -- tournament summaries -------------------------------------------------------
 
 SEAT_ASSIGNMENTS = ("02", "13")
-NUM_ACTIONS = 6  # Stop, Up, Down, Left, Right, Bomb
 
 
 def _team_a(df: pd.DataFrame, column: str) -> np.ndarray | None:
