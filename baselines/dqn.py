@@ -1,4 +1,4 @@
-"""Multi-agent DQN after Egorov 2016: the DQN baseline of the MAGnet paper (``shared/spec/agents.md`` §4).
+"""Multi-agent DQN after Egorov 2016: the DQN baseline of the MAGnet paper (docs/PROTOCOL.md#dqn).
 
 One Q-network theta plays both learners of a team. Training runs in rounds of
 K episodes: in round k the team member in column k mod 2 (column 0 is the
@@ -67,8 +67,8 @@ PROFILES = {
     ),
     "cpu": DQNConfig(
         profile="cpu",
-        learning_starts=500,  # cpu-profile departure (spec 5,000): a cpu run stores a few thousand transitions
-        target_every=100,  # cpu-profile departure (spec 1,000): a cpu run takes a few hundred gradient steps
+        learning_starts=500,  # docs/PROTOCOL.md#cpu-departures: a cpu run stores a few thousand transitions
+        target_every=100,  # docs/PROTOCOL.md#cpu-departures: a cpu run takes a few hundred gradient steps
     ),
 }
 
@@ -80,7 +80,7 @@ HIDDEN = 128
 BOARD = 11
 
 
-# -- network (§4.1) ----------------------------------------------------------
+# -- network (docs/PROTOCOL.md#dqn-network) ----------------------------------------
 
 
 class QNetwork(Tower):
@@ -166,7 +166,7 @@ class SlotState:
 class DQNLearner(Learner):
     """Multi-agent DQN (Egorov 2016): one Q-network, one teammate trained at a time, the other frozen."""
 
-    description = "multi-agent DQN after Egorov 2016: one Q-network, one teammate trained at a time (agents.md §4)"
+    description = "multi-agent DQN after Egorov: one Q-network, one teammate trained at a time (docs/PROTOCOL.md#dqn)"
 
     def __init__(self, profile: str = "cpu", seed: int = 0, device: str = "cpu", **overrides) -> None:
         self.config: DQNConfig = make_config(PROFILES, profile, overrides)

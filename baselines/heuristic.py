@@ -1,9 +1,9 @@
 """The reference SimpleAgent (the "default Pommerman AI"), re-implemented exactly, batched and compiled.
 
-The decision procedure is `shared/spec/simple-agent.md`: a depth-10 BFS with
+The decision procedure is docs/PROTOCOL.md#heuristic: a depth-10 BFS with
 random predecessor tie-breaks, then rules A-G, with the agent's two pieces of
 memory (`recent` cells of rule G, `prev_dir` of rule C). Every random draw
-comes from the game's own stream in the reference's order (spec §3), so four of
+comes from the game's own stream in the reference's order (docs/PROTOCOL.md#heuristic-draws), so four of
 these agents in a game seeded with a reference seed replay the reference game
 draw for draw.
 

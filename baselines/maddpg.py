@@ -1,10 +1,10 @@
-"""MADDPG baseline (agents.md §6, after Lowe et al. 2017): two learners, decentralised actors, centralised critics.
+"""MADDPG after Lowe et al. 2017 (docs/PROTOCOL.md#maddpg): two learners, decentralised actors, centralised critics.
 
 Each learning agent (column 0 and column 1 of `seats`: the lower and the
 higher seat of the learners' team) has its own actor, E_flat (372) -> 5 x 128
 -> 6 logits, and its own critic, which sees every agent's E_flat in seat order
 and every agent's action vector (1512 -> 3 x 128 -> 1). Six discrete actions go
-through the Gumbel-softmax device of §3.6: the executed action is the argmax of
+through the Gumbel-softmax device of docs/PROTOCOL.md#gumbel-ddpg: the executed action is the argmax of
 a soft sample y = softmax(l + g), the critic is fed y, and the actor is trained
 through the reparameterised sample. Evaluation plays argmax of the logits.
 
@@ -48,7 +48,7 @@ from magnet.pommerman.constants import NUM_ACTIONS
 
 @dataclass(frozen=True)
 class MADDPGConfig:
-    """Hyper-parameters (agents.md §6): the MADDPG reference code's defaults but for the learning rates and gamma."""
+    """Hyper-parameters (docs/PROTOCOL.md#maddpg): the MADDPG reference code's, but for the learning rates and gamma."""
 
     profile: str = "paper"
     actor_hidden: tuple[int, ...] = (128, 128, 128, 128, 128)  # "5 fully connected layers with 128 neurons"
@@ -71,9 +71,9 @@ PROFILES = {
     "paper": MADDPGConfig(),
     "cpu": MADDPGConfig(
         profile="cpu",
-        replay_capacity=200_000,  # the spec's cpu reduction: replay 1e6 -> 2e5
-        warmup=500,  # cpu-profile departure (spec 10,000): a cpu run plays 1,500-3,000 team steps in all
-        update_every=4,  # cpu-profile departure (spec 100): a few hundred updates in such a run, not a handful
+        replay_capacity=200_000,  # a plain cpu reduction (docs/PROTOCOL.md#cpu-departures): replay 1e6 -> 2e5
+        warmup=500,  # docs/PROTOCOL.md#cpu-departures: a cpu run plays 1,500-3,000 team steps in all
+        update_every=4,  # docs/PROTOCOL.md#cpu-departures: a few hundred updates in such a run, not a handful
     ),
 }
 CRITIC_SCOPES = ("all", "team", "paper")
@@ -170,7 +170,7 @@ class MADDPGGreedy(Agent):
 class MADDPGLearner(Learner):
     """Two MADDPG learners for the learners' team (registry name `maddpg`).
 
-    Replay: one joint entry per team step of a running game (agents.md §6). It
+    Replay: one joint entry per team step of a running game (docs/PROTOCOL.md#maddpg). It
     holds x_t (all four agents' E_flat numerators, int8[4, 372], in seat order;
     a dead agent keeps its last observation, the one it last acted on), the
     learners' relaxed samples y (zeros for a learner that did not act), every

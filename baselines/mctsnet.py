@@ -1,4 +1,4 @@
-"""MCTSNet after Guez et al. 2018, adapted to team play: the MCTSNet baseline of the MAGnet paper (agents.md §5).
+"""MCTSNet after Guez et al. 2018, adapted to team play: the paper's MCTSNet baseline (docs/PROTOCOL.md#mctsnet).
 
 Each learner decision runs a learned search on a copy of the true engine
 state: an embedding network gives every node a memory, a simulation policy
@@ -19,7 +19,7 @@ together on one private batch holding every node's state: each simulation is
 one descent kernel, one engine step, one heuristic-agent call and one network
 call for the new nodes of every tree, and a backup call per tree level.
 
-Training is on-policy policy gradient (§5.3): after B complete episodes every
+Training is on-policy policy gradient (docs/PROTOCOL.md#mctsnet-training): after B complete episodes every
 stored tree is replayed from its stored node inputs with gradients, end to
 end through the readout, the backups and the embeddings; the simulation
 policy gets REINFORCE with the anytime credit (the decrease of the readout
@@ -87,7 +87,7 @@ PROFILES = {
     "cpu": MCTSNetConfig(
         profile="cpu",
         simulations=4,
-        episodes_per_update=4,  # cpu-profile departure (spec 8): 20 gradient steps in 80 episodes, not 10
+        episodes_per_update=4,  # docs/PROTOCOL.md#cpu-departures: 20 gradient steps in 80 episodes, not 10
     ),
 }
 
@@ -100,7 +100,7 @@ _OTHERS = np.array([[b for b in range(4) if b != s] for s in range(4)], dtype=np
 _ONE_HOT = np.vstack([np.zeros((1, NUM_ACTIONS), _F), np.eye(NUM_ACTIONS, dtype=_F)])  # row a + 1; -1 -> zeros
 
 
-# -- networks (§5.1) -------------------------------------------------------------
+# -- networks (docs/PROTOCOL.md#mctsnet-networks) --------------------------------------
 
 
 class MCTSNet(nn.Module):
@@ -186,7 +186,7 @@ def _tensors(maps: np.ndarray, position: np.ndarray, action: np.ndarray, device)
     return planes, one_hot
 
 
-# -- search (§5.2) ---------------------------------------------------------------------
+# -- search (docs/PROTOCOL.md#mctsnet-search) ------------------------------------------------
 
 
 @njit(cache=True)
@@ -237,12 +237,14 @@ def _joint_actions(dst, seats, action, model_seats, model_actions, acting, actio
 
 
 @njit(cache=True)
-def _outcomes(dst, seats, rewards, done, agents, actions, reward, terminal):
-    """Edge reward and terminal flag of each new node (game over or searcher dead); clears the joint actions."""
+def _outcomes(dst, seats, rewards, done, agents, actions, reward, terminal, own_outcome):
+    """Edge reward and terminal flag of each new node (game over or searcher dead); clears the joint actions.
+    With `own_outcome` (the task's rule, docs/PROTOCOL.md#tasks) a searcher that died scores -1."""
     for i in range(dst.shape[0]):
         b = dst[i]
-        reward[i] = rewards[b, seats[i]]
-        terminal[i] = done[b] or agents[b, seats[i], A_ALIVE] == 0
+        dead = agents[b, seats[i], A_ALIVE] == 0
+        reward[i] = -1.0 if (own_outcome and dead) else rewards[b, seats[i]]
+        terminal[i] = done[b] or dead
         for k in range(4):
             actions[b, k] = 0
 
@@ -351,6 +353,7 @@ class Search:
         self.capacity = 0  # trees
         self.timing = {"engine": 0.0, "heuristic": 0.0, "network": 0.0, "search": 0.0, "expansions": 0, "trees": 0}
         self.clock = time.perf_counter  # the benchmark may count thread CPU time instead
+        self.own_outcome = False  # score a dead searcher -1 (the task's reward rule, see Learner.reward_rule)
 
     def _ensure(self, trees: int, full_observability: bool) -> None:
         env = self.env
@@ -445,7 +448,7 @@ class Search:
                 te.finished[dst] = True
                 reward = np.empty(n, np.float32)
                 terminal = np.empty(n, np.bool_)
-                _outcomes(dst, s, res.rewards, res.done, te.agents, actions, reward, terminal)
+                _outcomes(dst, s, res.rewards, res.done, te.agents, actions, reward, terminal, self.own_outcome)
                 tree["reward"][t, new] = reward
                 tree["terminal"][t, new] = terminal
                 maps, position = node_inputs(te, dst, s)
@@ -663,12 +666,15 @@ class _Acting:
 class MCTSNetPlayer(Agent):
     """The greedy MCTSNet: argmax of the readout after M simulations (the simulation policy still samples)."""
 
-    description = "MCTSNet greedy player: model-based, full-state search (agents.md §5)"
+    description = "MCTSNet greedy player: model-based, full-state search (docs/PROTOCOL.md#mctsnet)"
 
-    def __init__(self, net: MCTSNet, simulations: int, seed: int, device: torch.device) -> None:
+    def __init__(
+        self, net: MCTSNet, simulations: int, seed: int, device: torch.device, own_outcome: bool = False
+    ) -> None:
         self.net, self.seed, self.device = net, int(seed), device
         self.M = int(simulations)
         self.acting = _Acting(Search(net, simulations, device))
+        self.acting.search.own_outcome = bool(own_outcome)
 
     def bind_env(self, env: BatchedPommerman) -> None:
         """Search from the states of `env`, whose observations `act` receives."""
@@ -702,7 +708,7 @@ class MCTSNetLearner(Learner):
     games' states (see the module docstring).
     """
 
-    description = "MCTSNet after Guez et al. 2018: model-based, full-state search with the simulator (agents.md §5)"
+    description = "MCTSNet after Guez et al. 2018: model-based, full-state search (docs/PROTOCOL.md#mctsnet)"
 
     def __init__(self, profile: str = "cpu", seed: int = 0, device: str = "cpu", **overrides) -> None:
         self.config: MCTSNetConfig = make_config(PROFILES, profile, overrides)
@@ -729,6 +735,11 @@ class MCTSNetLearner(Learner):
     def bind_env(self, env: BatchedPommerman) -> None:
         """Search from the states of `env`, whose observations `act` receives."""
         self.acting.bind(env)
+
+    def reward_rule(self, own_outcome: bool) -> None:
+        """The search scores simulated outcomes by the task's rule, in training and in the greedy player."""
+        super().reward_rule(own_outcome)
+        self.acting.search.own_outcome = self.own_outcome
 
     def train(self) -> None:
         self.training = True
@@ -818,8 +829,8 @@ class MCTSNetLearner(Learner):
         return stats
 
     def losses(self, tree: dict, executed: np.ndarray, G: np.ndarray) -> tuple[torch.Tensor, dict]:
-        """Summed §5.3 losses of a chunk of stored decisions (readout policy gradient, value, entropy and the
-        simulation policy's anytime REINFORCE); networks in whatever mode the caller set."""
+        """Summed training losses of a chunk of stored decisions (readout policy gradient, value, entropy and the
+        simulation policy's anytime REINFORCE; docs/PROTOCOL.md#mctsnet-training); networks in the caller's mode."""
         c, dev = self.config, self.device
         logits, value, sim_logp = replay_trees(self.net, tree, dev)
         logp = torch.log_softmax(logits, dim=2)  # [N, M+1, 6]
@@ -875,7 +886,8 @@ class MCTSNetLearner(Learner):
         return out
 
     def greedy_agent(self) -> Agent:
-        return MCTSNetPlayer(copy.deepcopy(self.net).eval(), self.config.simulations, self.seed, self.device)
+        net = copy.deepcopy(self.net).eval()
+        return MCTSNetPlayer(net, self.config.simulations, self.seed, self.device, self.own_outcome)
 
     def curves(self) -> dict[str, list[dict]]:
         """Per-update losses and statistics (written by the harness next to the win-rate curve)."""

@@ -10,6 +10,23 @@ from pathlib import Path
 
 TOURNAMENTS_DIR = Path("results") / "tournaments"
 DEFAULT_BATCH = 128  # = magnet.harness.tournament.DEFAULT_BATCH (not imported: `magnet-bench agents` stays light)
+DEFAULT_ACT_TIMEOUT_S = 10.0  # = magnet.harness.tournament.DEFAULT_ACT_TIMEOUT_S, likewise
+CURRICULUM = ("static", "mover", "random", "heuristic")  # = magnet.harness.training.CURRICULUM, likewise
+PROMOTE_AT = 0.8  # = magnet.harness.training.PROMOTE_AT, likewise
+
+
+def _act_timeout(parser: argparse.ArgumentParser) -> None:
+    """The --act-timeout option of the commands that play tournaments."""
+    parser.add_argument(
+        "--act-timeout", type=float, default=DEFAULT_ACT_TIMEOUT_S, metavar="SECONDS",
+        help=f"an agent whose batched act (or reset) call runs longer loses the games of its batch "
+        f"(default {DEFAULT_ACT_TIMEOUT_S:g}; 0: no limit)",
+    )  # fmt: skip
+
+
+def _timeout_value(seconds: float) -> float | None:
+    """--act-timeout 0 turns the limit off."""
+    return None if seconds == 0 else seconds
 
 
 def _pct(rate: float | None, ci: list[float] | None) -> str:
@@ -59,6 +76,7 @@ def tournament_table(summary: dict, team_a: str, team_b: str, seed: int) -> str:
 
 
 def _agents(_args: argparse.Namespace) -> int:
+    from . import harness  # noqa: F401 - the harness registers its own agent (checkpoint)
     from .agents import describe, names
 
     known = names()
@@ -97,6 +115,7 @@ def _tournament(args: argparse.Namespace, parser: argparse.ArgumentParser, argv:
             team_a, team_b, args.games, args.seed, workers=args.workers, batch_size=args.batch, seats=args.seats,
             out=out, resume=args.resume, progress=not args.no_progress and not args.json, command=command,
             record=_record_count(args.record, args.games, parser), backend=args.backend, ray_address=args.ray_address,
+            act_timeout_s=_timeout_value(args.act_timeout),
         )  # fmt: skip
     except (StoreError, BackendError, UnitError) as e:
         print(f"magnet-bench tournament: error: {e}", file=sys.stderr)
@@ -140,6 +159,7 @@ def _key_values(pairs: list[str], parser: argparse.ArgumentParser) -> dict:
 
 def _train(args: argparse.Namespace, parser: argparse.ArgumentParser, argv: list[str]) -> int:
     from .harness.checkpoint import CheckpointError
+    from .harness.store import WriteError
     from .harness.training import train
 
     out = Path(args.out) if args.out else RUNS_DIR / f"{args.agent}-{args.profile}-seed{args.seed}"
@@ -149,10 +169,11 @@ def _train(args: argparse.Namespace, parser: argparse.ArgumentParser, argv: list
             batch_games=args.batch_games, eval_every=args.eval_every, eval_games=args.eval_games,
             eval_seed=args.eval_seed, eval_start=args.eval_start, opponent=args.opponent,
             overrides=_key_values(args.set, parser), task=args.task, learn=not args.no_learning,
+            eval_opponent=args.eval_opponent, curriculum=args.curriculum, promote_at=args.promote_at,
             device=args.device, resume=args.resume, progress=not args.no_progress,
             command=shlex.join(["magnet-bench", *argv]),
         )  # fmt: skip
-    except CheckpointError as e:
+    except (CheckpointError, WriteError) as e:
         print(f"magnet-bench train: error: {e}", file=sys.stderr)
         return 1
     except ValueError as e:
@@ -162,10 +183,15 @@ def _train(args: argparse.Namespace, parser: argparse.ArgumentParser, argv: list
         return 130
     last = result.curve.iloc[-1]
     win = _pct(last["win_rate"], [last["win_lo"], last["win_hi"]])
+    against = args.eval_opponent or (args.curriculum[-1] if args.curriculum else args.opponent)
     print(
         f"{args.agent} ({args.profile} profile, seed {args.seed}): {int(last['episodes'])} episodes; greedy vs "
-        f"{args.opponent} over {int(last['games'])} games: win % {win.strip()}"
+        f"{against} over {int(last['games'])} games: win % {win.strip()}"
     )
+    if args.curriculum:
+        reached = list(dict.fromkeys(result.episodes["opponent"]))
+        print(f"curriculum {' > '.join(args.curriculum)} (promotion above {100 * args.promote_at:g}% wins): trained "
+              f"against {' > '.join(reached)}")  # fmt: skip
     print(f"run: {out} (curve.csv, episodes.parquet, checkpoints/, manifest.json)")
     return 0
 
@@ -194,6 +220,7 @@ def _evaluate(args: argparse.Namespace, parser: argparse.ArgumentParser, argv: l
         result = tournament(
             team_a, team_b, args.games, args.seed, workers=args.workers, batch_size=args.batch, out=out,
             resume=args.resume, progress=not args.no_progress, command=shlex.join(["magnet-bench", *argv]),
+            act_timeout_s=_timeout_value(args.act_timeout),
         )  # fmt: skip
     except (StoreError, CheckpointError) as e:
         print(f"magnet-bench evaluate: error: {e}", file=sys.stderr)
@@ -204,7 +231,8 @@ def _evaluate(args: argparse.Namespace, parser: argparse.ArgumentParser, argv: l
 
 
 def _suite(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
-    from .suite import SuiteError, load_suite, run_suite
+    from .runner import run_suite
+    from .suite import SuiteError, load_suite
 
     try:
         suite = load_suite(args.suite)
@@ -295,6 +323,7 @@ def main(argv: list[str] | None = None) -> int:
         "--ray-address", default=None, metavar="ADDRESS",
         help="the Ray cluster to join, e.g. HEAD_IP:6379 or auto (default: start a local Ray instance)",
     )  # fmt: skip
+    _act_timeout(tour)
     tr = sub.add_parser("train", help="train a learner against the heuristic team, with evaluation and checkpoints")
     tr.add_argument("agent", help="a registered learner (see `magnet-bench agents`)")
     tr.add_argument("--profile", choices=("cpu", "paper"), default="cpu", help="hyper-parameter profile (default cpu)")
@@ -308,6 +337,15 @@ def main(argv: list[str] | None = None) -> int:
     tr.add_argument("--eval-start", type=int, default=0, help="first evaluation, in episodes (MAGnet: its stage-1 "
                     "budget, where its curve begins; default 0)")  # fmt: skip
     tr.add_argument("--opponent", default="heuristic", help="the fixed team (default heuristic)")
+    tr.add_argument("--eval-opponent", default=None, help="the evaluation curve's team (default: the fixed team, or "
+                    "the curriculum's last)")  # fmt: skip
+    tr.add_argument(
+        "--curriculum", nargs="?", const=list(CURRICULUM), default=None, type=lambda text: text.split(","),
+        metavar="A,B,...", help=f"fixed teams in order, replacing --opponent; the next from the round after an "
+        f"evaluation won above --promote-at against the current one (bare flag: {','.join(CURRICULUM)})",
+    )  # fmt: skip
+    tr.add_argument("--promote-at", type=float, default=PROMOTE_AT, metavar="RATE",
+                    help=f"the curriculum's promotion threshold, a win rate (default {PROMOTE_AT:g})")  # fmt: skip
     tr.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config value")
     tr.add_argument("--task", choices=TASKS, default="standard", help="how games start (default standard; escape: "
                     "all four agents on a fresh bomb, a learning check)")  # fmt: skip
@@ -324,6 +362,7 @@ def main(argv: list[str] | None = None) -> int:
     ev.add_argument("--batch", type=int, default=64, help="games per batch in each worker (default 64)")
     ev.add_argument("--out", default=None, help="results folder (default <run>/evaluations/<checkpoint>-vs-<opponent>)")
     ev.add_argument("--resume", action="store_true", help="finish an interrupted evaluation in --out")
+    _act_timeout(ev)
     ev.add_argument("--no-progress", action="store_true", help="no progress bar")
     su = sub.add_parser("suite", help="run a suite (suites/NAME.toml) at a scale: train what is missing, then report")
     su.add_argument("suite", help="a suite name under suites/ or a path to a suite file")

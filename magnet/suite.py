@@ -3,8 +3,8 @@
 A suite names the learners to train (and their opponents and config), fixed
 match-ups to play (the "Default" line), the budgets per scale (`smoke`,
 `cpu`, `paper`), the number of independent runs and the evaluation protocol,
-and what it produces. Running it means running its units: one training run
-per (agent, seed), one tournament per fixed match-up. A unit whose outputs are
+and what it produces. Running it (`magnet.runner.run_suite`) means running its
+units: one training run per (agent, seed), one tournament per fixed match-up. A unit whose outputs are
 complete on disk is skipped, so an interrupted suite continues where it
 stopped; a unit that was cut short resumes from its last checkpoint. Training
 runs live in results/<scale>/runs/, named by their settings, so suites that
@@ -214,6 +214,7 @@ def load_suite(path: str | Path) -> Suite:
             raise fail("produces", f"unknown product {product!r}; known: {', '.join(PRODUCTS)}", "suite")
 
     from . import agents as registry
+    from . import harness  # noqa: F401 - the harness registers its own agent (checkpoint)
 
     known_agents = set(registry.names())
 
@@ -418,13 +419,13 @@ def tournament_units(suite: Suite, scale: str, results: Path = RESULTS_DIR) -> l
 def run_match_unit(**unit: Any) -> dict:
     """Play a fixed match-up on the evaluation seeds; the summary is written beside the records."""
     from .harness.store import atomic_write_json
-    from .harness.tournament import parse_team
+    from .harness.tournament import DEFAULT_ACT_TIMEOUT_S, parse_team
     from .harness.training import evaluate_agent
 
     out = Path(unit["out"])
     out.mkdir(parents=True, exist_ok=True)
     a, b = parse_team(unit["team_a"]).build(), parse_team(unit["team_b"]).build()
-    summary = evaluate_agent(a, b, unit["games"], 0, unit["batch"], unit.get("task", "standard"))
+    summary = evaluate_agent(a, b, unit["games"], 0, unit["batch"], unit.get("task", "standard"), DEFAULT_ACT_TIMEOUT_S)
     atomic_write_json(out / "summary.json", {"label": unit["label"], "team_a": unit["team_a"],
                                              "team_b": unit["team_b"], "task": unit.get("task", "standard"),
                                              **summary})  # fmt: skip
@@ -439,45 +440,3 @@ def match_done(unit: dict) -> bool:
         return json.loads(path.read_text()).get("games") == unit["games"]
     except json.JSONDecodeError:
         return False
-
-
-def run_suite(
-    suite: Suite | str | Path,
-    scale: str = "cpu",
-    *,
-    workers: int | None = None,
-    backend: str = "local",
-    ray_address: str | None = None,
-    results: Path = RESULTS_DIR,
-    progress: bool = True,
-) -> dict:
-    """Run every unit of the suite that is not finished on disk; then write what the suite produces."""
-    from .harness.backends import Unit, run_units
-
-    suite = suite if isinstance(suite, Suite) else load_suite(suite)
-    suite.budget(scale)
-    base = suite_dir(suite, scale, results)
-    base.mkdir(parents=True, exist_ok=True)
-
-    def run(units: list[dict], matches: list[dict]) -> None:
-        pending = [Unit(u["key"], "magnet.suite:run_training_unit", u) for u in units if not unit_done(u)]
-        pending += [Unit(u["key"], "magnet.suite:run_match_unit", u) for u in matches if not match_done(u)]
-        if pending:
-            run_units(pending, backend=backend, workers=workers, ray_address=ray_address, progress=progress,
-                      log_dir=base / "logs")  # fmt: skip
-
-    if not suite.gated:
-        run(train_units(suite, scale, results), tournament_units(suite, scale, results))
-    else:  # the matches first (the rungs are judged against them), then one group at a time
-        from .report.ladder import passed_group
-        from .report.runs import load_runs
-
-        run([], tournament_units(suite, scale, results))
-        failed: set[str] = set()
-        for group in suite.train:
-            taking = [a for a in group.agents if a not in failed]
-            run(group_units(suite, group, scale, results, taking), [])
-            failed |= set(taking) - passed_group(suite, load_runs(suite, scale, results), group)
-    from .report import write_products
-
-    return write_products(suite, scale, results)

@@ -1,9 +1,8 @@
 """Shared test configuration.
 
 The conformance data recorded from the reference Pommerman implementation is
-vendored under tests/data/conformance/ (an unchanged copy of
-shared/conformance/, README included), so a fresh clone runs every test without
-the shared folder.
+vendored under tests/data/conformance/ (unchanged, README included), so a fresh
+clone runs every test without anything outside the repository.
 """
 
 from __future__ import annotations
@@ -68,8 +67,8 @@ def state_differences(got: dict, want: dict) -> list[str]:
 
 def learner_step(env, res, seats, running, acted, actions, pending, episode) -> tuple[TrainStep, np.ndarray]:
     """After `res = env.step(actions)`: the step as the training harness gives it to the learner on `seats`,
-    with the dead-agent rule (agents.md §1.3) applied, and the new `pending` (bool[B, 2]: died before the end,
-    the transition completes at game end)."""
+    with the dead-agent rule (docs/PROTOCOL.md#dead-agent-rule) applied, and the new `pending` (bool[B, 2]: died
+    before the end, the transition completes at game end)."""
     done = res.done
     alive = np.take_along_axis(env.observations.alive, seats, axis=1) == 1
     died = acted & ~alive & ~done[:, None]

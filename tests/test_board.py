@@ -1,4 +1,4 @@
-"""Board generation (rules §4) over many boards: structure and distributions.
+"""Board generation (docs/PROTOCOL.md#board-generation) over many boards: structure and distributions.
 
 That a reference seed deals exactly the reference board and hidden items is
 tested once, in test_conformance.py::test_games_replay_from_seeds (all 290
@@ -162,7 +162,7 @@ def test_hidden_items_on_wood(dealt):
 
 @pytest.mark.parametrize("code", [EXTRA_BOMB, INCR_RANGE, KICK], ids=["ExtraBomb", "IncrRange", "Kick"])
 def test_item_type_frequency(dealt, code):
-    """Each item type has probability 1/3 (rules §4.4).
+    """Each item type has probability 1/3 (docs/PROTOCOL.md#board-generation).
 
     200,000 items (20 on each of 10,000 boards); the exact binomial 99% interval
     of the observed share, scipy.stats.binomtest(k, n).proportion_ci(0.99),

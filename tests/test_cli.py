@@ -17,6 +17,7 @@ def _cli(*args: str, cwd: Path = ROOT) -> subprocess.CompletedProcess:
 
 
 def test_agents_lists_every_registered_name_with_its_description():
+    import magnet.harness  # noqa: F401 - the harness registers its own agent (checkpoint), as the command line does
     from magnet.agents import describe, names
 
     r = _cli("agents")
@@ -25,7 +26,7 @@ def test_agents_lists_every_registered_name_with_its_description():
     listed = [line.split()[0] for line in lines]
     # Other test modules register test-* agents in this process; the command line sees only the real ones.
     assert listed == [n for n in names() if not n.startswith("test-")]
-    assert {"heuristic", "random"} <= set(listed)
+    assert {"heuristic", "random", "checkpoint"} <= set(listed)
     for line, name in zip(lines, listed, strict=True):
         assert line.split(None, 1)[1].strip() == describe(name)
 
@@ -80,6 +81,7 @@ def test_unknown_agent_exits_2_with_the_known_names(tmp_path):
 
 def test_cli_default_batch_is_the_harness_default():
     from magnet import cli
-    from magnet.harness.tournament import DEFAULT_BATCH
+    from magnet.harness.tournament import DEFAULT_ACT_TIMEOUT_S, DEFAULT_BATCH
 
     assert cli.DEFAULT_BATCH == DEFAULT_BATCH
+    assert cli.DEFAULT_ACT_TIMEOUT_S == DEFAULT_ACT_TIMEOUT_S

@@ -1,6 +1,6 @@
 """The engine against the transitions recorded from the reference implementation.
 
-Data: tests/data/conformance/ (a copy of shared/conformance/, see its README,
+Data: tests/data/conformance/ (the reference's recorded data; see its README,
 "How tests should use it"). Three kinds of checks:
 
 * every line of every transitions file and of the scenarios, replayed one by

@@ -1,4 +1,4 @@
-"""The DQN baseline (agents.md §4): network, DQN step, Egorov's round scheme, checkpoints, determinism.
+"""The DQN baseline (docs/PROTOCOL.md#dqn): network, DQN step, Egorov's round scheme, checkpoints, determinism.
 
 Training games are real: a small loop here plays rounds of episodes on the
 engine like the training harness does (learners on seats 0/2 in even episodes

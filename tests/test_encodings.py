@@ -1,4 +1,4 @@
-"""The observation encodings against a literal per-agent reading of agents.md §1.2."""
+"""The observation encodings against a literal per-agent reading of docs/PROTOCOL.md#encodings."""
 
 from __future__ import annotations
 
@@ -31,7 +31,7 @@ def state(request):
     return _states(*request.param)
 
 
-# -- the literal reference, one agent at a time, straight from the spec tables --------------
+# -- the literal reference, one agent at a time, straight from docs/PROTOCOL.md#encodings ---
 
 
 def _rel(code: int, o: dict, agent: int) -> int:

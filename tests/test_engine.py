@@ -4,7 +4,7 @@ Determinism and independence of games within a batch, auto-reset, input
 validation (actions and set_state), the get_state/set_state round trip, full
 observability (PommeTeam-v0 settings), the memory footprint of the state, and
 the observation arrays against `conformance.observation_dict` and an
-independent reading of rules §7.
+independent reading of docs/PROTOCOL.md#observations.
 """
 
 from __future__ import annotations
@@ -420,7 +420,7 @@ def test_state_memory_of_1024_games():
 
 
 def expected_observation(state: dict, agent: int, full: bool) -> dict:
-    """Rules §7 applied to a conformance-format state, independently of the engine."""
+    """docs/PROTOCOL.md#observations applied to a conformance-format state, independently of the engine."""
     board = np.array(state["board"])
     r0, c0 = state["agents"][agent]["position"]
     rows, cols = np.indices((11, 11))
@@ -455,7 +455,7 @@ def expected_observation(state: dict, agent: int, full: bool) -> dict:
 
 @pytest.mark.parametrize("full", [False, True])
 def test_observations_match_state(full):
-    """observation_dict and the observation arrays agree with rules §7 applied to get_state,
+    """observation_dict and the observation arrays agree with docs/PROTOCOL.md#observations applied to get_state,
     along random games (bombs, flames, deaths, auto-resets)."""
     B = 8
     env = BatchedPommerman(B, seed=21, full_observability=full)

@@ -104,7 +104,7 @@ def test_random_decision_frequencies_match_the_reference():
 
 
 def reference_is_stuck(board: np.ndarray, me: tuple, start: tuple, strength: int, enemies: tuple) -> bool:
-    """Rule A's dead-end test exactly as the spec words it: best-first by (Manhattan distance, cell),
+    """Rule A's dead-end test exactly as docs/PROTOCOL.md#heuristic words it: best-first by (Manhattan distance, cell),
     cells marked seen when popped, on the board copy with `me` marked as a bomb."""
     copy = board.copy()
     copy[me] = 3

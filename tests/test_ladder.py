@@ -2,11 +2,34 @@
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import pandas as pd
 
-from magnet.suite import group_units, load_suite, run_suite
+from magnet.report.ladder import NOT_RUN, ladder_frame
+from magnet.report.runs import load_runs
+from magnet.runner import run_suite
+from magnet.suite import group_units, load_suite
+
+# the levels a ladder judges against: the random team on the escape task, always stop and the dodger
+LEVEL_MATCHES = """
+[[tournament]]
+label = "random team, escape"
+team_a = "random"
+team_b = "static"
+task = "escape"
+
+[[tournament]]
+label = "always stop"
+team_a = "static"
+team_b = "heuristic"
+
+[[tournament]]
+label = "dodger"
+team_a = "dodger"
+team_b = "heuristic"
+"""
 
 GATED = """
 [suite]
@@ -26,21 +49,7 @@ agents = ["dqn"]
 opponent = "heuristic"
 config = {learning_starts = 64, batch_size = 8}
 
-[[tournament]]
-label = "random team, escape"
-team_a = "random"
-team_b = "static"
-task = "escape"
-
-[[tournament]]
-label = "always stop"
-team_a = "static"
-team_b = "heuristic"
-
-[[tournament]]
-label = "dodger"
-team_a = "dodger"
-team_b = "heuristic"
+# the level matches
 
 [scale.smoke]
 episodes = 4
@@ -48,7 +57,7 @@ seeds = 2
 eval_games = 8
 eval_every = 4
 batch_games = 4
-"""
+""".replace("# the level matches\n", LEVEL_MATCHES)
 
 
 def test_a_learner_that_fails_the_first_rung_trains_for_no_later_one(tmp_path):
@@ -66,3 +75,50 @@ def test_a_learner_that_fails_the_first_rung_trains_for_no_later_one(tmp_path):
         "| `dqn` | failed | not reached | not reached | not reached | - |"
         in (results / "smoke" / "ladder.md").read_text()
     )
+
+
+GRADED = """
+[suite]
+name = "tinyladder2"
+produces = ["ladder"]
+gated = true
+
+[[train]]
+agents = ["ppo"]
+opponent = "static"
+task = "escape"
+controls = true
+budget.smoke = {episodes = 512, eval_every = 512, batch_games = 16}
+
+[[train]]
+agents = ["ppo"]
+opponent = "heuristic"
+controls = true
+budget.smoke = {episodes = 32, eval_every = 32, batch_games = 16}
+
+# the level matches
+
+[scale.smoke]
+episodes = 32
+seeds = 2
+eval_games = 100
+eval_every = 32
+batch_games = 16
+""".replace("# the level matches\n", LEVEL_MATCHES)
+
+
+def test_a_learner_that_passes_the_first_rung_is_graded_on_the_next_with_its_controls(tmp_path):
+    """PPO escapes (rung (a), with controls that fail); rung (b), which has negative controls of its own, is
+    graded against the levels, not taken for a second learning check; a rung whose runs are gone reads 'not run'."""
+    (tmp_path / "tinyladder2.toml").write_text(GRADED)
+    suite = load_suite(tmp_path / "tinyladder2.toml")
+    results = tmp_path / "results"
+    run_suite(suite, "smoke", results=results, workers=1, progress=False)
+    second = group_units(suite, suite.train[1], "smoke", results)
+    assert len(second) == 4 and all((Path(u["out"]) / "curve.parquet").is_file() for u in second)
+    row = pd.read_csv(results / "smoke" / "ladder.csv").set_index("agent").loc["ppo"]
+    assert row["a"] == True and row["b"] in (True, False)  # noqa: E712 - stored bools
+    assert not pd.isna(row["heuristic_win"])  # rung (b)'s pooled win rate against the heuristic team
+    shutil.rmtree(second[0]["out"])  # as if the ladder had been stopped before this run
+    frame = ladder_frame(suite, load_runs(suite, "smoke", results)).set_index("agent")
+    assert frame.loc["ppo", "a"] == True and frame.loc["ppo", "b"] == NOT_RUN  # noqa: E712

@@ -1,4 +1,4 @@
-"""The MAGnet learner (agents.md §3.6-§3.8): the eight variants build, act, train, save and load; the
+"""The MAGnet learner (docs/PROTOCOL.md#magnet): the eight variants build, act, train, save and load; the
 two-stage schedule; determinism and bit-for-bit resume; graph recording; the greedy player in real games."""
 
 from __future__ import annotations

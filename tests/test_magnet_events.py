@@ -1,4 +1,4 @@
-"""MAGnet's heuristic events (agents.md §3.4): each rule fires on hand-built positions, and only there."""
+"""MAGnet's heuristic events (docs/PROTOCOL.md#graph-loss): each rule fires on hand-built positions, and only there."""
 
 from __future__ import annotations
 

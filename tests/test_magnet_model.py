@@ -1,4 +1,4 @@
-"""MAGnet's networks and graph (agents.md §3.2-§3.5): shapes and sizes, vertex types, the graph loss by
+"""MAGnet's networks and graph (docs/PROTOCOL.md#magnet): shapes and sizes, vertex types, the graph loss by
 hand, message passing, and what each graph may read."""
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ def n_params(module: torch.nn.Module) -> float:
     return sum(p.numel() for p in module.parameters()) / 1e6
 
 
-# -- sizes (agents.md §8) --------------------------------------------------------------------------
+# -- sizes (docs/PROTOCOL.md#cost-estimates) --------------------------------------------------------
 
 
 def test_parameter_counts_match_the_cost_table():

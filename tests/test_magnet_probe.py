@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from magnet.agents import make
+from magnet.harness.play import play_games
 from magnet.harness.training import evaluation_games, train
 from magnet.model.probe import fixed_games_graph_loss
 
@@ -18,7 +19,7 @@ STAGE1 = {"stage1_episodes": 8, "graph_curve_block": 4, "graph_batch": 4, "graph
 def score(seed: int, batch: int, games: int = 6, **overrides) -> dict:
     learner = make("magnet", profile="cpu", seed=seed, **overrides)
     return fixed_games_graph_loss(learner.greedy_agent(), make("random"), evaluation_games(0, games), batch,
-                                  make("heuristic"))  # fmt: skip
+                                  make("heuristic"), play_games)  # fmt: skip
 
 
 def test_the_same_games_score_every_network_whatever_the_batch():

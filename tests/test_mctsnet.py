@@ -1,4 +1,4 @@
-"""MCTSNet (agents.md §5): state copies, the search tree against a literal one-node-at-a-time reading of §5.2,
+"""MCTSNet (docs/PROTOCOL.md#mctsnet): state copies, the search tree against a literal one-node-at-a-time search,
 the replay of stored trees, determinism, training through the harness, save and load."""
 
 from __future__ import annotations
@@ -13,6 +13,7 @@ from baselines.mctsnet import (
     MCTSNet,
     MCTSNetLearner,
     Search,
+    _outcomes,
     _seed_streams,
     planes_e4,
     replay_trees,
@@ -24,7 +25,7 @@ from magnet.agents.random import RandomAgent
 from magnet.harness.play import play_games
 from magnet.harness.training import evaluation_games, train
 from magnet.pommerman import BatchedPommerman
-from magnet.pommerman.constants import WOOD
+from magnet.pommerman.constants import A_ALIVE, WOOD
 
 # A small network: the tree, the losses and the bookkeeping do not depend on the layer widths.
 SMALL = dict(
@@ -92,7 +93,7 @@ def test_copy_games_copies_everything_a_game_steps_with():
         other.copy_games(env, [0, 1], [0])
 
 
-# -- the search against a literal reading of §5.2 -----------------------------------
+# -- the search against a literal reading of docs/PROTOCOL.md#mctsnet-search ----------
 
 
 def _sample(p, u):
@@ -123,7 +124,7 @@ def reference_tree(net: MCTSNet, env, game, seat, prev, uniforms, seeds, M):
         }  # fmt: skip
 
     root_state = env.get_state(game)
-    root_state["items"] = []  # §5.2: the items hidden under wood are removed
+    root_state["items"] = []  # docs/PROTOCOL.md#mctsnet-search: the items hidden under wood are removed
     one = BatchedPommerman(1, auto_reset=False)
     one.set_state(0, root_state)
     empty = (np.zeros((4, 6), np.int64), np.zeros(4, np.int64), np.zeros(4, np.int64))
@@ -225,7 +226,7 @@ def test_replaying_a_stored_tree_reproduces_the_acting_readout_and_trains_end_to
     torch.testing.assert_close(value, res.value, rtol=1e-4, atol=1e-5)
     assert logits.shape == (4, 5, 6) and sim_logp.shape == (4, 4)
     assert (sim_logp < 0).all()  # every simulation made at least one policy decision at the root
-    # end to end: the §5.3 losses reach the readout, the backups, the embedding and the simulation policy
+    # end to end (docs/PROTOCOL.md#mctsnet-training): the losses reach readout, backups, embedding and simulation policy
     net.train()
     loss, stats = learner.losses(res.tree, np.array([0, 1, 2, 3]), np.array([1.0, -1.0, 0.5, -0.5]))
     loss.backward()
@@ -365,3 +366,22 @@ def test_greedy_games_do_not_depend_on_the_evaluation_batch():
         player = MCTSNetLearner(seed=5, **dict(SMALL, simulations=1)).greedy_agent()
         records.append(play_games(player, RandomAgent(), games, batch_size=batch))
     assert records[0] == records[1] and all(r["error"] is None for r in records[0])
+
+
+def test_the_search_scores_a_dead_searcher_by_the_tasks_reward_rule():
+    """On a task that rewards each seat by its own survival (escape), a simulated node where the searcher died
+    scores -1 even when its team won; otherwise it scores the game's reward."""
+    env = BatchedPommerman(2, auto_reset=False, seeds=[3, 4])
+    env.reset()
+    agents = env.agents.copy()
+    agents[:, 0, A_ALIVE] = 0  # seat 0 dead in both games, its teammate (seat 2) alive
+    rewards = np.array([[1, -1, 1, -1], [0, 0, 0, 0]], dtype=np.int64)  # game 0 won by seat 0's team, 1 running
+    done = np.array([True, False])
+    dst, seats = np.array([0, 1, 0]), np.array([0, 0, 2])
+    for own, expected in ((False, [1.0, 0.0, 1.0]), (True, [-1.0, -1.0, 1.0])):
+        reward, terminal = np.empty(3, np.float32), np.empty(3, np.bool_)
+        _outcomes(dst, seats, rewards, done, agents, np.zeros((2, 4), np.int64), reward, terminal, own)
+        assert reward.tolist() == expected and terminal.tolist() == [True, True, True]
+    learner = make("mctsnet", profile="cpu", seed=0, simulations=2)
+    learner.reward_rule(True)
+    assert learner.acting.search.own_outcome and learner.greedy_agent().acting.search.own_outcome

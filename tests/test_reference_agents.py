@@ -14,7 +14,8 @@ from magnet.harness.tournament import tournament_games
 from magnet.pommerman import BatchedPommerman, GameStreams
 from magnet.pommerman.constants import LAY_BOMB, STOP
 from magnet.report.levels import COLUMNS, level, read_levels
-from magnet.suite import load_suite, run_suite
+from magnet.runner import run_suite
+from magnet.suite import load_suite
 
 
 def copy_streams(streams: GameStreams) -> GameStreams:

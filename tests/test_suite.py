@@ -10,7 +10,8 @@ import pytest
 
 from magnet.harness.checkpoint import list_checkpoints
 from magnet.report.regression import compare, update_reference
-from magnet.suite import SUITES_DIR, SuiteError, load_suite, run_suite, train_units
+from magnet.runner import run_suite
+from magnet.suite import SUITES_DIR, SuiteError, load_suite, train_units
 
 TINY = """
 [suite]

@@ -18,8 +18,9 @@ from magnet.report.gate import NO_LEARNING, heuristic_curves, learning_gate, lev
 from magnet.report.levels import level, read_levels
 from magnet.report.paper import write_report
 from magnet.report.runs import load_runs
+from magnet.runner import run_suite
 from magnet.stats import t_interval, wilson
-from magnet.suite import load_suite, run_suite, train_units
+from magnet.suite import load_suite, train_units
 
 LEVELS = """
 [suite]

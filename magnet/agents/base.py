@@ -18,12 +18,13 @@ generators.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from ..pommerman import GameStreams, Observations
+from ..pommerman import BatchedPommerman, GameStreams, Observations
 
 
 class Agent(ABC):
@@ -36,6 +37,10 @@ class Agent(ABC):
 
     def reset(self, games: np.ndarray) -> None:  # noqa: B027 - stateless agents need nothing
         """Episode starts in these game slots: forget whatever the agent kept about them."""
+
+    def bind_env(self, env: BatchedPommerman) -> None:  # noqa: B027 - only agents that search the game need it
+        """Called by the harness with the batch's env before its games are played: an agent that searches copies
+        of the true state (MCTSNet) keeps it, to check that `act`'s observations are that env's; others ignore it."""
 
     @abstractmethod
     def act(self, obs: Observations, seats: np.ndarray, acting: np.ndarray, streams: GameStreams) -> np.ndarray:
@@ -86,12 +91,19 @@ class Learner(Agent):
     """
 
     config: Any = None
+    own_outcome: bool = False  # the task rewards each seat by its own survival (see `reward_rule`)
 
     @property
     def gamma(self) -> float:
         """The learner's discount (its config's `gamma`; override it without one): the harness discounts a dead
         agent's final reward by it (see `TrainStep`)."""
         return float(self.config.gamma)
+
+    def reward_rule(self, own_outcome: bool) -> None:
+        """Told by the harness before training: whether the task gives a seat that died -1 instead of its team's
+        final reward (docs/PROTOCOL.md#tasks). Learners that only learn from the rewards they are handed need
+        nothing more; one that simulates the game (MCTSNet) scores its simulated outcomes the same way."""
+        self.own_outcome = bool(own_outcome)
 
     def train(self) -> None:  # noqa: B027
         """Switch to training behaviour (exploration, dropout)."""
@@ -110,9 +122,18 @@ class Learner(Agent):
         """A registered agent name that acts for the learners' seats this round, or None: the learner acts."""
         return None
 
-    def probe(self, episodes: int, opponent: Agent, games: list, batch: int) -> None:  # noqa: B027
+    def probe(  # noqa: B027
+        self, episodes: int, opponent: Agent, games: list, batch: int, play: Callable[..., list[dict]]
+    ) -> None:
         """Called at the start and after every round (`episodes` done): the learner may measure itself on the
-        fixed evaluation games (`games`: GameSpecs, against `opponent`) and keep the figures in its `curves`."""
+        fixed evaluation games (`games`: GameSpecs, against `opponent`) and keep the figures in its `curves`.
+        `play` is the harness's game loop (`magnet.harness.play.play_games`), handed in because agents sit
+        below the harness and never import it."""
+
+    def curves(self) -> dict[str, list[dict]]:
+        """The learner's own curves by name (rows of figures, e.g. MAGnet's graph loss): the harness writes each
+        as curve_<name>.parquet beside the run's evaluation curve. None by default."""
+        return {}
 
     @abstractmethod
     def observe(self, step: TrainStep) -> None:

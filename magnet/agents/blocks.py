@@ -1,7 +1,7 @@
 """The network building blocks of the E_4 baselines: residual conv and FC blocks and the tower made of them.
 
-DQN's Q-network (agents.md §4.1) and MCTSNet's embedding and simulation
-policy (§5.1) read E_4 and an action one-hot through the same layers: a 3x3
+DQN's Q-network (docs/PROTOCOL.md#dqn-network) and MCTSNet's embedding and simulation
+policy (docs/PROTOCOL.md#mctsnet-networks) read E_4 and an action one-hot through the same layers: a 3x3
 conv stem, residual conv blocks, a flatten and an FC layer over the
 concatenated action, and residual FC blocks, each with batch norm. They are
 defined once here, so the baselines cannot drift apart. The attribute names

@@ -1,4 +1,4 @@
-"""The three observation encodings of the agents (``shared/spec/agents.md`` §1.2).
+"""The three observation encodings of the agents (docs/PROTOCOL.md#encodings).
 
 One encoding per consumer: E_M (25 aligned planes) feeds MAGnet, E_4 (four
 channels plus a previous-action vector) the DQN and MCTSNet baselines, E_flat

@@ -1,7 +1,7 @@
 """What every learning agent needs and should not write again: profiles, seeded generators, replay, targets.
 
 Each learner keeps its hyper-parameters in one dataclass with a `paper` and a
-`cpu` profile (agents.md: "two profiles exist for each agent");
+`cpu` profile (docs/PROTOCOL.md#profiles);
 `make_config` picks one and applies overrides, refusing unknown keys. Its
 randomness (initialisation, exploration, replay sampling, dropout, Gumbel
 noise) comes from generators made here from the run's seed through
@@ -154,7 +154,7 @@ class ReplayBuffer:
 
 
 def gumbel_softmax(logits: torch.Tensor, generator: torch.Generator | None, tau: float = 1.0) -> torch.Tensor:
-    """The soft relaxed sample softmax((l + g) / tau), g ~ Gumbel(0, 1) (agents.md §3.6; MADDPG's device)."""
+    """The soft relaxed sample softmax((l + g) / tau), g ~ Gumbel(0, 1), as MADDPG (docs/PROTOCOL.md#gumbel-ddpg)."""
     u = torch.rand(logits.shape, generator=generator, device=logits.device, dtype=logits.dtype)
     g = -torch.log((-torch.log(u.clamp_min(1e-20))).clamp_min(1e-20))
     return torch.softmax((logits + g) / tau, dim=-1)

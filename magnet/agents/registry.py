@@ -10,8 +10,9 @@ package through the `magnet_bench.agents` entry-point group
 from __future__ import annotations
 
 import importlib
+import json
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import metadata
 from typing import Any
 
@@ -38,10 +39,11 @@ _BUILTIN = {
     "static": "magnet.agents.reference:StaticAgent",
     "mover": "magnet.agents.reference:MoverAgent",
     "dodger": "baselines.dodger:DodgerAgent",
+    "filtered": "magnet.agents.action_filter:filtered",
     "dqn": "baselines.dqn:DQNLearner",
     "mctsnet": "baselines.mctsnet:MCTSNetLearner",
-    "checkpoint": "magnet.harness.training:checkpoint_agent",
     "maddpg": "baselines.maddpg:MADDPGLearner",
+    "ppo": "baselines.ppo:PPOLearner",
     "magnet-sa-gs-mg": "magnet.model.agent:magnet_sa_gs_mg",
     "magnet-sa-gs": "magnet.model.agent:magnet_sa_gs",
     "magnet-sa-mg": "magnet.model.agent:magnet_sa_mg",
@@ -108,3 +110,56 @@ def describe(name: str) -> str:
         factory = entry.factory()
         entry.description = getattr(factory, "description", "") or (factory.__doc__ or "").strip().split("\n")[0]
     return entry.description
+
+
+# -- teams: an agent name and its config, as the command line and suite files write them --------------
+
+
+@dataclass(frozen=True)
+class TeamSpec:
+    """A team: a registered agent name and its config (sorted key/value pairs, so it hashes and pickles)."""
+
+    name: str
+    config: tuple[tuple[str, Any], ...] = field(default=())
+
+    def build(self) -> Agent:
+        return make(self.name, **dict(self.config))
+
+    def to_json(self) -> dict:
+        return {"name": self.name, "config": dict(self.config)}
+
+    def __str__(self) -> str:
+        if not self.config:
+            return self.name
+        return self.name + ":" + ",".join(f"{k}={json.dumps(v) if isinstance(v, str) else v}" for k, v in self.config)
+
+
+def _value(text: str) -> Any:
+    """A config value: JSON when it parses (numbers, true/false, null, quoted strings), else the raw text."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def parse_team(spec: str | TeamSpec | dict) -> TeamSpec:
+    """`name` or `name:key=value,key=value` (or a TeamSpec, or {"name", "config"}) -> a checked TeamSpec.
+
+    Unknown names are an error listing the registered ones, raised before anything runs.
+    """
+    if isinstance(spec, TeamSpec):
+        name, config = spec.name, dict(spec.config)
+    elif isinstance(spec, dict):
+        name, config = spec["name"], dict(spec.get("config") or {})
+    else:
+        name, _, rest = str(spec).strip().partition(":")
+        config = {}
+        for item in filter(None, (p.strip() for p in rest.split(","))):
+            key, eq, value = item.partition("=")
+            if not eq or not key.strip():
+                raise ValueError(f"team {spec!r}: config item {item!r} is not key=value")
+            config[key.strip()] = _value(value.strip())
+    known = names()
+    if name not in known:
+        raise ValueError(f"unknown agent {name!r}; known agents: {', '.join(known)}")
+    return TeamSpec(name, tuple(sorted(config.items())))

@@ -8,7 +8,7 @@ steps; in stage 2 also one DDPG step per 4 team steps, warm-up skipped so the
 updates are measured). Time is split between the engine, the heuristic
 agents, the learner's encoding (frames, E_M planes, vertex inputs, events and
 storage), its graph network and actor forward passes while acting, and its
-graph and DDPG updates. `agents.md` §8.1 estimates, per team step on this
+graph and DDPG updates. docs/PROTOCOL.md#cost-estimates estimates, per team step on this
 machine kind: stage 1 acting 1-2 ms and learning 27 ms (MLP graph) to 41 ms
 (self-attention); stage 2 `magnet` 3 ms + 43 ms, `magnet-sa-gs-mg` 8 ms + 88 ms.
 """
@@ -24,11 +24,11 @@ import numpy as np
 import torch
 
 from ..agents import TrainStep, make
-from ..harness.play import _scatter, _seat_acting
+from ..harness.play import scatter_actions, seat_acting
 from ..model import agent as magnet_agent
 from ..pommerman import BatchedPommerman
 
-SPEC_MS_PER_TEAM_STEP = {  # agents.md §8.1: (acting, learning)
+SPEC_MS_PER_TEAM_STEP = {  # docs/PROTOCOL.md#cost-estimates: (acting, learning)
     ("magnet", 1): (1.5, 27.0),
     ("magnet-sa-gs-mg", 1): (1.5, 41.0),
     ("magnet", 2): (3.0, 43.0),
@@ -120,14 +120,14 @@ def measure(name: str, stage: int, steps: int, batch: int = 64, warm_steps: int 
                 own = learner.act(obs, seats, acted, env.streams)
             clock.phase = None
             if stage == 2:
-                _scatter(actions, own, acted, seats)
+                scatter_actions(actions, own, acted, seats)
             with clock.part("heuristic"):
                 for s in range(4):
                     for t, agent, team in ((0, heuristic_own, seats), (1, heuristic_opp, opp)):
                         if t == 0 and stage == 2:
                             continue
-                        if _seat_acting(may_act, owner, s, t, acting_buf):
-                            _scatter(actions, agent.act(obs, team, acting_buf, env.streams), acting_buf, team)
+                        if seat_acting(may_act, owner, s, t, acting_buf):
+                            scatter_actions(actions, agent.act(obs, team, acting_buf, env.streams), acting_buf, team)
             with clock.part("engine"):
                 res = env.step(actions)
             alive = np.take_along_axis(env.observations.alive, seats, axis=1) == 1

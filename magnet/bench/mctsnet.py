@@ -1,6 +1,6 @@
 """MCTSNet speed: decisions per second for one searcher and for a batch of 64 games, and where the time goes.
 
-Each decision is a search of M simulations (agents.md §5.2) from mid-game
+Each decision is a search of M simulations (docs/PROTOCOL.md#mctsnet-search) from mid-game
 states (four heuristic agents played 30 steps). The split comes from the
 search's own clocks: engine (state copies, stream seeding, the engine step,
 node inputs), heuristic (the teammate and opponent models, three per
@@ -11,7 +11,7 @@ state and stepping it, which must stay well under the network time. Torch
 runs on one thread and numba on one core, and every figure counts the
 thread's CPU time (not wall time), so it is for one core and holds on a
 machine shared with other work. The training figure is the tree
-recomputation with gradients (§5.3).
+recomputation with gradients (docs/PROTOCOL.md#mctsnet-training).
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 For DQN and MADDPG: the networks' own forward and training-step times,
 acting throughput on a batch of 64 games, and training against the heuristic
-team through the harness's own round loop (`magnet.harness.training._Round`),
+team through the harness's own round loop (`magnet.harness.training.TrainingRound`),
 timed part by part by wrapping the learner's act / observe / update, the
 heuristic's act, the engine's step and the learner's encoding and forward
 functions (the rest of the loop is the harness's bookkeeping, `loop_rest`).
@@ -28,12 +28,12 @@ import torch
 
 from ..agents import Agent, Learner, make
 from ..harness.seeding import TRAINING, game_seeds
-from ..harness.training import LEARNER_SEATS, _Round, _Team, train
+from ..harness.training import LEARNER_SEATS, TrainingRound, TrainingTeam, train
 from ..pommerman import BatchedPommerman
 
-# agents.md §8 (2-core Xeon, 2 threads). DQN: forward 1.0 ms at batch 1, train step 30 ms at batch 32; §8.1: about
-# 1,200 DQN episodes per hour with batch-1 acting. MADDPG: actor forward 0.09 ms at batch 1, train step 4.7 ms
-# (actor) and 5.1 ms (critic) at batch 1024, per learner; §8.1: "engine-bound".
+# docs/PROTOCOL.md#cost-estimates (2-core Xeon, 2 threads). DQN: forward 1.0 ms at batch 1, train step 30 ms at batch
+# 32; about 1,200 DQN episodes per hour with batch-1 acting. MADDPG: actor forward 0.09 ms at batch 1, train step 4.7 ms
+# (actor) and 5.1 ms (critic) at batch 1024, per learner; per episode: "engine-bound".
 SPEC = {
     "dqn": {"forward_ms_b1": 1.0, "train_step_ms_b32": 30.0, "episodes_per_hour": 1200},
     "maddpg": {"actor_forward_ms_b1": 0.09, "actor_train_step_ms_b1024": 4.7, "critic_train_step_ms_b1024": 5.1},
@@ -133,7 +133,7 @@ def mid_game(num_games: int, steps: int = 20, seed: int = 0) -> BatchedPommerman
 def play_rounds(learner: Learner, opponent: Agent, env: BatchedPommerman, first: int, rounds: int,
                 timers: Timers | None = None, seed: int = 0) -> dict:  # fmt: skip
     """`rounds` training rounds of `env.num_games` episodes from episode `first`, played by the harness's
-    `_Round`, the learner's team against `opponent`; with `timers`, the loop's parts are timed."""
+    `TrainingRound`, the learner's team against `opponent`; with `timers`, the loop's parts are timed."""
     n = env.num_games
     transitions = 0
     observe = learner.observe
@@ -155,7 +155,7 @@ def play_rounds(learner: Learner, opponent: Agent, env: BatchedPommerman, first:
             for r in range(rounds):
                 start = first + r * n
                 learner.start_round(start, n)
-                rnd = _Round(env, (_Team(learner, learner), _Team(None, opponent)))
+                rnd = TrainingRound(env, (TrainingTeam(learner, learner), TrainingTeam(None, opponent)))
                 _, got = rnd.play(start, n, game_seeds(seed, TRAINING, 0, range(start, start + n)))
                 steps += got
     finally:

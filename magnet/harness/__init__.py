@@ -1,12 +1,17 @@
 """Harness: seeds, the batched game loop, tournaments and the results store.
 
 Imports point downward: the harness uses agents only through the registry
-(`magnet.agents.make`) and the game through `magnet.pommerman`.
+(`magnet.agents.make`) and the game through `magnet.pommerman`. The one agent
+that needs the harness, a saved learner's greedy player (`checkpoint`), is
+registered here, so importing any part of the harness makes it known.
 """
 
+from ..agents import register
 from .play import GameSpec, play_games
 from .seeding import EVALUATION, TOURNAMENT, TRAINING, game_seeds
 from .tournament import TeamSpec, parse_team, tournament
+
+register("checkpoint", "magnet.harness.training:checkpoint_agent")  # loaded on first use, like the built-in agents
 
 __all__ = [
     "EVALUATION",

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from .store import _fsync_dir, atomic_write_bytes
+from .store import atomic_write_bytes, fault_point, fsync_dir, write_temporary
 
 FORMAT = "magnet-bench-checkpoint/2"  # /1 pickled numpy objects and needed an unsafe load
 _OLD_FORMATS = (b"magnet-bench-checkpoint/1",)
@@ -62,15 +62,14 @@ def save_checkpoint(folder: Path, episodes: int, payload: dict) -> Path:
     path = checkpoint_path(folder, episodes)
     buffer = io.BytesIO()
     torch.save(to_plain({"format": FORMAT, **payload}), buffer)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "wb") as f:
-        f.write(buffer.getbuffer())
-        f.flush()
-        os.fsync(f.fileno())
+    tmp = write_temporary(path, buffer.getbuffer(), "checkpoint")
     os.replace(tmp, path)
-    _fsync_dir(folder)
+    fsync_dir(folder)
+    fault_point("checkpoint-renamed")
     for old in list_checkpoints(folder)[:-KEEP]:
         old.unlink(missing_ok=True)
+    for stale in folder.glob(".episode-*.tmp"):  # half-written by a killed run (a run has one writer at a time)
+        stale.unlink(missing_ok=True)
     return path
 
 

@@ -12,8 +12,12 @@ ran in or the order slots were refilled.
 
 from __future__ import annotations
 
+import signal
+import threading
+import time
 from collections.abc import Callable, Iterable, Sized
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 from numba import njit
@@ -49,7 +53,7 @@ class GameSpec:
 
 
 class _AgentError(Exception):
-    """An agent raised, or returned something that is not a valid action array."""
+    """An agent raised, ran past its time limit, or returned something that is not a valid action array."""
 
     def __init__(self, team: int, text: str) -> None:
         super().__init__(text)
@@ -57,15 +61,105 @@ class _AgentError(Exception):
         self.text = text
 
 
-def _call(agent: Agent, team: int, obs, seats: np.ndarray, acting: np.ndarray, streams) -> np.ndarray:
-    """The agent's actions int[B, k]; an exception or a malformed array becomes an _AgentError naming the team.
+class _Overtime(BaseException):
+    """The alarm of a `TimeLimit` went off. A BaseException, so an agent's own `except Exception` lets it through."""
 
-    Action values are checked once per step for the whole batch (`_check_values`).
+
+T = TypeVar("T")
+
+
+class TimeLimit:
+    """A time limit on each call of an agent, for the length of a `with` block (a game loop).
+
+    `with TimeLimit(seconds) as limit: limit("act", agent.act, ...)` returns the call's value, or raises a
+    TimeoutError naming the call when it runs past `seconds` (None: no limit). In the main thread a SIGALRM
+    timer interrupts the call: Python code, sleeps and numpy or torch calls stop as soon as control is back in
+    the interpreter (a long C or numba call is stopped only when it returns). The alarm repeats every
+    `seconds`, so an agent that catches one is stopped again, and a call that returns after the alarm still
+    counts as too slow. The handler is installed once for the block (installing one costs more than a call
+    of the heuristic); afterwards the previous handler is put back and a timer someone else had set resumes
+    with the time it had left. No thread or process is started. In another thread (signals reach only the
+    main one) a call cannot be interrupted: it is timed, and refused when it returns late.
+    """
+
+    def __init__(self, seconds: float | None) -> None:
+        self.seconds = seconds
+        main = threading.current_thread() is threading.main_thread()
+        self._alarm = seconds is not None and main and hasattr(signal, "setitimer")
+        self._inside = self._armed = self._fired = False
+
+    def __enter__(self) -> TimeLimit:
+        if self._alarm:
+            self._entered = time.perf_counter()
+            self._previous = signal.signal(signal.SIGALRM, self._on_alarm)
+            self._outer = signal.setitimer(signal.ITIMER_REAL, 0)  # another timer waits until the block ends
+        self._inside = True
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._inside = False
+        if self._alarm:
+            signal.setitimer(signal.ITIMER_REAL, 0)
+            signal.signal(signal.SIGALRM, signal.SIG_DFL if self._previous is None else self._previous)
+            delay, interval = self._outer
+            if delay > 0:
+                signal.setitimer(signal.ITIMER_REAL, max(delay - (time.perf_counter() - self._entered), 1e-6), interval)
+
+    def _on_alarm(self, signum, frame) -> None:
+        self._fired = True
+        if self._armed:
+            raise _Overtime
+
+    def __call__(self, what: str, fn: Callable[..., T], *args) -> T:
+        if self.seconds is None:
+            return fn(*args)
+        if not self._inside:
+            raise RuntimeError("a TimeLimit is used inside its `with` block")
+        if not self._alarm:
+            start = time.perf_counter()
+            result = fn(*args)
+            if time.perf_counter() - start > self.seconds:
+                raise TimeoutError(f"{what} ran past its {self.seconds:g} s time limit")
+            return result
+        self._fired, self._armed, result = False, True, None
+        try:
+            signal.setitimer(signal.ITIMER_REAL, self.seconds, self.seconds)
+            result = fn(*args)
+        except _Overtime:
+            pass
+        except KeyboardInterrupt:
+            raise
+        except BaseException:
+            if not self._fired:
+                raise  # the agent's own error; one raised after the alarm counts as the alarm
+        finally:
+            while True:  # the alarm may go off once more before it is disarmed: then disarm again
+                try:
+                    self._armed = False
+                    signal.setitimer(signal.ITIMER_REAL, 0)
+                    break
+                except _Overtime:
+                    continue
+        if self._fired:
+            raise TimeoutError(f"{what} ran past its {self.seconds:g} s time limit")
+        return result
+
+
+def _call(agent: Agent, team: int, obs, seats: np.ndarray, acting: np.ndarray, streams, limit: TimeLimit) -> np.ndarray:
+    """The agent's actions int[B, k]; an exception, a call past its `limit` or a malformed array becomes an
+    _AgentError naming the team.
+
+    Only integer arrays are actions: floats are refused even when whole (a NaN cast to an integer is garbage,
+    and a float that happens to be whole today is a bug tomorrow). Action values are checked once per step for
+    the whole batch (`_check_values`).
     """
     try:
-        out = np.asarray(agent.act(obs, seats, acting, streams))
+        out = np.asarray(limit("act", agent.act, obs, seats, acting, streams))
         if out.shape != seats.shape or out.dtype.kind not in "iu":
-            raise ValueError(f"act returned {out.dtype}{list(out.shape)}, expected integers of shape {seats.shape}")
+            nan = " (some NaN)" if out.dtype.kind in "fc" and np.isnan(out).any() else ""
+            raise ValueError(
+                f"act returned {out.dtype}{list(out.shape)}{nan}, expected an integer array of shape {seats.shape}"
+            )
     except Exception as e:  # noqa: BLE001 - any fault of an agent is that agent's loss
         raise _AgentError(team, f"{type(e).__name__}: {e}") from e
     return out
@@ -80,8 +174,11 @@ def _check_values(actions: np.ndarray, owner: np.ndarray) -> None:
 
 
 @njit(cache=True)
-def _seat_acting(may_act, owner, seat, team, acting) -> bool:
-    """acting[g, seat // 2] = may_act[g, seat] where `team` holds `seat` (bool[B, 2], zeroed first); any set?"""
+def seat_acting(may_act, owner, seat, team, acting) -> bool:
+    """acting[g, seat // 2] = may_act[g, seat] where `team` holds `seat` (bool[B, 2], zeroed first); any set?
+
+    With `scatter_actions`, the batched loop's way of calling an agent one seat at a time (agents that draw
+    from the game's stream); the training loop and the benchmarks call agents the same way."""
     j = seat // 2
     found = False
     for g in range(may_act.shape[0]):
@@ -94,8 +191,8 @@ def _seat_acting(may_act, owner, seat, team, acting) -> bool:
 
 
 @njit(cache=True)
-def _scatter(actions, out, acting, seats) -> None:
-    """actions[g, seats[g, j]] = out[g, j] wherever acting[g, j]."""
+def scatter_actions(actions, out, acting, seats) -> None:
+    """actions[g, seats[g, j]] = out[g, j] wherever acting[g, j]: an agent's answers into the four seats."""
     for g in range(acting.shape[0]):
         for j in range(acting.shape[1]):
             if acting[g, j]:
@@ -139,8 +236,8 @@ def warm_up() -> None:
     acting = np.zeros((B, 2), dtype=np.bool_)
     seats = np.zeros((B, 2), dtype=np.int64)
     counts = [np.zeros((B, 4), dtype=np.int64) for _ in range(5)]
-    _seat_acting(may_act, owner, 0, 0, acting)
-    _scatter(np.zeros((B, 4), dtype=np.int64), seats, acting, seats)
+    seat_acting(may_act, owner, 0, 0, acting)
+    scatter_actions(np.zeros((B, 4), dtype=np.int64), seats, acting, seats)
     env = BatchedPommerman(B, auto_reset=False, seeds=[0])
     env.reset()
     actions = np.zeros((B, 4), dtype=np.int64)
@@ -161,15 +258,19 @@ def play_games(
     on_game: Callable[[dict], None] | None = None,
     recorder=None,
     task: str = "standard",
+    act_timeout_s: float | None = None,
 ) -> list[dict]:
     """Play `games` between team A (`agent_a`) and team B on one batch; one record per game, sorted by game.
 
     `games` is consumed lazily, one game each time a slot frees (so workers can
-    share one queue of games). An agent that raises (or returns invalid
-    actions) loses every game then in the batch, with the error text in those
-    records (the Pommerman competition's rule); those games end and the next
-    games go on. Which games are "then in the batch" depends on the batch, so
-    only a fault-free tournament is independent of batch size and workers.
+    share one queue of games). An agent that raises, returns invalid actions
+    (a wrong shape, a float array, a value outside 0..5) or runs past
+    `act_timeout_s` seconds in one call of `act` or `reset` (`TimeLimit`;
+    None: no limit) loses every game then in the batch, with the error text in
+    those records (the Pommerman competition's rule); those games end and the
+    next games go on. Which games are "then in the batch" depends on the
+    batch, so only a fault-free tournament is independent of batch size and
+    workers.
     `on_game(record)` is called as each game ends (progress, incremental commits).
     `recorder` (a `magnet.replay.Recorder`) keeps replays of the games it selects.
     `task` (`magnet.harness.tasks`) sets how each game starts.
@@ -184,10 +285,10 @@ def play_games(
         return []
     queue = iter(games)
     agents = (agent_a, agent_b)
+    limit = TimeLimit(act_timeout_s)
     env = BatchedPommerman(B, auto_reset=False)
     for agent in agents:  # model-based agents (MCTSNet) search on copies of the true state
-        if hasattr(agent, "bind_env"):
-            agent.bind_env(env)
+        agent.bind_env(env)
 
     slot_spec: list[GameSpec | None] = [None] * B
     team_seats = np.zeros((2, B, 2), dtype=np.int64)  # team_seats[t, slot] = that team's two seats
@@ -236,7 +337,7 @@ def play_games(
             try:
                 for t, agent in enumerate(agents):
                     try:
-                        agent.reset(idx)
+                        limit("reset", agent.reset, idx)
                     except Exception as e:  # noqa: BLE001 - any fault of an agent is that agent's loss
                         raise _AgentError(t, f"{type(e).__name__} in reset: {e}") from e
                 return
@@ -282,46 +383,48 @@ def play_games(
 
     if recorder is not None:
         recorder.start(env, agents)
-    fill(range(B))
-    stream_order = [t for t in (0, 1) if agents[t].uses_game_stream]
-    free_order = [t for t in (0, 1) if not agents[t].uses_game_stream]
-    while not env.finished.all():
-        obs = env.observations
-        running = ~env.finished
-        may_act = running[:, None] & (obs.alive == 1)  # [B, 4]
-        actions = np.zeros((B, 4), dtype=np.int64)
-        try:
-            for t in free_order:  # agents with their own generators: all their seats at once
-                seats = team_seats[t]
-                acting = np.take_along_axis(may_act, seats, axis=1)
-                if acting.any():
-                    out = _call(agents[t], t, obs, seats, acting, env.streams)
-                    _scatter(actions, out.astype(np.int64, copy=False), acting, seats)
-            for s in range(4):  # agents on the games' streams: one seat at a time, in seat order
-                for t in stream_order:
-                    acting = np.empty((B, 2), dtype=np.bool_)
-                    if _seat_acting(may_act, owner, s, t, acting):
-                        out = _call(agents[t], t, obs, team_seats[t], acting, env.streams)
-                        _scatter(actions, out.astype(np.int64, copy=False), acting, team_seats[t])
-            _check_values(actions, owner)
-        except _AgentError as err:
-            # The competition's rule: the faulty team loses every game in progress.
-            faulty = np.flatnonzero(running)
-            for slot in faulty:
-                finish(slot, RESULT_WIN, 1 - err.team, int(env.step_count[slot]), err.text, err.team)
-            env.end_games(faulty)
-            fill(faulty)
-            continue
-        res = env.step(actions)
-        if recorder is not None:
-            recorder.stepped(actions, running)
-        _tally(res.events, res.killed_by, running, may_act, actions, owner, env.step_count, bombs, kicks, powerups,
-               death_step, death_cause, acts, own_bomb_death, kills)  # fmt: skip
-        ended = np.flatnonzero(res.done)
-        if ended.size:
-            for slot in ended:
-                w = int(res.winner[slot])  # the engine's team: 0 = seats 0/2, 1 = seats 1/3
-                finish(slot, int(res.result[slot]), None if w == NO_WINNER else int(owner[slot, w]), res.length[slot])
-            fill(ended)
+    with limit:  # every call of an agent, from here to the last game, is timed
+        fill(range(B))
+        stream_order = [t for t in (0, 1) if agents[t].uses_game_stream]
+        free_order = [t for t in (0, 1) if not agents[t].uses_game_stream]
+        while not env.finished.all():
+            obs = env.observations
+            running = ~env.finished
+            may_act = running[:, None] & (obs.alive == 1)  # [B, 4]
+            actions = np.zeros((B, 4), dtype=np.int64)
+            try:
+                for t in free_order:  # agents with their own generators: all their seats at once
+                    seats = team_seats[t]
+                    acting = np.take_along_axis(may_act, seats, axis=1)
+                    if acting.any():
+                        out = _call(agents[t], t, obs, seats, acting, env.streams, limit)
+                        scatter_actions(actions, out.astype(np.int64, copy=False), acting, seats)
+                for s in range(4):  # agents on the games' streams: one seat at a time, in seat order
+                    for t in stream_order:
+                        acting = np.empty((B, 2), dtype=np.bool_)
+                        if seat_acting(may_act, owner, s, t, acting):
+                            out = _call(agents[t], t, obs, team_seats[t], acting, env.streams, limit)
+                            scatter_actions(actions, out.astype(np.int64, copy=False), acting, team_seats[t])
+                _check_values(actions, owner)
+            except _AgentError as err:
+                # The competition's rule: the faulty team loses every game in progress.
+                faulty = np.flatnonzero(running)
+                for slot in faulty:
+                    finish(slot, RESULT_WIN, 1 - err.team, int(env.step_count[slot]), err.text, err.team)
+                env.end_games(faulty)
+                fill(faulty)
+                continue
+            res = env.step(actions)
+            if recorder is not None:
+                recorder.stepped(actions, running)
+            _tally(res.events, res.killed_by, running, may_act, actions, owner, env.step_count, bombs, kicks, powerups,
+                   death_step, death_cause, acts, own_bomb_death, kills)  # fmt: skip
+            ended = np.flatnonzero(res.done)
+            if ended.size:
+                for slot in ended:
+                    w = int(res.winner[slot])  # the engine's team: 0 = seats 0/2, 1 = seats 1/3
+                    winner = None if w == NO_WINNER else int(owner[slot, w])
+                    finish(slot, int(res.result[slot]), winner, res.length[slot])
+                fill(ended)
     records.sort(key=lambda r: r["game"])
     return records

@@ -25,13 +25,22 @@ each block is committed as it finishes, so an interrupted tournament keeps every
 finished block and loses at most the blocks in progress. On resume the parts
 are read and checked (schema, root seed, teams, game seeds, seats, no game
 twice); a file that fails is named in the error and left untouched, and
-nothing already recorded is ever overwritten.
+nothing already recorded is ever overwritten. A write that fails (disk full,
+file too large, no permission) removes its temporary, leaves the file it would
+have replaced as it was, and raises a `WriteError` naming the file.
+
+Fault injection (tests/test_kills.py): with `MAGNET_FAULT_AT=<point>:<n>` in
+the environment, a process SIGKILLs itself the n-th time it reaches `point`:
+`write`, `checkpoint` and `record` half way through writing a temporary file
+(any file, a checkpoint, a block of records), `checkpoint-renamed` and
+`record-linked` just after the new file took its name. Unset, nothing happens.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import signal
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
@@ -79,13 +88,32 @@ class StoreError(Exception):
     """A results folder that cannot be used as asked; the message names the file."""
 
 
+class WriteError(StoreError):
+    """A file could not be written (disk full, too large, no permission); what was on disk before is unchanged."""
+
+
+FAULT_ENV = "MAGNET_FAULT_AT"
+_fault_counts: dict[str, int] = {}
+
+
+def fault_point(point: str) -> None:
+    """SIGKILL this process the n-th time it gets here when MAGNET_FAULT_AT is `point:n` (the kill tests)."""
+    spec = os.environ.get(FAULT_ENV)
+    if not spec or spec.partition(":")[0] != point:
+        return
+    _fault_counts[point] = count = _fault_counts.get(point, 0) + 1
+    if count == int(spec.partition(":")[2] or 1):
+        os.kill(os.getpid(), signal.SIGKILL)
+
+
 def records_frame(records: Iterable[dict]) -> pd.DataFrame:
     """Records as a DataFrame with the store's column types, sorted by game (same in memory and on disk)."""
     table = pa.Table.from_pylist(list(records), schema=SCHEMA)
     return table.to_pandas().sort_values("game", kind="stable").reset_index(drop=True)
 
 
-def _fsync_dir(path: Path) -> None:
+def fsync_dir(path: Path) -> None:
+    """Sync a folder, so a file just renamed into it keeps its name after a crash (best effort)."""
     try:
         fd = os.open(path, os.O_RDONLY)
     except OSError:
@@ -98,15 +126,38 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
+def temporary_path(path: Path) -> Path:
+    """The hidden name `path` is written under before it takes its own (one per process)."""
+    return path.with_name(f".{path.name}.{os.getpid()}.tmp")
+
+
+def write_temporary(path: Path, data: bytes | memoryview, point: str = "write") -> Path:
+    """Write `data` to `path`'s temporary and sync it; the caller renames it into place.
+
+    A failed write removes the temporary and raises a WriteError naming `path`,
+    so the file it was to replace is untouched and no half file is left.
+    """
+    tmp = temporary_path(path)
+    view = memoryview(data)
+    try:
+        with open(tmp, "wb") as f:
+            f.write(view[: len(view) // 2])
+            f.flush()
+            fault_point(point)  # the kill tests: the process dies with half the file on disk
+            f.write(view[len(view) // 2 :])
+            f.flush()
+            os.fsync(f.fileno())
+    except OSError as e:
+        tmp.unlink(missing_ok=True)
+        raise WriteError(f"{path}: could not be written ({e.strerror or e}); the file there before, if any, "
+                         "is unchanged") from e  # fmt: skip
+    return tmp
+
+
 def atomic_write_bytes(path: Path, data: bytes) -> None:
     """Write `data` to `path` via a hidden temporary file and a rename (readers never see half a file)."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    _fsync_dir(path.parent)
+    os.replace(write_temporary(path, data), path)
+    fsync_dir(path.parent)
 
 
 def atomic_write_json(path: Path, obj: Any) -> None:
@@ -236,9 +287,9 @@ class TournamentStore:
         return pd.concat(frames, ignore_index=True).sort_values("game", kind="stable").reset_index(drop=True)
 
     def remove_stale_temporaries(self) -> None:
-        """Delete half-written temporaries an interrupted run left (hidden `.part-*.tmp`; never a record)."""
-        if self.games_path.is_dir():
-            for p in self.games_path.glob(".part-*.tmp"):
+        """Delete half-written temporaries an interrupted run left (hidden `.*.tmp`; never a record)."""
+        for folder in (self.path, self.games_path):
+            for p in folder.glob(".*.tmp") if folder.is_dir() else ():
                 p.unlink(missing_ok=True)
 
     # -- writing ------------------------------------------------------------
@@ -252,18 +303,17 @@ class TournamentStore:
         if path.exists():
             raise StoreError(f"{path}: already exists; refusing to overwrite recorded games")
         table = pa.Table.from_pylist(sorted(records, key=lambda r: r["game"]), schema=SCHEMA)
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        with open(tmp, "wb") as f:
-            pq.write_table(table, f)
-            f.flush()
-            os.fsync(f.fileno())
+        buffer = pa.BufferOutputStream()
+        pq.write_table(table, buffer)
+        tmp = write_temporary(path, buffer.getvalue(), "record")
         try:
             os.link(tmp, path)  # fails if the name exists: a recorded file is never replaced
+            fault_point("record-linked")
         except FileExistsError as e:
             raise StoreError(f"{path}: already exists; refusing to overwrite recorded games") from e
         finally:
             tmp.unlink(missing_ok=True)
-        _fsync_dir(self.games_path)
+        fsync_dir(self.games_path)
         return path
 
     def write_summary(self, summary: dict) -> None:

@@ -25,7 +25,6 @@ records are the same, and a folder written by one backend resumes on the other.
 from __future__ import annotations
 
 import contextlib
-import json
 import math
 import multiprocessing as mp
 import os
@@ -33,78 +32,26 @@ import signal
 import sys
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
-from .. import agents as registry
+from ..agents.registry import TeamSpec, parse_team
 from ..pommerman import BatchedPommerman
 from ..provenance import provenance
 from ..stats import summarize
 from .backends import BACKENDS, Unit, import_ray, run_units
-from .play import GameSpec, play_games, warm_up
+from .play import GameSpec, TimeLimit, play_games, warm_up
 from .seeding import TOURNAMENT, game_seeds
 from .store import FORMAT, TournamentStore, records_frame
 
 SEAT_MODES = ("alternate", "02", "13")
 DEFAULT_BATCH = 128
+DEFAULT_ACT_TIMEOUT_S = 10.0  # per batched call of act or reset: generous, so only a hung agent meets it
 MAX_ROOT_SEED = 2**63 - 1
-
-
-# -- teams -----------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class TeamSpec:
-    """A team: a registered agent name and its config (sorted key/value pairs, so it hashes and pickles)."""
-
-    name: str
-    config: tuple[tuple[str, Any], ...] = field(default=())
-
-    def build(self) -> registry.Agent:
-        return registry.make(self.name, **dict(self.config))
-
-    def to_json(self) -> dict:
-        return {"name": self.name, "config": dict(self.config)}
-
-    def __str__(self) -> str:
-        if not self.config:
-            return self.name
-        return self.name + ":" + ",".join(f"{k}={json.dumps(v) if isinstance(v, str) else v}" for k, v in self.config)
-
-
-def _value(text: str) -> Any:
-    """A config value: JSON when it parses (numbers, true/false, null, quoted strings), else the raw text."""
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError:
-        return text
-
-
-def parse_team(spec: str | TeamSpec | dict) -> TeamSpec:
-    """`name` or `name:key=value,key=value` (or a TeamSpec, or {"name", "config"}) -> a checked TeamSpec.
-
-    Unknown names are an error listing the registered ones, raised before anything runs.
-    """
-    if isinstance(spec, TeamSpec):
-        name, config = spec.name, dict(spec.config)
-    elif isinstance(spec, dict):
-        name, config = spec["name"], dict(spec.get("config") or {})
-    else:
-        name, _, rest = str(spec).strip().partition(":")
-        config = {}
-        for item in filter(None, (p.strip() for p in rest.split(","))):
-            key, eq, value = item.partition("=")
-            if not eq or not key.strip():
-                raise ValueError(f"team {spec!r}: config item {item!r} is not key=value")
-            config[key.strip()] = _value(value.strip())
-    known = registry.names()
-    if name not in known:
-        raise ValueError(f"unknown agent {name!r}; known agents: {', '.join(known)}")
-    return TeamSpec(name, tuple(sorted(config.items())))
 
 
 # -- the games of a tournament ---------------------------------------------------
@@ -183,6 +130,7 @@ def _work(
     store_path: str | None,
     commit_every: int,
     record: tuple[str, int] | None = None,
+    act_timeout_s: float | None = None,
     tick: Callable[[int], Any] | None = None,
 ) -> list[dict]:
     """One worker: take games from the shared queue into one batch until none are left.
@@ -213,7 +161,7 @@ def _work(
         recorder = Recorder(record[0], Recorder.first(record[1]))
     records = play_games(
         team_a.build(), team_b.build(), shared, batch_size, root_seed=seed, team_names=names, on_game=on_game,
-        recorder=recorder,
+        recorder=recorder, act_timeout_s=act_timeout_s,
     )  # fmt: skip
     if store is not None and block:
         store.commit(block)
@@ -221,12 +169,19 @@ def _work(
 
 
 def play_block(
-    team_a: dict, team_b: dict, games: list[list[int | str]], batch_size: int, seed: int, names: list[str]
+    team_a: dict,
+    team_b: dict,
+    games: list[list[int | str]],
+    batch_size: int,
+    seed: int,
+    names: list[str],
+    act_timeout_s: float | None = None,
 ) -> list[dict]:
     """One block of games on one batch (a unit of the ray backend): [index, seed, seats_a] per game -> records."""
     specs = [GameSpec(int(i), int(s), str(a)) for i, s, a in games]
     agent_a, agent_b = parse_team(team_a).build(), parse_team(team_b).build()
-    return play_games(agent_a, agent_b, specs, int(batch_size), root_seed=int(seed), team_names=(names[0], names[1]))
+    return play_games(agent_a, agent_b, specs, int(batch_size), root_seed=int(seed), team_names=(names[0], names[1]),
+                      act_timeout_s=act_timeout_s)  # fmt: skip
 
 
 # -- the tournament ------------------------------------------------------------------
@@ -261,6 +216,7 @@ def tournament(
     backend: str = "local",
     ray_address: str | None = None,
     record: int | None = None,
+    act_timeout_s: float | None = DEFAULT_ACT_TIMEOUT_S,
 ) -> TournamentResult:
     """Play `games` games of team A against team B from root seed `seed` and summarise them for team A.
 
@@ -278,6 +234,12 @@ def tournament(
     batches, at least 100) as Ray tasks, at most `workers` at a time (default:
     every CPU of the cluster), on the cluster at `ray_address` or on a local
     Ray instance; each task's output goes to `out/logs/`.
+
+    An agent that misbehaves (raises, returns invalid actions, or runs past
+    `act_timeout_s` seconds in one batched call of `act` or `reset`; None: no
+    limit) loses the games in progress in its batch, with the reason in their
+    `error` column (`play_games`); the tournament goes on. The limit is
+    written in the manifest's run entry.
     """
     team_a, team_b = parse_team(team_a), parse_team(team_b)
     games, seed, pairing = int(games), int(seed), int(pairing)
@@ -291,6 +253,10 @@ def tournament(
         raise ValueError(f"batch_size must be at least 1, got {batch_size}")
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    if act_timeout_s is not None:
+        act_timeout_s = float(act_timeout_s)
+        if not 0 < act_timeout_s < math.inf:
+            raise ValueError(f"act_timeout_s must be a positive number of seconds or None, got {act_timeout_s}")
     if ray_address is not None and backend != "ray":
         raise ValueError("ray_address is for the ray backend")
     if workers is None and backend == "local":
@@ -326,7 +292,7 @@ def tournament(
             "seed_purpose": TOURNAMENT,
         }
         run = {"command": command, "backend": backend, "workers": workers, "batch_size": int(batch_size),
-               **provenance()}  # fmt: skip
+               "act_timeout_s": act_timeout_s, **provenance()}  # fmt: skip
         if record is not None:
             run["record"] = int(record)
         manifest = {
@@ -364,10 +330,10 @@ def tournament(
         if backend == "local":
             replays = (str(Path(out) / "replays"), int(record)) if record else None
             new = _run(missing, team_a, team_b, int(batch_size), seed, names, workers, store, commit_every, bar,
-                       replays)  # fmt: skip
+                       replays, act_timeout_s)  # fmt: skip
         else:
             new = _run_blocks(missing, team_a, team_b, int(batch_size), seed, names, workers, store, commit_every,
-                              bar, backend, ray_address)  # fmt: skip
+                              bar, backend, ray_address, act_timeout_s)  # fmt: skip
         if store is not None:
             records = store.load(specs, seed)  # what is on disk is what counts
         else:
@@ -391,7 +357,9 @@ def _progress_bar(total: int, initial: int, enabled: bool, desc: str):
     )  # fmt: skip
 
 
-def _run(missing, team_a, team_b, batch_size, seed, names, workers, store, commit_every, bar, record=None) -> list:
+def _run(
+    missing, team_a, team_b, batch_size, seed, names, workers, store, commit_every, bar, record=None, act_timeout_s=None
+) -> list:
     """Play the missing games in-process (one worker) or on a process pool sharing one queue of games."""
     global _shared
     if not missing:
@@ -400,7 +368,8 @@ def _run(missing, team_a, team_b, batch_size, seed, names, workers, store, commi
     batch = min(batch_size, math.ceil(len(missing) / workers))  # no empty slots when games are few
     ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else None)
     shared = _Shared(missing, ctx.Value("q", 0), ctx.Value("q", 0))
-    args = (team_a, team_b, batch, seed, names, None if store is None else str(store.path), commit_every, record)
+    args = (team_a, team_b, batch, seed, names, None if store is None else str(store.path), commit_every, record,
+            act_timeout_s)  # fmt: skip
     base = bar.n
     if workers == 1:
         _shared = shared
@@ -408,7 +377,7 @@ def _run(missing, team_a, team_b, batch_size, seed, names, workers, store, commi
             return _work(*args, tick=bar.update)
         finally:
             _shared = None
-    _warm_up(team_a, team_b)  # compiled code loads once here and is inherited by the forked workers
+    _warm_up(team_a, team_b, act_timeout_s)  # compiled code loads once here and is inherited by the forked workers
     executor = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker, initargs=(shared,))
     new: list[dict] = []
     try:
@@ -426,8 +395,9 @@ def _run(missing, team_a, team_b, batch_size, seed, names, workers, store, commi
 
 
 def _run_blocks(
-    missing, team_a, team_b, batch_size, seed, names, workers, store, block, bar, backend, ray_address
-) -> list[dict]:
+    missing, team_a, team_b, batch_size, seed, names, workers, store, block, bar, backend, ray_address,
+    act_timeout_s=None,
+) -> list[dict]:  # fmt: skip
     """Play the missing games as units of `block` games on `backend`; commit each block here as it returns."""
     new: list[dict] = []
 
@@ -447,6 +417,7 @@ def _run_blocks(
                 "batch_size": batch_size,
                 "seed": seed,
                 "names": list(names),
+                "act_timeout_s": act_timeout_s,
             },
             work=len(chunk),
         )
@@ -458,20 +429,20 @@ def _run_blocks(
     return new
 
 
-def _warm_up(team_a: TeamSpec, team_b: TeamSpec) -> None:
+def _warm_up(team_a: TeamSpec, team_b: TeamSpec, act_timeout_s: float | None = None) -> None:
     """Load compiled code (the loop's, the engine's, each agent's first act) once, before the workers fork.
 
-    Agent faults are ignored here; the real games record them.
+    Agent faults (a hung call stopped by the time limit too) are ignored here; the real games record them.
     """
     warm_up()
     env = BatchedPommerman(1, auto_reset=False, seeds=[0])
     env.reset()
     acting = np.array([[True, False]])
     for team, seats in ((team_a, np.array([[0, 2]])), (team_b, np.array([[1, 3]]))):
-        with contextlib.suppress(Exception):
+        with contextlib.suppress(Exception), TimeLimit(act_timeout_s) as limit:
             agent = team.build()
-            agent.reset(np.array([0]))
-            agent.act(env.observations, seats, acting, env.streams)
+            limit("reset", agent.reset, np.array([0]))
+            limit("act", agent.act, env.observations, seats, acting, env.streams)
 
 
 def _terminate(executor: ProcessPoolExecutor) -> None:

@@ -1,7 +1,7 @@
 """The one training loop for every learner: the learners' team against a fixed team on the batched engine.
 
 A run plays rounds of `batch_games` episodes side by side on one
-`BatchedPommerman` (agents.md §1, §7): episode e is seeded with
+`BatchedPommerman` (docs/PROTOCOL.md#seeds): episode e is seeded with
 `SeedSequence(seed, spawn_key=(TRAINING, 0, e))` and the learners sit on seats
 0 and 2 when e is even and on 1 and 3 when it is odd. Each step the learner
 acts for both its seats in every game in one call, the fixed team acts, the
@@ -19,6 +19,14 @@ learner's greedy agent plays `eval_games` games against the fixed team on a
 fixed list of evaluation seeds, `SeedSequence(eval_seed, spawn_key=
 (EVALUATION, 0, i))`, the same for every agent and checkpoint (common random
 numbers); the curve stores win / tie / loss % with Wilson 95% intervals.
+
+A curriculum (`curriculum`, e.g. static -> mover -> random -> heuristic)
+replaces the fixed team by a list of them: training starts against the first,
+and at every evaluation point the greedy agent also plays the same fixed
+evaluation games against the current stage's team; a win rate above
+`promote_at` moves training to the next stage from the next round on. Every
+training game records its opponent, every curve point its stage, and the
+stage is part of the checkpoint.
 
 Checkpoints are taken at round boundaries, where no game is in flight, so a
 run killed and resumed from its last checkpoint ends with the same weights
@@ -46,12 +54,14 @@ from ..pommerman.constants import ACTION_NAMES
 from ..provenance import provenance
 from ..stats import summarize
 from .checkpoint import CheckpointError, compare, list_checkpoints, load_checkpoint, save_checkpoint
-from .play import GameSpec, _scatter, _seat_acting, play_games
+from .play import GameSpec, play_games, scatter_actions, seat_acting
 from .seeding import EVALUATION, TRAINING, game_seeds
 from .store import atomic_write_bytes, atomic_write_json
-from .tasks import check_task, start_games
+from .tasks import OWN_OUTCOME, check_task, seat_rewards, start_games
 
 PROFILES = ("paper", "cpu")
+CURRICULUM = ("static", "mover", "random", "heuristic")  # the default curriculum: stand, move, bomb, play
+PROMOTE_AT = 0.8  # see TrainSettings.promote_at
 LEARNER_SEATS = np.array([[0, 2], [1, 3]], dtype=np.int64)  # by episode parity
 
 
@@ -64,7 +74,7 @@ class TrainSettings:
     profile: str = "cpu"
     seed: int = 0
     batch_games: int = 16
-    eval_every: int | None = None  # None: episodes / 20 (agents.md §7.1, cpu profile), at least one round
+    eval_every: int | None = None  # None: episodes / 20 (docs/PROTOCOL.md#evaluation), at least one round
     eval_games: int = 100
     eval_seed: int = 0
     eval_batch: int = 64
@@ -76,6 +86,14 @@ class TrainSettings:
     eval_opponent: str | None = None  # the greedy games' opponent: default the fixed team, or heuristic
     task: str = "standard"  # how every training and evaluation game starts (magnet.harness.tasks)
     learn: bool = True  # False: the negative control, the same run with no `update` (no gradient step at all)
+    curriculum: tuple[str, ...] | None = None  # fixed teams in order, replacing `opponent`; the last is evaluated
+    # Promotion above 80% wins against the stage: four games in five, well clear of chance even on 100 evaluation
+    # games (Wilson lower bound 71%), yet short of 100% so a stage's own randomness cannot hold training back.
+    promote_at: float = PROMOTE_AT
+
+    def __post_init__(self) -> None:
+        if self.curriculum is not None:  # JSON and checkpoints give a list back
+            object.__setattr__(self, "curriculum", tuple(self.curriculum))
 
     def check(self) -> TrainSettings:
         if self.profile not in PROFILES:
@@ -88,6 +106,18 @@ class TrainSettings:
         if not 0 <= int(self.eval_start) <= int(self.episodes):
             raise ValueError(f"eval_start must be in 0..episodes ({self.episodes}), got {self.eval_start}")
         check_task(self.task)
+        if self.curriculum is not None:
+            if not self.curriculum:
+                raise ValueError("the curriculum needs at least one opponent")
+            if self.opponent_learns:
+                raise ValueError("a curriculum is a list of fixed teams; it cannot train against a learning opponent")
+            unknown = [name for name in self.curriculum if name not in registry.names()]
+            if unknown:
+                raise ValueError(f"unknown agent(s) in the curriculum: {', '.join(map(repr, unknown))}; known "
+                                 f"agents: {', '.join(registry.names())}")  # fmt: skip
+        if not float(self.promote_at) >= 0:
+            raise ValueError(f"promote_at must be a win rate of at least 0 (above 1: never promote), got "
+                             f"{self.promote_at}")  # fmt: skip
         return self
 
     def evaluation_points(self) -> list[int]:
@@ -127,12 +157,14 @@ def _config_json(learner: Learner) -> dict:
 
 
 def learner_for(settings: TrainSettings, device: str = "cpu") -> Learner:
-    """The run's learner; one whose config has `total_episodes` (exploration schedules) is told the run length."""
+    """The run's learner; one whose config has `total_episodes` (exploration schedules) is told the run length,
+    and every one the task's reward rule."""
     learner = build_learner(settings.agent, settings.profile, settings.seed, device, settings.overrides)
     fields = {f.name for f in dataclasses.fields(learner.config)} if learner.config is not None else set()
     if "total_episodes" in fields and "total_episodes" not in settings.overrides:
         overrides = {**settings.overrides, "total_episodes": settings.episodes}
         learner = build_learner(settings.agent, settings.profile, settings.seed, device, overrides)
+    learner.reward_rule(settings.task in OWN_OUTCOME)
     return learner
 
 
@@ -175,15 +207,21 @@ def evaluation_games(eval_seed: int, games: int) -> list[GameSpec]:
 
 
 def evaluate_agent(
-    agent: Agent, opponent: Agent, games: int, eval_seed: int = 0, batch: int = 64, task: str = "standard"
+    agent: Agent,
+    opponent: Agent,
+    games: int,
+    eval_seed: int = 0,
+    batch: int = 64,
+    task: str = "standard",
+    act_timeout_s: float | None = None,
 ) -> dict:
     """Greedy games of `agent` (team A) against `opponent` on the fixed evaluation games of `task`: the
     tournament summary with Wilson intervals.
 
     A game lost to an agent's error is a bug here, not a result (it would count as a win for the other team):
-    it raises, naming the game, the team and the error."""
+    it raises, naming the game, the team and the error; so does a call past `act_timeout_s` (none by default)."""
     records = play_games(agent, opponent, evaluation_games(eval_seed, games), batch_size=batch, root_seed=eval_seed,
-                         task=task)  # fmt: skip
+                         task=task, act_timeout_s=act_timeout_s)  # fmt: skip
     failed = [r for r in records if r["error"] is not None]
     if failed:
         r = failed[0]
@@ -217,7 +255,7 @@ def _curve_row(episodes: int, summary: dict, seconds: float) -> dict:
 
 
 @dataclass
-class _Team:
+class TrainingTeam:
     """One side of the training games: its learner (None for a fixed team) and who acts in its seats this round."""
 
     learner: Learner | None
@@ -226,9 +264,12 @@ class _Team:
     died_at: np.ndarray | None = None  # int64[B, 2]: the step of a pending seat's last action
 
 
-def _transitions(team: _Team, seats, acted, running, actions, res, alive_after, episode, obs) -> TrainStep:
+def _transitions(
+    team: TrainingTeam, seats, acted, running, actions, res, alive_after, episode, obs, task: str = "standard"
+) -> TrainStep:
     """The step as the team's learner sees it, with the dead-agent rule applied: a seat that died before the end
-    completes at game end with the final reward times gamma^(T - t_death) (`obs`: after the step)."""
+    completes at game end with the final reward times gamma^(T - t_death) (`obs`: after the step); the task
+    says whether that final reward is the team's or the seat's own (`tasks.seat_rewards`)."""
     done = res.done
     t = obs.step_count.astype(np.int64) - 1  # [B]: the step at which these actions were taken
     died = acted & ~alive_after & ~done[:, None]  # dead before the end: completes at game end
@@ -239,18 +280,23 @@ def _transitions(team: _Team, seats, acted, running, actions, res, alive_after, 
     team_reward = np.take_along_axis(res.rewards, seats[:, :1], axis=1).astype(np.float64)  # [B, 1]
     terminal = complete & done[:, None]
     discount = float(team.learner.gamma) ** np.where(late, t[:, None] - team.died_at, 0)  # 1 for a survivor
-    reward = np.where(terminal, team_reward * discount, 0.0).astype(np.float32)
+    dead = late | (acted & ~alive_after)  # died earlier, or in this last step
+    reward = np.where(terminal, seat_rewards(task, team_reward, dead) * discount, 0.0).astype(np.float32)
     return TrainStep(
         obs=obs, seats=seats, running=running, acted=acted, actions=actions, complete=complete, reward=reward,
         terminal=terminal, game_done=done, episode=episode, events=res.events,
     )  # fmt: skip
 
 
-class _Round:
+class TrainingRound:
     """Plays one round of episodes on the run's batch: team 0 is the learner, team 1 a fixed agent or a learner."""
 
     def __init__(
-        self, env: BatchedPommerman, teams: tuple[_Team, _Team], task: str = "standard", learn: bool = True
+        self,
+        env: BatchedPommerman,
+        teams: tuple[TrainingTeam, TrainingTeam],
+        task: str = "standard",
+        learn: bool = True,
     ) -> None:
         self.env, self.teams, self.task, self.learn = env, teams, task, learn
 
@@ -271,8 +317,7 @@ class _Round:
             team.died_at = np.zeros((B, 2), dtype=np.int64)
             agents = {id(a): a for a in (team.learner, team.actor) if a is not None}
             for agent in agents.values():
-                if hasattr(agent, "bind_env"):
-                    agent.bind_env(env)
+                agent.bind_env(env)
                 agent.reset(slots)
         # seats are played by the learner itself, or by its behaviour policy, or by the fixed team's agent
         learners = [(t, team) for t, team in enumerate(teams) if team.learner is not None]
@@ -292,22 +337,24 @@ class _Round:
             for t, team in learners:
                 own = np.asarray(team.learner.act(obs, team_seats[t], acted[t], env.streams), dtype=np.int64)
                 if team.actor is team.learner:
-                    _scatter(actions, own, acted[t], team_seats[t])
+                    scatter_actions(actions, own, acted[t], team_seats[t])
             for t, agent in free:
                 if acted[t].any():
                     out = np.asarray(agent.act(obs, team_seats[t], acted[t], env.streams), dtype=np.int64)
-                    _scatter(actions, out, acted[t], team_seats[t])
+                    scatter_actions(actions, out, acted[t], team_seats[t])
             for s in range(4):  # agents on the games' streams: one seat at a time, in seat order
                 for t, agent in stream:
-                    if _seat_acting(may_act, owner, s, t, acting_buf):
+                    if seat_acting(may_act, owner, s, t, acting_buf):
                         out = np.asarray(agent.act(obs, team_seats[t], acting_buf, env.streams), dtype=np.int64)
-                        _scatter(actions, out, acting_buf, team_seats[t])
+                        scatter_actions(actions, out, acting_buf, team_seats[t])
             res = env.step(actions)
             steps += int(running.sum())
             after = env.observations
             for t, team in learners:
                 alive_after = np.take_along_axis(after.alive, team_seats[t], axis=1) == 1
-                step = _transitions(team, team_seats[t], acted[t], running, actions, res, alive_after, episode, after)
+                step = _transitions(
+                    team, team_seats[t], acted[t], running, actions, res, alive_after, episode, after, self.task
+                )
                 team.learner.observe(step)
                 if self.learn:
                     team.learner.update()
@@ -345,6 +392,8 @@ def train(
     eval_opponent: str | None = None,
     task: str = "standard",
     learn: bool = True,
+    curriculum: tuple[str, ...] | list[str] | None = None,
+    promote_at: float = PROMOTE_AT,
     device: str = "cpu",
     resume: bool = False,
     progress: bool = False,
@@ -355,7 +404,8 @@ def train(
 
     `resume` continues from the newest checkpoint in `out` (its settings must
     match); `stop_after` stops after the checkpoint at that episode count, as a
-    kill would (for tests). `device` is auto, cpu or cuda.
+    kill would (for tests). `device` is auto, cpu or cuda. `curriculum` (fixed
+    teams, in order) replaces `opponent`; see the module docstring.
     """
     settings = TrainSettings(
         agent=agent, episodes=int(episodes), profile=profile, seed=int(seed), batch_games=int(batch_games),
@@ -363,6 +413,7 @@ def train(
         eval_start=int(eval_start), opponent=opponent, overrides=dict(overrides or {}),
         opponent_learns=bool(opponent_learns), opponent_overrides=dict(opponent_overrides or {}),
         eval_opponent=eval_opponent, task=task, learn=bool(learn),
+        curriculum=None if curriculum is None else tuple(curriculum), promote_at=float(promote_at),
     ).check()  # fmt: skip
     torch_device = resolve_device(device)
     deterministic_torch()
@@ -370,10 +421,12 @@ def train(
     rival = None  # the other team's learner in head-to-head training
     if settings.opponent_learns:
         rival = learner_for(_rival_settings(settings), str(torch_device))
-        opponent_agent: Agent = rival
-    else:
-        opponent_agent = registry.make(opponent)  # agents keep per-slot state: one per batch (training, evaluation)
-    eval_name = settings.eval_opponent or ("heuristic" if rival is not None else opponent)
+    stages = settings.curriculum or (opponent,)  # without a curriculum, one stage: the fixed team
+    stage = 0  # the stage the next round trains against
+    # agents keep per-slot state sized to one batch: one instance per name for training, one for stage evaluations
+    train_opponents: dict[str, Agent] = {}
+    stage_opponents: dict[str, Agent] = {}
+    eval_name = settings.eval_opponent or ("heuristic" if rival is not None else stages[-1])
     eval_opponent = registry.make(eval_name)
     probe_opponent = registry.make(eval_name)  # its own instance: agents keep per-slot state sized to one batch
     probe_games = evaluation_games(settings.eval_seed, settings.eval_games)
@@ -412,6 +465,7 @@ def train(
         curve = list(payload["curve"])
         episode_records = list(payload["episode_records"])
         elapsed = float(payload.get("elapsed", 0.0))
+        stage = int(payload.get("curriculum_stage", 0))
     elif path is not None and list_checkpoints(checkpoints):
         raise CheckpointError(f"{path}: this run folder already has checkpoints; pass resume to continue it")
 
@@ -424,6 +478,8 @@ def train(
             "spawn_key=(3, 0, game))"}, **provenance(),
         }  # fmt: skip
         atomic_write_json(path / "manifest.json", manifest)
+        if resume:  # a kill between a checkpoint and its tables left them one point behind: the checkpoint is right
+            _write_tables(path, curve, episode_records, learner)
 
     B = settings.batch_games
     env = BatchedPommerman(B, auto_reset=False)
@@ -437,24 +493,38 @@ def train(
     steps_total = 0
 
     def evaluate_now(at: int) -> None:
-        nonlocal last_win
+        nonlocal last_win, stage
         learner.eval()
         begun = time.perf_counter()
-        summary = evaluate_agent(learner.greedy_agent(), eval_opponent, settings.eval_games, settings.eval_seed,
+        greedy = learner.greedy_agent()
+        summary = evaluate_agent(greedy, eval_opponent, settings.eval_games, settings.eval_seed,
                                  settings.eval_batch, settings.task)  # fmt: skip
-        learner.train()
         row = _curve_row(at, summary, elapsed + time.perf_counter() - started)
+        if settings.curriculum is not None:  # the same games against the current stage decide promotion
+            name = stages[stage]
+            if name != eval_name:
+                against = _named(stage_opponents, name)
+                summary_stage = evaluate_agent(greedy, against, settings.eval_games, settings.eval_seed,
+                                               settings.eval_batch, settings.task)  # fmt: skip
+            else:
+                summary_stage = summary
+            promoted = stage + 1 < len(stages) and summary_stage["win_rate"] > settings.promote_at
+            lo, hi = summary_stage["win_ci"]
+            row |= {"stage": stage, "stage_opponent": name, "stage_win_rate": summary_stage["win_rate"],
+                    "stage_win_lo": lo, "stage_win_hi": hi, "promoted": promoted}  # fmt: skip
+            stage += int(promoted)
+        learner.train()
         curve.append(row | {"eval_seconds": round(time.perf_counter() - begun, 3)})
         last_win = summary["win_rate"]
 
     def probe(at: int) -> None:
-        learner.probe(at, probe_opponent, probe_games, settings.eval_batch)
+        learner.probe(at, probe_opponent, probe_games, settings.eval_batch, play_games)
 
     def checkpoint(at: int) -> None:
         payload = {
             "settings": settings.to_json(), "config": config, "episodes_done": at, "learner": learner.state_dict(),
             "curve": curve, "episode_records": episode_records, "elapsed": elapsed + time.perf_counter() - started,
-            "provenance": provenance(),
+            "curriculum_stage": stage, "provenance": provenance(),
         }  # fmt: skip
         if rival is not None:
             payload["opponent_learner"] = rival.state_dict()
@@ -473,22 +543,24 @@ def train(
             n = min(B, next(m for m in milestones if m > done_episodes) - done_episodes)
             seeds = game_seeds(settings.seed, TRAINING, 0, range(done_episodes, done_episodes + n))
             teams = []
+            against = stages[stage]
+            opponent_agent = rival if rival is not None else _named(train_opponents, against)
             for t, agent_t in enumerate((learner, opponent_agent)):
                 if isinstance(agent_t, Learner):
                     agent_t.start_round(done_episodes, n)
                     name = agent_t.behaviour()  # e.g. MAGnet's stage 1: the heuristic acts in its seats
                     actor = agent_t if name is None else behaviour_cache.setdefault(f"{t}:{name}", registry.make(name))
-                    teams.append(_Team(agent_t, actor))
+                    teams.append(TrainingTeam(agent_t, actor))
                 else:
-                    teams.append(_Team(None, agent_t))
-            rnd = _Round(env, (teams[0], teams[1]), settings.task, settings.learn)
+                    teams.append(TrainingTeam(None, agent_t))
+            rnd = TrainingRound(env, (teams[0], teams[1]), settings.task, settings.learn)
 
             def on_step(k: int) -> None:
                 nonlocal steps_total
                 steps_total += k
 
             records, _ = rnd.play(done_episodes, n, seeds, on_step)
-            episode_records.extend(records)
+            episode_records.extend(r | {"opponent": against} for r in records)
             done_episodes += n
             bar.update(n)
             if done_episodes in points:
@@ -504,6 +576,13 @@ def train(
         bar.close()
     seconds = time.perf_counter() - started
     return TrainResult(learner, pd.DataFrame(curve), pd.DataFrame(episode_records), path, steps_total, seconds, rival)
+
+
+def _named(cache: dict[str, Agent], name: str) -> Agent:
+    """The registry agent `name`, made on first use and kept in `cache`."""
+    if name not in cache:
+        cache[name] = registry.make(name)
+    return cache[name]
 
 
 def _rival_settings(settings: TrainSettings) -> TrainSettings:
@@ -524,7 +603,7 @@ def _write_tables(path: Path | None, curve: list[dict], episodes: list[dict], le
     atomic_write_bytes(path / "curve.parquet", frame.to_parquet(index=False))
     atomic_write_bytes(path / "curve.csv", frame.to_csv(index=False).encode())
     atomic_write_bytes(path / "episodes.parquet", pd.DataFrame(episodes).to_parquet(index=False))
-    curves = learner.curves() if hasattr(learner, "curves") else {}
+    curves = learner.curves()
     for name, rows in curves.items():
         atomic_write_bytes(path / f"curve_{name}.parquet", pd.DataFrame(rows).to_parquet(index=False))
 

@@ -1,17 +1,17 @@
 """MAGnet as a learner: the configuration (three switches, two profiles), the two-stage schedule, DDPG.
 
-One implementation serves the eight variants of agents.md §3.1; the switches
+One implementation serves the eight variants of docs/PROTOCOL.md#magnet-variants; the switches
 pick the graph network's form (SA: self-attention or MLP), whether the team
 shares one graph (GS) and the actor's form (MG: message passing or MLP). A
 learner (and its greedy player) is a team controller: every call acts for
 both seats of the team in every game of the batch, with one forward pass per
 network for the whole batch.
 
-Schedule (§3.7). Stage 1, the first `stage1_episodes` episodes: `behaviour()`
+Schedule (docs/PROTOCOL.md#magnet-schedule). Stage 1, the first `stage1_episodes` episodes: `behaviour()`
 names the heuristic agent, which plays the learners' seats; the learner still
 runs its graph network every step (eval mode: W_t is the next step's input and
 smoothness target), stores graph samples and trains the graph on Eq. 5.
-Stage 2: the actor plays (Gumbel-softmax DDPG, §3.6); the graph keeps training
+Stage 2: the actor plays (Gumbel-softmax DDPG, docs/PROTOCOL.md#gumbel-ddpg); the graph keeps training
 on its own loss on the learners' own games and never receives RL gradients.
 
 Storage. One ring of team steps holds what both stages need, once: both
@@ -35,7 +35,7 @@ from __future__ import annotations
 import contextlib
 import copy
 import zlib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -66,7 +66,7 @@ from .graph import NUM_COLS, GraphStage, column_seats, initial_graph, vertex_inp
 
 @dataclass(frozen=True)
 class MAGnetConfig:
-    """Hyper-parameters (agents.md §3.3-§3.7). The cpu profile's reductions: replay 200,000 team steps,
+    """Hyper-parameters (docs/PROTOCOL.md#magnet). The cpu profile's reductions: replay 200,000 team steps,
     one DDPG gradient step per 4 team steps, eps decaying over 10% of the stage-2 budget (of `total_episodes`
     - `stage1_episodes`, 100 episodes when the run length is unknown), a 200-episode stage 1 and 20-episode
     graph-loss blocks; its departures, sized to a few hundred DDPG updates: tau 0.01 and a 1,000-step warm-up;
@@ -98,7 +98,7 @@ class MAGnetConfig:
     graph_update_every: int = 4
     graph_curve_block: int = 1_000  # episodes per point of the graph-loss curve
     probe_games: int = 100  # fixed games scoring the graph network at each stage-1 block's end (0: none)
-    # DDPG with Gumbel-softmax (§3.6).
+    # DDPG with Gumbel-softmax (docs/PROTOCOL.md#gumbel-ddpg).
     actor_lr: float = 1e-4
     critic_lr: float = 1e-3
     gamma: float = 0.99
@@ -125,8 +125,8 @@ PROFILES = {
         replay_capacity=200_000,
         exploration_episodes=None,
         ddpg_update_every=4,
-        tau=0.01,  # cpu-profile departure (spec 1e-3): a few hundred updates at 1e-3 leave targets ~60% initial
-        warmup_steps=1_000,  # cpu-profile departure (spec 10,000): stage 2 at the cpu scale is ~2,000 team steps
+        tau=0.01,  # docs/PROTOCOL.md#cpu-departures: a few hundred updates at 1e-3 leave targets ~60% initial
+        warmup_steps=1_000,  # docs/PROTOCOL.md#cpu-departures: stage 2 at the cpu scale is ~2,000 team steps
     ),
 }
 SWITCHES = ("self_attention", "graph_sharing", "message_generation")
@@ -357,7 +357,7 @@ class MAGnetPlayer(_TeamActing, Agent):
 
 
 class MAGnetLearner(_TeamActing, Learner):
-    """MAGnet (agents.md §3): relevance graph + decision network, trained in two stages; see the module doc."""
+    """MAGnet (docs/PROTOCOL.md#magnet): relevance graph + decision network, trained in two stages; module doc."""
 
     description = "MAGnet"
 
@@ -833,7 +833,7 @@ class MAGnetLearner(_TeamActing, Learner):
 
     # -- evaluation and checkpoints ------------------------------------------------------------
 
-    def probe(self, episodes: int, opponent: Agent, games: list, batch: int) -> None:
+    def probe(self, episodes: int, opponent: Agent, games: list, batch: int, play: Callable[..., list[dict]]) -> None:
         """At the start and at every graph-loss block's end in stage 1: Eq. 5 per row of the current graph network
         on the first `probe_games` fixed evaluation games, the heuristic team in the learner's seats
         (`magnet.model.probe`); the "graph_probe" curve."""
@@ -846,7 +846,7 @@ class MAGnetLearner(_TeamActing, Learner):
         from .probe import fixed_games_graph_loss
 
         heuristic = make("heuristic")
-        figures = fixed_games_graph_loss(self.greedy_agent(), opponent, games[: c.probe_games], batch, heuristic)
+        figures = fixed_games_graph_loss(self.greedy_agent(), opponent, games[: c.probe_games], batch, heuristic, play)
         self._probes.append({"episodes": int(episodes), "stage_episodes": int(episodes), **figures})
 
     def greedy_agent(self) -> MAGnetPlayer:

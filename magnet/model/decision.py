@@ -1,4 +1,4 @@
-"""The decision stage (§3.5): the MLP actor, the NerveNet-style message-passing actor, and the critic.
+"""The decision stage (docs/PROTOCOL.md#decision-network): MLP actor, NerveNet-style message-passing actor, critic.
 
 Each has its own ConvEnc. The graph reaches them as W / 100 and never carries
 their gradients back to the graph network (the graph is a regression problem

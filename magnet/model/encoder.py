@@ -1,4 +1,6 @@
-"""Compact frames of an agent's observation, their E_M planes, and the convolutional encoder ConvEnc (§3.3).
+"""Compact frames of an agent's observation, their E_M planes, and the convolutional encoder ConvEnc.
+
+See docs/PROTOCOL.md#graph-network.
 
 A learner keeps what it saw as frames (the five 11x11 byte maps and six byte
 scalars of one agent's observation, about 610 bytes), not as encoded planes,

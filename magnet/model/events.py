@@ -1,4 +1,4 @@
-"""The heuristic events of §3.4 and the graph loss of Eq. 5.
+"""The heuristic events and the graph loss of Eq. 5 (docs/PROTOCOL.md#graph-loss).
 
 Events are read from two consecutive observations of the row agent itself:
 its own cell and every bomb whose blast can reach it (at most 3 cells away)

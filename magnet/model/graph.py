@@ -1,4 +1,4 @@
-"""The relevance graph (§3.2) and the graph generating network (§3.3).
+"""The relevance graph (docs/PROTOCOL.md#relevance-graph) and its generating network (docs/PROTOCOL.md#graph-network).
 
 W_t has R x 125 entries: R rows for the agents the graph serves (2 with a
 shared graph, 1 with an individual one) and a fixed set of 125 columns, four
@@ -23,7 +23,7 @@ NUM_AGENT_COLS = 4
 CELL0 = NUM_AGENT_COLS  # column of board cell (r, c) is CELL0 + r * 11 + c
 NUM_COLS = NUM_AGENT_COLS + 121
 
-# Vertex types b(v) (§3.2); INACTIVE marks a vertex without a type at this step.
+# Vertex types b(v) (docs/PROTOCOL.md#relevance-graph); INACTIVE marks a vertex without a type at this step.
 T_ALLY, T_ENEMY, T_BOMB, T_KICK, T_RANGE, T_EXTRA, T_WOOD = range(7)
 NUM_TYPES = 7
 INACTIVE = -1

@@ -11,10 +11,11 @@ steps and the same events, so a fall is the network's own.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from ..agents.base import Agent
-from ..harness.play import SEATS, GameSpec, play_games
 from .encoder import FRAME_MAPS, FRAME_SCALARS, S_ALIVE
 from .events import detect_events, graph_loss_sums
 
@@ -37,9 +38,9 @@ class GraphLossProbe:
         self.last_maps = np.zeros((B, 2, FRAME_MAPS, 11, 11), np.int8)  # frames of t-1 per slot
         self.last_scal = np.zeros((B, 2, FRAME_SCALARS), np.int8)
 
-    def dealt(self, slots: list[int], specs: list[GameSpec]) -> None:
+    def dealt(self, slots: list[int], specs: list) -> None:
         idx = np.asarray(slots, np.int64)
-        self.seats[idx] = [SEATS[spec.seats_a] for spec in specs]
+        self.seats[idx] = [tuple(map(int, spec.seats_a)) for spec in specs]  # team A's seats: "02" -> (0, 2)
         self.player.reset(idx)
         self._graphs(idx, first=True)
 
@@ -67,11 +68,14 @@ class GraphLossProbe:
             self.sums[k] += v
 
 
-def fixed_games_graph_loss(player, opponent: Agent, games: list[GameSpec], batch: int, heuristic: Agent) -> dict:
-    """Eq. 5 per graph row of `player`'s graph stage over `games` played by `heuristic` (team A) and `opponent`."""
+def fixed_games_graph_loss(
+    player, opponent: Agent, games: list, batch: int, heuristic: Agent, play: Callable[..., list[dict]]
+) -> dict:
+    """Eq. 5 per graph row of `player`'s graph stage over `games` (GameSpecs) played by `heuristic` (team A) and
+    `opponent` through `play`, the harness's game loop (`magnet.harness.play.play_games`)."""
     c = player.config
     probe = GraphLossProbe(player, c.kill_target_sign * c.kill_target, c.powerup_target)
-    play_games(heuristic, opponent, games, batch_size=batch, recorder=probe)
+    play(heuristic, opponent, games, batch_size=batch, recorder=probe)
     s, rows = probe.sums, max(1, probe.sums["rows"])
     return {
         "fixed_graph_loss_per_row": (s["smooth"] + s["event"]) / rows,

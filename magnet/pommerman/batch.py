@@ -42,7 +42,7 @@ from .rng import GameStreams, game_seed, mt_seed, seed_words
 
 @dataclass(frozen=True)
 class Observations:
-    """Every agent's observation of every game, as arrays (reference keys, §7).
+    """Every agent's observation of every game, as arrays (reference keys, docs/PROTOCOL.md#observations).
 
     `maps` is int8[B, 4, 5, 11, 11] (the five maps in `MAP_NAMES` order); the
     named maps are views of it, int8[B, 4, 11, 11]. `position` int8[B, 4, 2]; `ammo`,

@@ -1,4 +1,4 @@
-"""Board generation (rules §4), compiled, drawing from the game's own stream.
+"""Board generation (docs/PROTOCOL.md#board-generation), compiled, drawing from the game's own stream.
 
 The reference samples wall cells from a CPython `set` of (row, col) tuples; its
 iteration order is fixed by CPython's hash table for the row-major build of the
@@ -38,7 +38,7 @@ _POOL_ORDER = np.array([
 # fmt: on
 
 # Cells never used for random walls: the off-diagonal agent cells, the breathing
-# room beside every agent and the fixed wood corridors (§4.1).
+# room beside every agent and the fixed wood corridors (docs/PROTOCOL.md#board-generation).
 _BREATHING_ROOM = (
     (1, 2), (1, 3), (2, 1), (3, 1), (9, 2), (9, 3), (8, 1), (7, 1),
     (9, 8), (9, 7), (8, 9), (7, 9), (1, 8), (1, 7), (2, 9), (3, 9),
@@ -153,7 +153,7 @@ def _unreachable_passages(board, g):
 
 @njit(cache=True)
 def generate_board(board, items, mt, pos, g, tree):
-    """Deal game g's board and hidden items (§4.1-§4.4) from its stream.
+    """Deal game g's board and hidden items (docs/PROTOCOL.md#board-generation) from its stream.
 
     tree (int16[BOARD_TREE_SIZE]) is scratch.
     """

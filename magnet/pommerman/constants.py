@@ -1,6 +1,6 @@
 """Codes, constants and the array layout of the team-mode game.
 
-The integer codes are the reference's (``shared/spec/pommerman-rules.md`` §1-§2);
+The integer codes are the reference's (docs/PROTOCOL.md#codes and docs/PROTOCOL.md#constants);
 the layout constants say which column of the packed state arrays holds which
 field, so the compiled kernels and the Python side agree on one definition.
 """
@@ -11,7 +11,7 @@ BOARD_SIZE = 11
 NUM_AGENTS = 4
 NUM_CELLS = BOARD_SIZE * BOARD_SIZE
 
-# Board item codes (§1.1).
+# Board item codes (docs/PROTOCOL.md#codes).
 PASSAGE = 0
 RIGID = 1
 WOOD = 2
@@ -41,7 +41,7 @@ ITEM_NAMES = {
     13: "agent3",
 }
 
-# Actions (§1.2); the movement actions double as bomb directions (§1.3).
+# Actions (docs/PROTOCOL.md#codes); the movement actions double as bomb directions.
 STOP = 0
 UP = 1
 DOWN = 2
@@ -51,7 +51,7 @@ LAY_BOMB = 5
 NUM_ACTIONS = 6
 ACTION_NAMES = ("stop", "up", "down", "left", "right", "bomb")
 
-# Results (§1.4).
+# Results (docs/PROTOCOL.md#codes).
 RESULT_WIN = 0
 RESULT_LOSS = 1
 RESULT_TIE = 2
@@ -59,7 +59,7 @@ RESULT_INCOMPLETE = 3
 RESULT_NAMES = {RESULT_WIN: "Win", RESULT_LOSS: "Loss", RESULT_TIE: "Tie", RESULT_INCOMPLETE: "Incomplete"}
 NO_WINNER = -1  # `winner` of a tie or a running game; otherwise the winning team 0 or 1
 
-# Constants of PommeTeamCompetition-v0 (§2).
+# Constants of PommeTeamCompetition-v0 (docs/PROTOCOL.md#constants).
 NUM_RIGID = 36
 NUM_WOOD = 36
 NUM_ITEMS = 20

@@ -1,4 +1,4 @@
-"""The forward model (rules §5-§6), compiled, for a batch of games.
+"""The forward model (docs/PROTOCOL.md#step-order), compiled, for a batch of games.
 
 `step_batch` advances every unfinished game of a batch by one step in a single
 call; `_step_game` is one game's ten phases, written to follow the rules text
@@ -487,7 +487,7 @@ def _step_game(
 
 @njit(cache=True)
 def game_outcome(g, agents, step_count, rewards):
-    """Done, result and winning team of game g after a step (§6); fills rewards[g]."""
+    """Done, result and winning team of game g after a step (docs/PROTOCOL.md#end-and-rewards); fills rewards[g]."""
     mask = 0
     for a in range(4):
         if agents[g, a, A_ALIVE]:
@@ -512,7 +512,7 @@ def game_outcome(g, agents, step_count, rewards):
 
 @njit(cache=True)
 def reset_game(g, board, items, nflames, agents, nbombs, step_count, mt, pos, tree):
-    """Deal a fresh game into slot g from its stream (§4.5)."""
+    """Deal a fresh game into slot g from its stream (docs/PROTOCOL.md#board-generation)."""
     generate_board(board, items, mt, pos, g, tree)
     nflames[g] = 0
     nbombs[g] = 0

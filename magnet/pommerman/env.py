@@ -13,7 +13,7 @@ API decisions (the places where PettingZoo leaves a choice):
   (and the board of `BatchedPommerman(1, seeds=[s])`). `reset()` without a
   seed deals the next board of the stream; before any seeded reset that
   stream is seeded from OS entropy, as gymnasium does.
-* Rewards are the game's (§6) as ints: 0 while it runs, +1 / -1 at the end.
+* Rewards are the game's (docs/PROTOCOL.md#end-and-rewards) as ints: 0 while it runs, +1 / -1 at the end.
 * When the game ends every agent gets terminated=True and `agents` becomes
   []. The 800-step time-out is a termination too, not a truncation: it is a
   rule of the game with its own result (a tie, -1 for all, unless a team won
@@ -79,7 +79,7 @@ _NO_ACTION = object()
 class PommermanParallelEnv(ParallelEnv):
     """PommeTeamCompetition-v0 (or PommeTeam-v0 with `full_observability`) for four agents.
 
-    Observations are dicts with the reference's keys (§7) as arrays and ints:
+    Observations are dicts with the reference's keys (docs/PROTOCOL.md#observations) as arrays and ints:
     the five 11x11 int8 maps, `position` int8[2], `alive` int8[4] (1 = alive,
     by agent id), `enemies` int8[3] (codes, as the reference lists them),
     `blast_strength`, `can_kick`, `teammate`, `ammo`, `step_count` ints. Every

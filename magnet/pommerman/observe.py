@@ -1,4 +1,4 @@
-"""Observations (rules §7) for a batch of games, in compiled code.
+"""Observations (docs/PROTOCOL.md#observations) for a batch of games, in compiled code.
 
 Array form: one int8[B, 4 * 5 * 121] block holding, per game and agent (dead
 agents included, centred on their last position), the five maps of the

@@ -1,6 +1,6 @@
 """Pictures of a Pommerman board: text for terminals and logs, RGB for videos and figures.
 
-Both work from an 11x11 board of item codes (§1.1) — a game's true board, an
+Both work from an 11x11 board of item codes (docs/PROTOCOL.md#codes) — a game's true board, an
 agent's fogged observation or a board stored in a replay — so anything in the
 project can draw one without an env. Drawing is plain numpy (one tile per code,
 tiled by fancy indexing), fast enough to render every step of a game.

@@ -1,6 +1,6 @@
 """One game's state to and from the conformance JSON format.
 
-The format is the one of `shared/conformance/README.md` (board, agents, the
+The format is the one of `tests/data/conformance/README.md` (board, agents, the
 bomb list in engine order, flames, hidden items, step count). Loading checks the
 state is one the engine can step — every error names the field and the value —
 because a position set up wrongly would otherwise play on silently.

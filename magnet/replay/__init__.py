@@ -15,7 +15,7 @@ import importlib
 _NAMES = {
     "check_replay": "check", "CheckReport": "check",
     "FORMAT": "record", "GameLog": "record", "Recorder": "record", "Replay": "record", "ReplayError": "record",
-    "load": "record", "make_header": "record", "save": "record",
+    "load": "reader", "make_header": "record", "save": "record",
     "reference_from_transitions": "reference", "save_reference": "reference", "to_reference": "reference",
     "save_gif": "gif", "save_html": "html", "play": "play",
 }  # fmt: skip

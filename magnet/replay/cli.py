@@ -57,7 +57,8 @@ def _fail(command: str, message: str) -> int:
 
 def _replay(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from .check import check_replay
-    from .record import ReplayError, load, save
+    from .reader import load
+    from .record import ReplayError, save
 
     if args.fps <= 0 or args.every < 1 or (args.cell is not None and args.cell < 2):
         parser.error("--fps must be positive, --every at least 1 and --cell at least 2")

@@ -88,7 +88,7 @@ def _cbreak(fd: int):
 
 def _build(seat: int, specs: Sequence[str]):
     """Per seat (None for the player): (agent, its seats int64[1, k]); one object per distinct opponent spec."""
-    from ..harness.tournament import parse_team
+    from ..agents.registry import parse_team
 
     if len(specs) == 1:
         specs = list(specs) * 3

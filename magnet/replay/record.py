@@ -15,7 +15,7 @@ the first step that cannot be:
   played from state k (absent on the last state); `graphs` (only where an
   agent made any) are the relevance graphs the agents produced choosing them.
 
-A GRAPH is one relevance graph (agents.md §3.2) of R rows: `rows` (the agent id
+A GRAPH is one relevance graph (docs/PROTOCOL.md#relevance-graph) of R rows: `rows` (the agent id
 of each row), `columns` (the agent ids behind agent columns 0..3), `weights`
 (R x 125 numbers: agent columns 0..3, then cell row*11+col at column 4 + row*11
 + col) and `types` (125 vertex types 0..6, -1 = inactive). Weights are kept to
@@ -55,7 +55,7 @@ FORMAT = "magnet-bench replay v1"
 SUFFIX = ".jsonl.gz"
 TEAM_CONFIG = "PommeTeamCompetition-v0"
 GRAPH_COLUMNS = 4 + NUM_CELLS  # agent columns, then one per cell
-NUM_VERTEX_TYPES = 7  # agents.md §3.2: ally, enemy, bomb, kick, range, extra bomb, wood
+NUM_VERTEX_TYPES = 7  # docs/PROTOCOL.md#relevance-graph: ally, enemy, bomb, kick, range, extra bomb, wood
 MAX_BLAST_ANY = 10  # the largest blast any reference config allows (a replay may come from any)
 
 
@@ -211,38 +211,7 @@ def read_text(path: str | Path) -> tuple[str, bool]:
     return data.decode("utf-8", errors="replace"), True
 
 
-def load(path: str | Path) -> Replay:
-    """Read a replay: this project's format or the reference's `game_state.json` (plain or gzipped).
-
-    Every state is validated; a file that is neither format, is truncated or
-    holds a bad step raises ReplayError naming the file and the first bad step.
-    """
-    path = Path(path)
-    text, complete = read_text(path)
-    if not complete and "\n" not in text:
-        raise ReplayError(f"{path}: step 0: the file ends inside its first line (truncated)")
-    first = text.lstrip()[:1]
-    if first != "{":
-        raise ReplayError(f"{path}: not a replay (neither {FORMAT} nor the reference's game_state.json)")
-    head, _, _ = text.partition("\n")
-    try:
-        header = json.loads(head)
-    except json.JSONDecodeError:
-        header = None
-    except RecursionError:  # json recurses into nested lists and objects
-        raise ReplayError(f"{path}: step 0: not valid JSON (nested too deeply)") from None
-    if header is None and head.startswith('{"format":"magnet-bench replay'):
-        raise ReplayError(f"{path}: step 0: the file ends inside the header line (truncated)")
-    if isinstance(header, dict) and header.get("format") == FORMAT:
-        return parse(text, str(path))
-    if isinstance(header, dict) and str(header.get("format", "")).startswith("magnet-bench replay"):
-        raise ReplayError(f"{path}: replay format {header['format']!r} is not {FORMAT!r}")
-    from .reference import parse_reference
-
-    return parse_reference(text, complete, str(path))
-
-
-def _result_ok(result: Any) -> bool:
+def result_ok(result: Any) -> bool:
     """A header's result: {"id": a result code, "name": its name (optional)}."""
     return (isinstance(result, dict) and type(result.get("id")) is int and result["id"] in RESULT_NAMES
             and isinstance(result.get("name", ""), str))  # fmt: skip
@@ -285,7 +254,7 @@ def check_graph(graph: Any, where: str) -> dict:
 
 
 def parse(text: str, source: str) -> Replay:
-    """A replay from the text of a file in this project's format (see `load`)."""
+    """A replay from the text of a file in this project's format (see `magnet.replay.reader.load`)."""
     lines = text.split("\n")
     header = json.loads(lines[0])
     steps = header.get("steps")
@@ -295,7 +264,7 @@ def parse(text: str, source: str) -> Replay:
     if not isinstance(agents, list) or len(agents) != 4 or not all(isinstance(a, str) for a in agents):
         raise ReplayError(f"{source}: header: agents must list 4 names")
     result = header.get("result")
-    if result is not None and not _result_ok(result):
+    if result is not None and not result_ok(result):
         raise ReplayError(f"{source}: header: result must be null or {{'id': 0..3, 'name': ...}}, got {result!r}")
     winners = header.get("winners", [])
     if not isinstance(winners, list) or not all(type(w) is int and 0 <= w <= 3 for w in winners):

@@ -30,7 +30,7 @@ import numpy as np
 
 from ..pommerman import state as state_json
 from ..pommerman.constants import RESULT_NAMES, RESULT_TIE, RESULT_WIN
-from .record import MAX_BLAST_ANY, TEAM_CONFIG, Replay, ReplayError, _result_ok, make_header
+from .record import MAX_BLAST_ANY, TEAM_CONFIG, Replay, ReplayError, make_header, result_ok
 
 STEP_KEYS = ("board", "agents", "bombs", "flames", "items", "step_count")
 ACTION_KEY = "intended_actions"
@@ -125,7 +125,7 @@ def parse_reference(text: str, complete: bool, source: str) -> Replay:
     result = obj.get("result")
     result_id = None
     if result is not None:
-        if not _result_ok(result):
+        if not result_ok(result):
             raise ReplayError(f"{source}: result: expected {{'id': 0..3, 'name': ...}}, got {result!r}")
         result_id = int(result["id"])
     winners = obj.get("winners", (result or {}).get("winners", []))

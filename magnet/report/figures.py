@@ -1,4 +1,4 @@
-"""The paper's figures from a suite's runs: mean curves with 95% bands (agents.md §7.1), PNG and PDF."""
+"""The paper's figures from a suite's runs: mean curves with 95% bands (docs/PROTOCOL.md#bootstrap), PNG and PDF."""
 
 from __future__ import annotations
 

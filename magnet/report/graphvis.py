@@ -1,4 +1,4 @@
-"""Fig. 4: the relevance graphs a trained team produced, beside the board they were produced on (agents.md §7.3).
+"""Fig. 4: the relevance graphs a trained team produced, beside the board they were made on (docs/PROTOCOL.md#figures).
 
 The game is evaluation game 0 of the fixed evaluation list, played by each
 agent's trained greedy player against the heuristic team and recorded with
@@ -24,7 +24,7 @@ from ..pommerman.render import render_rgb  # noqa: E402
 from ..suite import Budget, Suite, train_units  # noqa: E402
 from .figures import caption_title, save_figure  # noqa: E402
 
-# vertex type -> colour (agents.md §7.3: own team red, opponents purple, walls green, bombs black)
+# vertex type -> colour (docs/PROTOCOL.md#figures: own team red, opponents purple, walls green, bombs black)
 TYPE_COLOURS = {0: "red", 1: "purple", 2: "black", 3: "orange", 4: "deepskyblue", 5: "gold", 6: "green"}
 TYPE_NAMES = {2: "bomb", 3: "kick", 4: "range", 5: "extra bomb", 6: "wood"}
 

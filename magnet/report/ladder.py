@@ -23,6 +23,7 @@ from .levels import level, levels_frame
 from .runs import Runs
 
 RUNGS = ("a", "b", "c", "d")
+NOT_RUN = "not run"  # a rung the learner may take whose runs have no results yet
 RUNG_NAMES = {
     "a": "escape the opening bomb (learning check with negative control)",
     "b": "beat always stop against the heuristic team",
@@ -42,7 +43,7 @@ def _heuristic_levels(suite: Suite, runs: Runs) -> pd.DataFrame:
 def group_results(suite: Suite, runs: Runs, group: TrainGroup) -> dict[str, dict]:
     """Per agent of `group`: the rungs it decides ({"a": bool} or {"b", "c", "d": bool}) and its figures."""
     out: dict[str, dict] = {}
-    if group.controls:
+    if group.task != "standard":  # rung (a): the learning check on its task (rungs (b)-(d) may have controls too)
         checked = learning_check_frame(suite, runs)
         if checked.empty:
             return out
@@ -72,7 +73,10 @@ def ladder_frame(suite: Suite, runs: Runs) -> pd.DataFrame:
     """One row per learner: each rung passed / failed / not reached, the highest rung reached, its runs' seconds."""
     rows: dict[str, dict] = {}
     for group in suite.train:
+        waiting = {k.split("-vs-")[0] for k in runs.missing if f"-vs-{group.opponent}-seed" in k}
         for agent, result in group_results(suite, runs, group).items():
+            if agent in waiting:  # some of its runs for this rung have no results yet: not graded on the rest
+                continue
             row = rows.setdefault(agent, {"agent": agent, **dict.fromkeys(RUNGS)})
             row.update(result["rungs"])
             for key in ("win", "win_lo", "win_hi"):
@@ -84,12 +88,15 @@ def ladder_frame(suite: Suite, runs: Runs) -> pd.DataFrame:
             for (agent, _seed, _opponent), g in frame.groupby(["agent", "seed", "opponent"]):
                 seconds[agent] = seconds.get(agent, 0.0) + float(g["train_seconds"].max())
     names = [a for g in suite.train for a in g.agents]
+    unfinished = {u.split("-vs-")[0] for u in runs.missing}  # an interrupted ladder: eligible, but not yet run
     out = []
     for agent in dict.fromkeys(names):
         row = rows.get(agent, {"agent": agent, **dict.fromkeys(RUNGS)})
         reached = "-"
         for rung in RUNGS:
             if row.get(rung) is not True:
+                if row.get(rung) is None and agent in unfinished:
+                    row[rung] = NOT_RUN
                 break
             reached = rung
         out.append({**row, "reached": reached, "seconds": round(seconds.get(agent, 0.0), 1)})
@@ -98,7 +105,7 @@ def ladder_frame(suite: Suite, runs: Runs) -> pd.DataFrame:
 
 def write_ladder(suite: Suite, runs: Runs, budget: Budget, scale: str, out: Path) -> list[Path]:
     frame = ladder_frame(suite, runs)
-    marks = {True: "passed", False: "failed", None: "not reached"}
+    marks = {True: "passed", False: "failed", None: "not reached", NOT_RUN: "not run yet"}
     lines = [
         f"The learning ladder at scale `{scale}` (suite `{suite.name}`; each group's budget and config are in the "
         "suite file): rungs in order, a learner trains for a rung only where it passed the ones before. "
@@ -115,7 +122,7 @@ def write_ladder(suite: Suite, runs: Runs, budget: Budget, scale: str, out: Path
         win = "-"
         if not pd.isna(r.get("heuristic_win", float("nan"))):
             win = f"{r['heuristic_win']:.1f} [{r['heuristic_win_lo']:.1f}, {r['heuristic_win_hi']:.1f}]"
-        cells = " | ".join(marks[r[k] if r[k] in (True, False) else None] for k in RUNGS)
+        cells = " | ".join(marks[r[k] if r[k] in (True, False, NOT_RUN) else None] for k in RUNGS)
         lines.append(f"| `{r['agent']}` | {cells} | {r['reached']} | {win} | {r['seconds']:,.0f} |")
     md, csv = out / "ladder.md", out / "ladder.csv"
     md.write_text("\n".join(lines) + "\n")

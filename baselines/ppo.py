@@ -1,0 +1,331 @@
+"""PPO for the learners' team: clipped surrogate, GAE(lambda), after CleanRL's ppo.py.
+
+An addition, not one of the paper's agents: an on-policy baseline with a
+well-known recipe, trained and evaluated under the same protocol as the others.
+
+One policy network and one value network are shared by both teammates; each
+seat acts on its own E_flat observation (the 372-vector MADDPG's actors read,
+agent codes relative to the observer), both seats of every game of the batch
+in one forward pass. Training samples each action from the policy with the
+learner's own seeded torch generator; evaluation plays the argmax.
+
+A rollout is one harness round: the round's episodes played side by side from
+their first step to their last. Every seat's trajectory ends inside the round
+with a terminal transition (the end of its game, or for a seat that died
+early, its last action with the team's discounted final reward, as the
+harness delivers it in `TrainStep`), so GAE(lambda) never needs a bootstrap
+value. After the round's last step, `update` runs `epochs` passes of
+`minibatches` minibatches over the round's transitions (advantages normalised
+per minibatch, gradients clipped by global norm) and discards the rollout.
+Checkpoints are taken between rounds, where no rollout is held, so a resumed
+run is the uninterrupted run bit for bit.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+from itertools import pairwise
+
+import numpy as np
+import torch
+from torch import nn
+
+from magnet.agents import Agent, GameStreams, Learner, TrainStep
+from magnet.agents.encodings import FLAT_SIZE, encode_flat
+from magnet.agents.learning import (
+    checkpoint_parts,
+    make_config,
+    resolve_device,
+    restore_parts,
+    seeded_init,
+    torch_generator,
+)
+from magnet.pommerman import Observations
+from magnet.pommerman.constants import MAX_STEPS, NUM_ACTIONS
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """Hyper-parameters: CleanRL's PPO defaults (its classic-control script), sized for cpu-scale runs."""
+
+    profile: str = "cpu"
+    hidden: tuple[int, ...] = (128, 128)  # tanh layers of the policy and of the value network
+    learning_rate: float = 3e-4  # Adam (eps 1e-5), one optimiser for both networks
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    epochs: int = 4  # passes over each rollout
+    minibatches: int = 4  # per pass
+    clip_coef: float = 0.2  # the surrogate's ratio clip
+    ent_coef: float = 0.01
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    norm_adv: bool = True  # normalise advantages per minibatch
+
+
+# Not one of the paper's agents, so no `paper` profile: `cpu` is the only one.
+PROFILES = {"cpu": PPOConfig()}
+
+# Generator keys under the run's seed (magnet.agents.learning): initialisation, action sampling, minibatch order.
+INIT_KEY, ACT_KEY, UPDATE_KEY = 0, 1, 2
+
+
+def mlp(sizes: tuple[int, ...], out_std: float) -> nn.Sequential:
+    """Linear layers with tanh between them, orthogonal weights (gain sqrt 2, the last `out_std`), zero biases."""
+    layers: list[nn.Module] = []
+    for i, (a, b) in enumerate(pairwise(sizes)):
+        last = i == len(sizes) - 2
+        layer = nn.Linear(a, b)
+        nn.init.orthogonal_(layer.weight, out_std if last else np.sqrt(2))
+        nn.init.zeros_(layer.bias)
+        layers += [layer] if last else [layer, nn.Tanh()]
+    return nn.Sequential(*layers)
+
+
+def gae(
+    reward: np.ndarray, value: np.ndarray, done: np.ndarray, gamma: float, lam: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """GAE(lambda) advantages and returns (advantage + value) of [T, N] arrays, time along axis 0.
+
+    delta_t = r_t + gamma (1 - done_t) V_{t+1} - V_t and A_t = delta_t + gamma lambda (1 - done_t) A_{t+1}: a
+    trajectory ends at its `done` step, and nothing after it in the column reaches it. A column that does not
+    end in `done` is cut off as if V were 0 after its last step.
+    """
+    adv = np.zeros(value.shape, np.float64)
+    following = np.zeros(value.shape[1:], np.float64)  # A_{t+1}
+    for t in reversed(range(len(reward))):
+        nonterminal = 1.0 - done[t].astype(np.float64)
+        next_value = value[t + 1] if t + 1 < len(reward) else 0.0
+        delta = reward[t] + gamma * nonterminal * next_value - value[t]
+        following = delta + gamma * lam * nonterminal * following
+        adv[t] = following
+    return adv.astype(np.float32), (adv + value).astype(np.float32)
+
+
+class Rollout:
+    """One round's transitions.
+
+    Scalars are dense in (step of the round, slot, column): a seat acts at a prefix of the round's steps (from
+    the first until it dies or its game ends), so GAE runs down the step axis for every seat at once. Steps
+    where no seat acts (every game over or every learner dead) are not stored: nothing acts after them.
+    Observations are kept only for the seats that acted, step by step in the order `np.nonzero` gives, which
+    is the order in which the dense mask `valid` selects them.
+    """
+
+    def __init__(self, slots: int, games: int) -> None:
+        shape = (MAX_STEPS, slots, 2)
+        self.valid = np.zeros(shape, np.bool_)  # the seat acted at this step: a transition starts here
+        self.action = np.zeros(shape, np.int64)
+        self.logp = np.zeros(shape, np.float32)
+        self.value = np.zeros(shape, np.float32)
+        self.reward = np.zeros(shape, np.float32)
+        self.done = np.zeros(shape, np.bool_)  # the transition is terminal
+        self.completed = np.zeros(shape, np.bool_)
+        self.obs: list[np.ndarray] = []  # per step: float32[seats that acted, 372]
+        self.open = np.full((slots, 2), -1, np.int64)  # the step of each seat's transition not yet completed
+        self.ended = np.zeros(slots, np.bool_)
+        self.ended[games:] = True  # slots without a game this round
+        self.steps = 0
+
+    def add(self, acting: np.ndarray, obs: np.ndarray, action: np.ndarray, logp: np.ndarray, value: np.ndarray):
+        """The transitions that start at the current step (`acting` bool[slots, 2], the others per acting seat)."""
+        t = self.steps
+        if t >= MAX_STEPS:
+            raise RuntimeError(f"a round longer than the game's {MAX_STEPS} steps")
+        self.valid[t] = acting
+        self.obs.append(obs)
+        self.action[t][acting], self.logp[t][acting], self.value[t][acting] = action, logp, value
+        self.open[acting] = t
+        self.steps += 1
+
+    def observe(self, step: TrainStep) -> None:
+        """Complete the transitions `step` completes (reward and terminal flag at the step they started)."""
+        g, j = np.nonzero(step.complete)
+        t = self.open[g, j]
+        if (t < 0).any():
+            raise RuntimeError("a transition completed that PPO never saw start (act was not called for it)")
+        self.reward[t, g, j] = step.reward[g, j]
+        self.done[t, g, j] = step.terminal[g, j]
+        self.completed[t, g, j] = True
+        self.open[g, j] = -1
+        self.ended |= step.game_done
+
+    def over(self) -> bool:
+        return bool(self.ended.all())
+
+    def batch(self, gamma: float, lam: float) -> dict[str, np.ndarray]:
+        """Every transition of the round, flattened in (step, slot, column) order, with advantages and returns."""
+        T = self.steps
+        valid = self.valid[:T]
+        if not (self.completed[:T] == valid).all() or (self.open >= 0).any():
+            raise RuntimeError("the rollout holds transitions that never completed: was the round played out?")
+        reward, value, done = (x[:T].reshape(T, -1) for x in (self.reward, self.value, self.done))
+        adv, ret = (x.reshape(valid.shape)[valid] for x in gae(reward, value, done, gamma, lam))
+        obs = np.concatenate(self.obs) if self.obs else np.zeros((0, FLAT_SIZE), np.float32)
+        return {"obs": obs, "action": self.action[:T][valid], "logp": self.logp[:T][valid],
+                "value": self.value[:T][valid], "advantage": adv, "return": ret}  # fmt: skip
+
+
+class PPOGreedy(Agent):
+    """The evaluation player: argmax of the policy's logits, on a copy of the weights; draws nothing."""
+
+    description = "PPO greedy player (argmax of the policy's logits)"
+
+    def __init__(self, policy: nn.Module, device: torch.device) -> None:
+        self.policy, self.device = policy, device
+
+    @torch.no_grad()
+    def act(self, obs: Observations, seats: np.ndarray, acting: np.ndarray, streams: GameStreams) -> np.ndarray:
+        out = np.zeros(seats.shape, np.int64)
+        if acting.any():
+            x = torch.from_numpy(encode_flat(obs, seats)[acting]).to(self.device)
+            out[acting] = self.policy(x).argmax(-1).cpu().numpy()
+        return out
+
+
+class PPOLearner(Learner):
+    """Clipped PPO with GAE(lambda), one policy and one value network shared by both teammates (registry `ppo`)."""
+
+    description = "PPO (an addition, not one of the paper's agents): clipped PPO, GAE, MLPs on E_flat shared by both"
+
+    def __init__(self, profile: str = "cpu", seed: int = 0, device: str = "cpu", **overrides) -> None:
+        self.config = cfg = make_config(PROFILES, profile, overrides)
+        for name in ("epochs", "minibatches"):
+            if int(getattr(cfg, name)) < 1:
+                raise ValueError(f"{name} must be at least 1, got {getattr(cfg, name)}")
+        self.seed = int(seed)
+        self.device = resolve_device(device)
+        with seeded_init(self.seed, INIT_KEY):
+            self.policy = mlp((FLAT_SIZE, *cfg.hidden, NUM_ACTIONS), out_std=0.01).to(self.device)
+            self.critic = mlp((FLAT_SIZE, *cfg.hidden, 1), out_std=1.0).to(self.device)
+        params = [*self.policy.parameters(), *self.critic.parameters()]
+        self.optimizer = torch.optim.Adam(params, lr=cfg.learning_rate, eps=1e-5)
+        self.act_gen = torch_generator(self.seed, ACT_KEY, device=self.device)
+        self.update_gen = torch_generator(self.seed, UPDATE_KEY)  # minibatch order, drawn on the CPU
+        self.training = True
+        self.updates = 0  # PPO updates (rollouts learned from)
+        self.gradient_steps = 0
+        self.episodes = 0  # episodes started
+        self.history: list[dict] = []  # one row per update (the learner's own curve)
+        self.rollout: Rollout | None = None
+        self.games = None  # games of the round being played (start_round); None: every slot
+
+    # -- Learner hooks ------------------------------------------------------------
+
+    def train(self) -> None:
+        self.training = True
+
+    def eval(self) -> None:
+        self.training = False
+
+    def start_round(self, first_episode: int, num_episodes: int) -> None:
+        """A new round: a new rollout (any unused one, as after a run without updates, is dropped)."""
+        self.rollout, self.games = None, int(num_episodes)
+        self.episodes = int(first_episode) + int(num_episodes)
+
+    @torch.no_grad()
+    def act(self, obs: Observations, seats: np.ndarray, acting: np.ndarray, streams: GameStreams) -> np.ndarray:
+        """Training: an action sampled from the policy per acting seat (draws only for those); eval: argmax."""
+        acting = np.asarray(acting, np.bool_)
+        out = np.zeros(seats.shape, np.int64)
+        if not acting.any():
+            return out
+        flat = encode_flat(obs, seats)[acting]  # [acting seats, 372], in np.nonzero order
+        x = torch.from_numpy(flat).to(self.device)
+        logits = self.policy(x)
+        if not self.training:
+            out[acting] = logits.argmax(-1).cpu().numpy()
+            return out
+        action = torch.multinomial(torch.softmax(logits, -1), 1, generator=self.act_gen)[:, 0]
+        logp = torch.log_softmax(logits, -1).gather(1, action[:, None])[:, 0]
+        value = self.critic(x)[:, 0]
+        if self.rollout is None:
+            B = seats.shape[0]
+            self.rollout = Rollout(B, B if self.games is None else self.games)
+        self.rollout.add(acting, flat, action.cpu().numpy(), logp.cpu().numpy(), value.cpu().numpy())
+        out[acting] = action.cpu().numpy()
+        return out
+
+    def observe(self, step: TrainStep) -> None:
+        if self.training and self.rollout is not None:
+            self.rollout.observe(step)
+
+    def update(self) -> dict:
+        """After a round's last step: `epochs` x `minibatches` PPO steps on its transitions, then drop them."""
+        if not self.training or self.rollout is None or not self.rollout.over():
+            return {}
+        batch = self.rollout.batch(self.config.gamma, self.config.gae_lambda)
+        self.rollout = None
+        return self.learn(batch) if len(batch["action"]) else {}
+
+    def learn(self, batch: dict[str, np.ndarray]) -> dict:
+        """PPO's update on one rollout's transitions (`Rollout.batch`); its losses and statistics."""
+        c, dev = self.config, self.device
+        b = {k: torch.from_numpy(v).to(dev) for k, v in batch.items()}
+        n = len(b["action"])
+        params = [*self.policy.parameters(), *self.critic.parameters()]
+        sums = {k: 0.0 for k in ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction")}
+        steps = 0
+        for _ in range(c.epochs):
+            order = torch.randperm(n, generator=self.update_gen).to(dev)
+            for mb in torch.tensor_split(order, min(c.minibatches, n)):
+                logits = self.policy(b["obs"][mb])
+                log_probs = torch.log_softmax(logits, -1)
+                logp = log_probs.gather(1, b["action"][mb][:, None])[:, 0]
+                entropy = -(log_probs.exp() * log_probs).sum(-1).mean()
+                log_ratio = logp - b["logp"][mb]
+                ratio = log_ratio.exp()
+                adv = b["advantage"][mb]
+                if c.norm_adv and len(mb) > 1:
+                    adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+                policy_loss = torch.max(-adv * ratio, -adv * ratio.clamp(1 - c.clip_coef, 1 + c.clip_coef)).mean()
+                value_loss = 0.5 * ((self.critic(b["obs"][mb])[:, 0] - b["return"][mb]) ** 2).mean()
+                loss = policy_loss - c.ent_coef * entropy + c.vf_coef * value_loss
+                self.optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                nn.utils.clip_grad_norm_(params, c.max_grad_norm)
+                self.optimizer.step()
+                with torch.no_grad():
+                    sums["approx_kl"] += float(((ratio - 1) - log_ratio).mean())  # the k3 estimator
+                    sums["clip_fraction"] += float(((ratio - 1).abs() > c.clip_coef).float().mean())
+                for k, v in (("policy_loss", policy_loss), ("value_loss", value_loss), ("entropy", entropy)):
+                    sums[k] += float(v.detach())
+                steps += 1
+        self.updates += 1
+        self.gradient_steps += steps
+        returns, values = batch["return"], batch["value"]
+        spread = float(np.var(returns))
+        row = {"updates": self.updates, "episodes": self.episodes, "gradient_steps": self.gradient_steps,
+               "samples": n, **{k: v / steps for k, v in sums.items()},
+               "explained_variance": None if spread == 0 else 1 - float(np.var(returns - values)) / spread}  # fmt: skip
+        self.history.append(row)
+        return row
+
+    # -- evaluation, curves and checkpoints ------------------------------------------
+
+    def greedy_agent(self) -> Agent:
+        return PPOGreedy(copy.deepcopy(self.policy).requires_grad_(False).eval(), self.device)
+
+    def curves(self) -> dict[str, list[dict]]:
+        return {"losses": list(self.history)}
+
+    CHECKPOINT_PARTS = ("policy", "critic", "optimizer", "act_gen", "update_gen")
+
+    def state_dict(self) -> dict:
+        """Between rounds only: a rollout in progress is not saved (a checkpoint mid-round could not resume)."""
+        if self.rollout is not None and not self.rollout.over():
+            raise RuntimeError("PPO is checkpointed between rounds; this one is in the middle of a round")
+        return checkpoint_parts(self, self.CHECKPOINT_PARTS) | {
+            "counters": {"updates": self.updates, "gradient_steps": self.gradient_steps, "episodes": self.episodes},
+            "training": self.training,
+            "history": copy.deepcopy(self.history),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        restore_parts(self, state, self.CHECKPOINT_PARTS, "PPO")
+        counters = state["counters"]
+        self.updates, self.gradient_steps = int(counters["updates"]), int(counters["gradient_steps"])
+        self.episodes = int(counters["episodes"])
+        self.training = bool(state["training"])
+        self.history = copy.deepcopy(state["history"])
+        self.rollout, self.games = None, None

@@ -1,0 +1,315 @@
+"""The action filter: drop the actions that lead to certain death, for any agent (off unless asked for).
+
+`safe_actions(obs, seats)` reads each agent's own observation (board, bombs'
+life and strength, flames; nothing hidden by fog) and returns bool[B, k, 6]:
+False for an action after which the agent dies whatever it does next, under
+this model of the next steps:
+
+* **Nobody else interferes.** Other agents lay no bombs and kick nothing; the
+  cells they stand on count as free later (they may walk away), and a move
+  into an agent's cell now counts as safe when either arriving there or
+  staying put (the move may bounce) is survivable.
+* **Bombs stay where they are** unless the agent kicks one. Its own kicks
+  are not modelled but taken optimistically: for an agent that can kick, any
+  path that reaches a move into a standing bomb counts as survivable. For an
+  agent that sees a moving bomb the model is not trusted at all: only moves
+  into flames still burning at the next step are removed (nothing saves those).
+* **What the agent cannot see is harmless**: fog is passable, never burns and
+  stops a blast's reach in the model (it may hide a wall).
+
+Within the model the filter follows the game exactly (docs/PROTOCOL.md#step-order): a flame
+seen with `flame_life` f still burns f - 1 more steps; a bomb of life l
+explodes l steps on, earlier if a blast reaches it (chains explode in the same
+step); a blast covers the bomb's cell and strength - 1 cells each way,
+stopping before rigid walls and on wood (quirk Q1), passes a wood cell an
+earlier explosion destroyed, and burns its cells for three steps; walls,
+wood and bombs block moves (a blocked move, or one off the board, is Stop;
+quirk Q12), a bomb's cell frees the step after it explodes, destroyed wood
+likewise. An action is unsafe when a search over (cell, step) finds no path
+of moves that stays off burning cells until every known flame and blast is
+over (at most 12 steps: a new bomb's 10 plus its flames' 2). Bomb is judged
+with the new bomb added (strength = the agent's, life 10); Bomb without
+ammo, or on a bomb, is Stop (quirk Q17). If every action of an agent is
+unsafe the filter removes none (it never leaves an agent without a choice),
+and dead agents keep all six.
+
+`FilteredAgent(agent)` plays any agent through the filter; `mask_logits`
+lets a learner mask its own logits with the same answer. The registered
+agent `filtered` wraps one by name (`filtered:agent=random`), so the
+wrapper's name is in every tournament record.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numba import njit
+
+from ..pommerman import BatchedPommerman, GameStreams, Observations
+from ..pommerman.constants import (
+    BOARD_SIZE,
+    BOMB_LIFE,
+    FLAME_LIFE,
+    FOG,
+    LAY_BOMB,
+    NUM_ACTIONS,
+    NUM_CELLS,
+    RIGID,
+    WOOD,
+)
+from . import registry
+from .base import Agent
+
+N = BOARD_SIZE
+OFF = NUM_CELLS  # the cell a step off the board leads to
+NEVER = 127  # free_after of a cell nothing in the model frees
+HORIZON = BOMB_LIFE + FLAME_LIFE  # the last step a known danger can burn: a new bomb's flames
+#: the order a removed action is replaced in: the first safe one wins (Stop, Up, Down, Left, Right, Bomb)
+FALLBACK_ORDER = (0, 1, 2, 3, 4, 5)
+
+
+def _step_table() -> np.ndarray:
+    """int64[121, 5]: the cell each of Stop, Up, Down, Left, Right leads to (OFF past the edge)."""
+    rr, cc = np.divmod(np.arange(NUM_CELLS), N)
+    step = np.full((NUM_CELLS, 5), OFF, dtype=np.int64)
+    for a, (dr, dc) in enumerate(((0, 0), (-1, 0), (1, 0), (0, -1), (0, 1))):
+        ok = (rr + dr >= 0) & (rr + dr < N) & (cc + dc >= 0) & (cc + dc < N)
+        step[ok, a] = ((rr + dr) * N + cc + dc)[ok]
+    return step
+
+
+_STEP = _step_table()
+
+
+@njit(cache=True)
+def _danger(board, flame_life, bomb_cell, bomb_life, bomb_str, nb, bomb_at, deadly, free_after, queue):
+    """Fill deadly[c] (bit t: the cell burns at the end of step t) and free_after[c] (a move may enter c at
+    step t only if t > free_after[c]) for one agent's view with nb bombs; returns the last burning step."""
+    for c in range(NUM_CELLS):
+        v = board[c]
+        free_after[c] = NEVER if (v == RIGID or v == WOOD) else 0
+        deadly[c] = 0
+        for t in range(1, flame_life[c]):  # flame_life is life + 1: burns life more steps
+            deadly[c] |= np.int64(1) << t
+        bomb_at[c] = -1
+    for b in range(nb):
+        bomb_at[bomb_cell[b]] = b
+        free_after[bomb_cell[b]] = NEVER
+    done = np.zeros(nb, dtype=np.bool_)
+    burn = np.int64(7)  # three steps of flames
+    for t in range(1, BOMB_LIFE + 1):
+        n_queue = 0
+        for b in range(nb):
+            if not done[b] and bomb_life[b] == t:
+                done[b] = True
+                queue[n_queue] = b
+                n_queue += 1
+        head = 0
+        while head < n_queue:  # the chain of this step: bombs in a blast explode with it
+            b = queue[head]
+            head += 1
+            cell = bomb_cell[b]
+            free_after[cell] = t
+            deadly[cell] |= burn << t
+            for d in range(1, 5):
+                cur = cell
+                for _ in range(1, bomb_str[b]):
+                    cur = _STEP[cur, d]
+                    if cur == OFF:
+                        break
+                    v = board[cur]
+                    if v == RIGID or v == FOG:
+                        break
+                    wood = v == WOOD and free_after[cur] >= t  # destroyed by an earlier step: open now
+                    deadly[cur] |= burn << t
+                    j = bomb_at[cur]
+                    if j >= 0 and not done[j]:
+                        done[j] = True
+                        queue[n_queue] = j
+                        n_queue += 1
+                    if wood:
+                        if free_after[cur] == NEVER:
+                            free_after[cur] = t
+                        break
+    last = 0
+    for c in range(NUM_CELLS):
+        for t in range(last + 1, HORIZON + 1):
+            if (deadly[c] >> t) & 1:
+                last = t
+    return last
+
+
+@njit(cache=True)
+def _survives(start, deadly, free_after, bomb_at, kick, last, cur, nxt):
+    """Whether some path of moves from `start` at the end of step 1 stays off burning cells through step `last`
+    (with `kick`, or reaches a kick: a move into a standing bomb)."""
+    if (deadly[start] >> 1) & 1:
+        return False
+    for c in range(NUM_CELLS):
+        cur[c] = False
+    cur[start] = True
+    for t in range(2, last + 1):
+        alive = False
+        for c in range(NUM_CELLS):
+            nxt[c] = False
+        for c in range(NUM_CELLS):
+            if not cur[c]:
+                continue
+            for a in range(5):
+                q = _STEP[c, a]
+                if kick and a > 0 and q != OFF and bomb_at[q] >= 0 and free_after[q] >= t:
+                    return True
+                if q == OFF or (a > 0 and free_after[q] >= t) or (deadly[q] >> t) & 1:
+                    continue
+                nxt[q] = True
+                alive = True
+        if not alive:
+            return False
+        for c in range(NUM_CELLS):
+            cur[c] = nxt[c]
+    return True
+
+
+@njit(cache=True)
+def _safe_batch(board, bbs, life, moving, flame_life, position, ammo, blast, can_kick, alive, seats, out):
+    """out[g, j, a] for agent seats[g, j] of every game (maps as int8[B, 4, 121]); see the module docstring."""
+    B, k = seats.shape
+    bomb_cell = np.empty(NUM_CELLS + 1, dtype=np.int64)
+    bomb_life = np.empty(NUM_CELLS + 1, dtype=np.int64)
+    bomb_str = np.empty(NUM_CELLS + 1, dtype=np.int64)
+    bomb_at = np.empty(NUM_CELLS, dtype=np.int64)
+    queue = np.empty(NUM_CELLS + 1, dtype=np.int64)
+    deadly = np.empty(NUM_CELLS, dtype=np.int64)
+    free_after = np.empty(NUM_CELLS, dtype=np.int64)
+    cur = np.empty(NUM_CELLS, dtype=np.bool_)
+    nxt = np.empty(NUM_CELLS, dtype=np.bool_)
+    for g in range(B):
+        for j in range(k):
+            s = seats[g, j]
+            for a in range(NUM_ACTIONS):
+                out[g, j, a] = True
+            if not alive[g, s]:
+                continue
+            me = np.int64(position[g, s, 0]) * N + position[g, s, 1]
+            b_board = board[g, s]
+            nb = 0
+            trusted = True
+            kick = can_kick[g, s] != 0
+            for c in range(NUM_CELLS):
+                if bbs[g, s, c] > 0:
+                    bomb_cell[nb] = c
+                    bomb_life[nb] = life[g, s, c]
+                    bomb_str[nb] = bbs[g, s, c]
+                    nb += 1
+                    if moving[g, s, c] != 0:
+                        trusted = False
+            if not trusted:  # only moves into flames that still burn at the next step
+                for a in range(1, 5):
+                    q = _STEP[me, a]
+                    if q != OFF and b_board[q] != RIGID and b_board[q] != WOOD and flame_life[g, s, q] >= 2:
+                        out[g, j, a] = False
+            else:
+                last = _danger(b_board, flame_life[g, s], bomb_cell, bomb_life, bomb_str, nb, bomb_at, deadly,
+                               free_after, queue)  # fmt: skip
+                stay = last < 1 or _survives(me, deadly, free_after, bomb_at, kick, last, cur, nxt)
+                out[g, j, 0] = stay
+                for a in range(1, 5):
+                    q = _STEP[me, a]
+                    if kick and q != OFF and bomb_at[q] >= 0:
+                        out[g, j, a] = True  # a kick: not modelled
+                    elif q == OFF or free_after[q] >= 1:
+                        out[g, j, a] = stay  # a blocked move is Stop
+                    else:
+                        here = last < 1 or _survives(q, deadly, free_after, bomb_at, kick, last, cur, nxt)
+                        occupied = b_board[q] >= 9  # an agent there: the move may bounce
+                        out[g, j, a] = here or (occupied and stay)
+                if ammo[g, s] >= 1 and life[g, s, me] == 0:
+                    bomb_cell[nb] = me
+                    bomb_life[nb] = BOMB_LIFE
+                    bomb_str[nb] = blast[g, s]
+                    last = _danger(b_board, flame_life[g, s], bomb_cell, bomb_life, bomb_str, nb + 1, bomb_at,
+                                   deadly, free_after, queue)  # fmt: skip
+                    out[g, j, LAY_BOMB] = _survives(me, deadly, free_after, bomb_at, kick, last, cur, nxt)
+                else:
+                    out[g, j, LAY_BOMB] = stay
+            any_safe = False
+            for a in range(NUM_ACTIONS):
+                any_safe |= out[g, j, a]
+            if not any_safe:  # never remove every action
+                for a in range(NUM_ACTIONS):
+                    out[g, j, a] = True
+
+
+def safe_actions(obs: Observations, seats: np.ndarray) -> np.ndarray:
+    """bool[B, k, 6]: which actions of agent seats[g, j] do not lead to certain death (see the module docstring)."""
+    B = obs.board.shape[0]
+    seats = np.ascontiguousarray(seats, dtype=np.int64)
+    if seats.ndim != 2 or seats.shape[0] != B or seats.size and (seats.min() < 0 or seats.max() > 3):
+        raise ValueError(f"seats must be int[{B}, k] in 0..3, got shape {seats.shape}")
+    out = np.empty((*seats.shape, NUM_ACTIONS), dtype=np.bool_)
+
+    def flat(m: np.ndarray) -> np.ndarray:
+        return m.reshape(B, 4, NUM_CELLS)
+
+    _safe_batch(
+        flat(obs.board), flat(obs.bomb_blast_strength), flat(obs.bomb_life), flat(obs.bomb_moving_direction),
+        flat(obs.flame_life), obs.position, obs.ammo, obs.blast_strength, obs.can_kick, obs.alive, seats, out,
+    )  # fmt: skip
+    return out
+
+
+def mask_logits(logits: Any, safe: np.ndarray) -> Any:
+    """`logits` (numpy or torch, [..., 6]) with the removed actions at -inf: a learner's own use of the filter.
+
+    `safe` never removes every action, so a softmax over the result is defined."""
+    if isinstance(logits, np.ndarray):
+        return np.where(safe, logits, -np.inf)
+    import torch
+
+    return logits.masked_fill(~torch.as_tensor(safe, device=logits.device), float("-inf"))
+
+
+def replace_unsafe(actions: np.ndarray, safe: np.ndarray) -> np.ndarray:
+    """actions int[B, k] with each removed action replaced by the first safe one of `FALLBACK_ORDER`."""
+    actions = np.asarray(actions, dtype=np.int64)
+    kept = np.take_along_axis(safe, actions[..., None], axis=2)[..., 0]
+    first = np.argmax(safe[..., list(FALLBACK_ORDER)], axis=2)  # safe always has a True
+    return np.where(kept, actions, np.asarray(FALLBACK_ORDER)[first])
+
+
+class FilteredAgent(Agent):
+    """Any agent played through the action filter: a removed action becomes the first safe one of
+    Stop, Up, Down, Left, Right, Bomb (deterministic, and it draws nothing, so the wrapped agent's draws are
+    unchanged). `bind_env` and every other attribute are the wrapped agent's."""
+
+    def __init__(self, agent: Agent) -> None:
+        self.agent = agent
+        self.uses_game_stream = agent.uses_game_stream
+        self.description = f"{type(agent).__name__} with the action filter"
+        self.replaced = 0  # actions the filter changed so far
+
+    def __getattr__(self, name: str) -> Any:
+        if name == "agent":  # not set yet (unpickling): no recursion
+            raise AttributeError(name)
+        return getattr(self.agent, name)
+
+    def reset(self, games: np.ndarray) -> None:
+        self.agent.reset(games)
+
+    def bind_env(self, env: BatchedPommerman) -> None:
+        self.agent.bind_env(env)  # declared on every agent, so `__getattr__` would not forward it
+
+    def act(self, obs: Observations, seats: np.ndarray, acting: np.ndarray, streams: GameStreams) -> np.ndarray:
+        actions = np.asarray(self.agent.act(obs, seats, acting, streams), dtype=np.int64)
+        out = np.where(acting, replace_unsafe(actions, safe_actions(obs, seats)), actions)
+        self.replaced += int((out != actions).sum())
+        return out
+
+
+def filtered(agent: str, **config: Any) -> FilteredAgent:
+    """The registered agent `agent` (built with `config`) played through the action filter."""
+    return FilteredAgent(registry.make(agent, **config))
+
+
+filtered.description = "any agent through the action filter (no action of certain death): filtered:agent=NAME,..."

@@ -1,0 +1,61 @@
+"""Running a suite: its units through a backend, the ladder's gate between groups, then what it produces.
+
+This sits above the suite definitions (`magnet.suite`) and the reports
+(`magnet.report`): a gated suite reads its finished groups back to decide which
+learners go on to the next group, and every suite ends by writing its products.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from .harness.backends import Unit, run_units
+from .report import write_products
+from .report.ladder import passed_group
+from .report.runs import load_runs
+from .suite import (
+    RESULTS_DIR,
+    Suite,
+    group_units,
+    load_suite,
+    match_done,
+    suite_dir,
+    tournament_units,
+    train_units,
+    unit_done,
+)
+
+
+def run_suite(
+    suite: Suite | str | Path,
+    scale: str = "cpu",
+    *,
+    workers: int | None = None,
+    backend: str = "local",
+    ray_address: str | None = None,
+    results: Path = RESULTS_DIR,
+    progress: bool = True,
+) -> dict:
+    """Run every unit of the suite that is not finished on disk; then write what the suite produces."""
+    suite = suite if isinstance(suite, Suite) else load_suite(suite)
+    suite.budget(scale)
+    base = suite_dir(suite, scale, results)
+    base.mkdir(parents=True, exist_ok=True)
+
+    def run(units: list[dict], matches: list[dict]) -> None:
+        pending = [Unit(u["key"], "magnet.suite:run_training_unit", u) for u in units if not unit_done(u)]
+        pending += [Unit(u["key"], "magnet.suite:run_match_unit", u) for u in matches if not match_done(u)]
+        if pending:
+            run_units(pending, backend=backend, workers=workers, ray_address=ray_address, progress=progress,
+                      log_dir=base / "logs")  # fmt: skip
+
+    if not suite.gated:
+        run(train_units(suite, scale, results), tournament_units(suite, scale, results))
+    else:  # the matches first (the rungs are judged against them), then one group at a time
+        run([], tournament_units(suite, scale, results))
+        failed: set[str] = set()
+        for group in suite.train:
+            taking = [a for a in group.agents if a not in failed]
+            run(group_units(suite, group, scale, results, taking), [])
+            failed |= set(taking) - passed_group(suite, load_runs(suite, scale, results), group)
+    return write_products(suite, scale, results)
