@@ -419,13 +419,13 @@ def tournament_units(suite: Suite, scale: str, results: Path = RESULTS_DIR) -> l
 def run_match_unit(**unit: Any) -> dict:
     """Play a fixed match-up on the evaluation seeds; the summary is written beside the records."""
     from .harness.store import atomic_write_json
-    from .harness.tournament import DEFAULT_ACT_TIMEOUT_S, parse_team
+    from .harness.tournament import parse_team
     from .harness.training import evaluate_agent
 
     out = Path(unit["out"])
     out.mkdir(parents=True, exist_ok=True)
     a, b = parse_team(unit["team_a"]).build(), parse_team(unit["team_b"]).build()
-    summary = evaluate_agent(a, b, unit["games"], 0, unit["batch"], unit.get("task", "standard"), DEFAULT_ACT_TIMEOUT_S)
+    summary = evaluate_agent(a, b, unit["games"], 0, unit["batch"], unit.get("task", "standard"))
     atomic_write_json(out / "summary.json", {"label": unit["label"], "team_a": unit["team_a"],
                                              "team_b": unit["team_b"], "task": unit.get("task", "standard"),
                                              **summary})  # fmt: skip

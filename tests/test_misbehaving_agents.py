@@ -185,10 +185,11 @@ def test_an_agent_whose_reset_hangs_forfeits_the_games_being_dealt(clean):
 
 
 def test_hung_agents_in_worker_processes_lose_and_the_pool_ends_cleanly():
-    # at_call=1: the parent's warm-up call hangs first (and is stopped), then each worker's first call
+    # at_call=1: the parent's warm-up call hangs first (stopped after WARM_UP_ALLOWANCE limits, the time a cold
+    # compile may take), then each worker's first call (stopped after one limit)
     start = time.perf_counter()
     rec = _play("test-misbehaving:fault=sleep,at_call=1", workers=2)
-    assert time.perf_counter() - start < 15  # three stopped hangs, not three 30 s sleeps
+    assert time.perf_counter() - start < 30  # three stopped hangs, not three 30 s sleeps
     lost = rec[rec["error"].notna()]
     # each worker loses the batch it was dealt (a worker that started after the other dealt every game, none)
     assert len(lost) in (BATCH, 2 * BATCH) and (lost["length"] == 0).all() and (lost["winner"] == "B").all()

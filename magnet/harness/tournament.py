@@ -429,11 +429,18 @@ def _run_blocks(
     return new
 
 
+WARM_UP_ALLOWANCE = 30  # the warm-up's calls compile the agents' code: they get this many times the per-call limit
+
+
 def _warm_up(team_a: TeamSpec, team_b: TeamSpec, act_timeout_s: float | None = None) -> None:
     """Load compiled code (the loop's, the engine's, each agent's first act) once, before the workers fork.
 
-    Agent faults (a hung call stopped by the time limit too) are ignored here; the real games record them.
+    Compiling is not the agent's fault and can take longer than a call's limit on a cold cache, so these calls
+    get WARM_UP_ALLOWANCE times the limit (a hang here still ends). Agent faults are ignored here; the real
+    games record them.
     """
+    if act_timeout_s is not None:
+        act_timeout_s = act_timeout_s * WARM_UP_ALLOWANCE
     warm_up()
     env = BatchedPommerman(1, auto_reset=False, seeds=[0])
     env.reset()
