@@ -19,6 +19,13 @@ value. After the round's last step, `update` runs `epochs` passes of
 per minibatch, gradients clipped by global norm) and discards the rollout.
 Checkpoints are taken between rounds, where no rollout is held, so a resumed
 run is the uninterrupted run bit for bit.
+
+`action_filter` (off by default; on, the run's config in its manifest and
+checkpoints says so) masks the policy with the action filter
+(magnet.agents.action_filter): the actions that lead to certain death get
+probability 0 in training and can never win the greedy player's argmax. The
+mask of every transition is kept in the rollout, so the update's ratios and
+entropy are those of the same masked distribution the actions were drawn from.
 """
 
 from __future__ import annotations
@@ -32,6 +39,7 @@ import torch
 from torch import nn
 
 from magnet.agents import Agent, GameStreams, Learner, TrainStep
+from magnet.agents.action_filter import safe_actions
 from magnet.agents.encodings import FLAT_SIZE, encode_flat
 from magnet.agents.learning import (
     checkpoint_parts,
@@ -61,6 +69,7 @@ class PPOConfig:
     vf_coef: float = 0.5
     max_grad_norm: float = 0.5
     norm_adv: bool = True  # normalise advantages per minibatch
+    action_filter: bool = False  # mask the actions of certain death (see the module docstring)
 
 
 # Not one of the paper's agents, so no `paper` profile: `cpu` is the only one.
@@ -80,6 +89,17 @@ def mlp(sizes: tuple[int, ...], out_std: float) -> nn.Sequential:
         nn.init.zeros_(layer.bias)
         layers += [layer] if last else [layer, nn.Tanh()]
     return nn.Sequential(*layers)
+
+
+def masked(logits: torch.Tensor, safe: torch.Tensor | None) -> torch.Tensor:
+    """`logits` with the filter's removed actions (`safe` False) at the dtype's lowest finite value: probability
+    0, yet log-probabilities, entropy and gradients stay finite (at -inf, p log p would be 0 * -inf = NaN)."""
+    return logits if safe is None else logits.masked_fill(~safe, torch.finfo(logits.dtype).min)
+
+
+def acting_safe(obs: Observations, seats: np.ndarray, acting: np.ndarray, on: bool) -> np.ndarray | None:
+    """bool[acting seats, 6] of the action filter, in np.nonzero order (None when the filter is off)."""
+    return safe_actions(obs, seats)[acting] if on else None
 
 
 def gae(
@@ -122,18 +142,23 @@ class Rollout:
         self.done = np.zeros(shape, np.bool_)  # the transition is terminal
         self.completed = np.zeros(shape, np.bool_)
         self.obs: list[np.ndarray] = []  # per step: float32[seats that acted, 372]
+        self.safe: list[np.ndarray] = []  # per step, with the action filter: bool[seats that acted, 6]
         self.open = np.full((slots, 2), -1, np.int64)  # the step of each seat's transition not yet completed
         self.ended = np.zeros(slots, np.bool_)
         self.ended[games:] = True  # slots without a game this round
         self.steps = 0
 
-    def add(self, acting: np.ndarray, obs: np.ndarray, action: np.ndarray, logp: np.ndarray, value: np.ndarray):
-        """The transitions that start at the current step (`acting` bool[slots, 2], the others per acting seat)."""
+    def add(self, acting: np.ndarray, obs: np.ndarray, action: np.ndarray, logp: np.ndarray, value: np.ndarray,
+            safe: np.ndarray | None = None):  # fmt: skip
+        """The transitions that start at the current step (`acting` bool[slots, 2], the others per acting seat;
+        `safe` the action filter's mask they were drawn under, if any)."""
         t = self.steps
         if t >= MAX_STEPS:
             raise RuntimeError(f"a round longer than the game's {MAX_STEPS} steps")
         self.valid[t] = acting
         self.obs.append(obs)
+        if safe is not None:
+            self.safe.append(safe)
         self.action[t][acting], self.logp[t][acting], self.value[t][acting] = action, logp, value
         self.open[acting] = t
         self.steps += 1
@@ -162,24 +187,33 @@ class Rollout:
         reward, value, done = (x[:T].reshape(T, -1) for x in (self.reward, self.value, self.done))
         adv, ret = (x.reshape(valid.shape)[valid] for x in gae(reward, value, done, gamma, lam))
         obs = np.concatenate(self.obs) if self.obs else np.zeros((0, FLAT_SIZE), np.float32)
-        return {"obs": obs, "action": self.action[:T][valid], "logp": self.logp[:T][valid],
-                "value": self.value[:T][valid], "advantage": adv, "return": ret}  # fmt: skip
+        out = {"obs": obs, "action": self.action[:T][valid], "logp": self.logp[:T][valid],
+               "value": self.value[:T][valid], "advantage": adv, "return": ret}  # fmt: skip
+        if self.safe:
+            out["safe"] = np.concatenate(self.safe)
+        return out
 
 
 class PPOGreedy(Agent):
-    """The evaluation player: argmax of the policy's logits, on a copy of the weights; draws nothing."""
+    """The evaluation player: argmax of the policy's logits (masked by the action filter when the learner's is
+    on), on a copy of the weights; draws nothing."""
 
     description = "PPO greedy player (argmax of the policy's logits)"
 
-    def __init__(self, policy: nn.Module, device: torch.device) -> None:
-        self.policy, self.device = policy, device
+    def __init__(self, policy: nn.Module, device: torch.device, action_filter: bool = False) -> None:
+        self.policy, self.device, self.action_filter = policy, device, bool(action_filter)
+        if self.action_filter:
+            self.description = "PPO greedy player (argmax of the policy's logits, with the action filter)"
 
     @torch.no_grad()
     def act(self, obs: Observations, seats: np.ndarray, acting: np.ndarray, streams: GameStreams) -> np.ndarray:
+        acting = np.asarray(acting, np.bool_)
         out = np.zeros(seats.shape, np.int64)
         if acting.any():
             x = torch.from_numpy(encode_flat(obs, seats)[acting]).to(self.device)
-            out[acting] = self.policy(x).argmax(-1).cpu().numpy()
+            safe = acting_safe(obs, seats, acting, self.action_filter)
+            mask = None if safe is None else torch.from_numpy(safe).to(self.device)
+            out[acting] = masked(self.policy(x), mask).argmax(-1).cpu().numpy()
         return out
 
 
@@ -193,6 +227,10 @@ class PPOLearner(Learner):
         for name in ("epochs", "minibatches"):
             if int(getattr(cfg, name)) < 1:
                 raise ValueError(f"{name} must be at least 1, got {getattr(cfg, name)}")
+        if not isinstance(cfg.action_filter, bool):  # "false" from a command line would be a true string
+            raise ValueError(f"action_filter must be true or false, got {cfg.action_filter!r}")
+        if cfg.action_filter:
+            self.description = f"{self.description}; with the action filter"
         self.seed = int(seed)
         self.device = resolve_device(device)
         with seeded_init(self.seed, INIT_KEY):
@@ -232,7 +270,8 @@ class PPOLearner(Learner):
             return out
         flat = encode_flat(obs, seats)[acting]  # [acting seats, 372], in np.nonzero order
         x = torch.from_numpy(flat).to(self.device)
-        logits = self.policy(x)
+        safe = acting_safe(obs, seats, acting, self.config.action_filter)
+        logits = masked(self.policy(x), None if safe is None else torch.from_numpy(safe).to(self.device))
         if not self.training:
             out[acting] = logits.argmax(-1).cpu().numpy()
             return out
@@ -242,7 +281,7 @@ class PPOLearner(Learner):
         if self.rollout is None:
             B = seats.shape[0]
             self.rollout = Rollout(B, B if self.games is None else self.games)
-        self.rollout.add(acting, flat, action.cpu().numpy(), logp.cpu().numpy(), value.cpu().numpy())
+        self.rollout.add(acting, flat, action.cpu().numpy(), logp.cpu().numpy(), value.cpu().numpy(), safe)
         out[acting] = action.cpu().numpy()
         return out
 
@@ -261,6 +300,8 @@ class PPOLearner(Learner):
     def learn(self, batch: dict[str, np.ndarray]) -> dict:
         """PPO's update on one rollout's transitions (`Rollout.batch`); its losses and statistics."""
         c, dev = self.config, self.device
+        if c.action_filter and "safe" not in batch:
+            raise ValueError("with the action filter on, learn needs each transition's mask (the batch's 'safe')")
         b = {k: torch.from_numpy(v).to(dev) for k, v in batch.items()}
         n = len(b["action"])
         params = [*self.policy.parameters(), *self.critic.parameters()]
@@ -269,7 +310,7 @@ class PPOLearner(Learner):
         for _ in range(c.epochs):
             order = torch.randperm(n, generator=self.update_gen).to(dev)
             for mb in torch.tensor_split(order, min(c.minibatches, n)):
-                logits = self.policy(b["obs"][mb])
+                logits = masked(self.policy(b["obs"][mb]), b["safe"][mb] if "safe" in b else None)
                 log_probs = torch.log_softmax(logits, -1)
                 logp = log_probs.gather(1, b["action"][mb][:, None])[:, 0]
                 entropy = -(log_probs.exp() * log_probs).sum(-1).mean()
@@ -304,7 +345,8 @@ class PPOLearner(Learner):
     # -- evaluation, curves and checkpoints ------------------------------------------
 
     def greedy_agent(self) -> Agent:
-        return PPOGreedy(copy.deepcopy(self.policy).requires_grad_(False).eval(), self.device)
+        policy = copy.deepcopy(self.policy).requires_grad_(False).eval()
+        return PPOGreedy(policy, self.device, self.config.action_filter)
 
     def curves(self) -> dict[str, list[dict]]:
         return {"losses": list(self.history)}

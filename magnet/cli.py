@@ -184,9 +184,11 @@ def _train(args: argparse.Namespace, parser: argparse.ArgumentParser, argv: list
     last = result.curve.iloc[-1]
     win = _pct(last["win_rate"], [last["win_lo"], last["win_hi"]])
     against = args.eval_opponent or (args.curriculum[-1] if args.curriculum else args.opponent)
+    overrides = _key_values(args.set, parser)
+    changed = f", set {', '.join(f'{k}={v}' for k, v in overrides.items())}" if overrides else ""
     print(
-        f"{args.agent} ({args.profile} profile, seed {args.seed}): {int(last['episodes'])} episodes; greedy vs "
-        f"{against} over {int(last['games'])} games: win % {win.strip()}"
+        f"{args.agent} ({args.profile} profile{changed}, seed {args.seed}): {int(last['episodes'])} episodes; greedy "
+        f"vs {against} over {int(last['games'])} games: win % {win.strip()}"
     )
     if args.curriculum:
         reached = list(dict.fromkeys(result.episodes["opponent"]))

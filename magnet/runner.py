@@ -7,6 +7,7 @@ learners go on to the next group, and every suite ends by writing its products.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 from .harness.backends import Unit, run_units
@@ -16,6 +17,8 @@ from .report.runs import load_runs
 from .suite import (
     RESULTS_DIR,
     Suite,
+    graph_game_done,
+    graph_game_units,
     group_units,
     load_suite,
     match_done,
@@ -42,9 +45,10 @@ def run_suite(
     base = suite_dir(suite, scale, results)
     base.mkdir(parents=True, exist_ok=True)
 
-    def run(units: list[dict], matches: list[dict]) -> None:
+    def run(units: list[dict], matches: list[dict], games: Sequence[dict] = ()) -> None:
         pending = [Unit(u["key"], "magnet.suite:run_training_unit", u) for u in units if not unit_done(u)]
         pending += [Unit(u["key"], "magnet.suite:run_match_unit", u) for u in matches if not match_done(u)]
+        pending += [Unit(u["key"], "magnet.suite:run_graph_game_unit", u) for u in games if not graph_game_done(u)]
         if pending:
             run_units(pending, backend=backend, workers=workers, ray_address=ray_address, progress=progress,
                       log_dir=base / "logs")  # fmt: skip
@@ -58,4 +62,5 @@ def run_suite(
             taking = [a for a in group.agents if a not in failed]
             run(group_units(suite, group, scale, results, taking), [])
             failed |= set(taking) - passed_group(suite, load_runs(suite, scale, results), group)
+    run([], [], graph_game_units(suite, scale, results))  # Fig. 4's games: played by runs trained above
     return write_products(suite, scale, results)

@@ -9,7 +9,8 @@ Which unit is replicated decides which interval applies:
 - **learners**: the *training seed* is the unit. Games played by one trained
   agent are not independent draws of the algorithm's performance (they share
   one training run), so a learner's figure is first reduced to one number per
-  seed, then a Student-t interval is taken over seeds (`t_interval`), or, for
+  seed, then a Student-t interval is taken over seeds (`t_interval`; for a
+  rate, on the logit scale so it stays inside [0, 1]: `rate_over_runs`), or, for
   aggregates over several strata (tasks, opponents) with few seeds each, a
   stratified bootstrap that resamples seeds within each stratum
   (`stratified_bootstrap`).
@@ -63,6 +64,34 @@ def t_interval(values: Iterable[float], confidence: float = CONFIDENCE) -> dict:
     sd = float(x.std(ddof=1))
     half = float(_stats.t.ppf(0.5 + confidence / 2, n - 1)) * sd / math.sqrt(n)
     return {"mean": mean, "ci": [mean - half, mean + half], "sd": sd, "n": n}
+
+
+RATE_INTERVAL_METHOD = (
+    "logit-scale Student-t over runs (each run's rate smoothed by +0.5 / +1); Wilson over games with one run"
+)
+
+
+def rate_over_runs(wins: Iterable[int], games: Iterable[int], confidence: float = CONFIDENCE) -> dict:
+    """Mean of the runs' win (or tie, loss) rates with a 95% interval over runs that stays inside [0, 1].
+
+    A Student-t interval on the rate scale leaves [0, 1] with three runs near 0% (0, 0 and 13% give
+    [-0.14, 0.23]); on the logit scale it cannot. Each run's rate is smoothed as (wins + 0.5) / (games + 1), so
+    a run at 0% or 100% has a finite logit; the t interval (runs - 1 degrees of freedom) of the mean logit is
+    mapped back. The point estimate stays the plain mean of the runs' rates, and the interval is widened to
+    contain it where the back-transform (a geometric-type mean) would not. With one run the interval is Wilson
+    over its games. Returns `mean`, `ci` ([low, high]), `runs` (each run's rate) and `n`.
+    """
+    k, n = np.asarray(list(wins), dtype=np.int64), np.asarray(list(games), dtype=np.int64)
+    if k.size == 0 or k.shape != n.shape or (n <= 0).any() or (k < 0).any() or (k > n).any():
+        raise ValueError("every run needs 0 <= wins <= games and a positive number of games")
+    rates = k / n
+    mean = float(rates.mean())
+    if k.size == 1:
+        return {"mean": mean, "ci": list(wilson(int(k[0]), int(n[0]), confidence)), "runs": rates.tolist(), "n": 1}
+    smoothed = (k + 0.5) / (n + 1)
+    ti = t_interval(np.log(smoothed / (1 - smoothed)), confidence)
+    low, high = (float(1 / (1 + math.exp(-z))) for z in ti["ci"])
+    return {"mean": mean, "ci": [min(low, mean), max(high, mean)], "runs": rates.tolist(), "n": int(k.size)}
 
 
 def welch(a: Iterable[float], b: Iterable[float]) -> dict:

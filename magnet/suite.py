@@ -4,7 +4,8 @@ A suite names the learners to train (and their opponents and config), fixed
 match-ups to play (the "Default" line), the budgets per scale (`smoke`,
 `cpu`, `paper`), the number of independent runs and the evaluation protocol,
 and what it produces. Running it (`magnet.runner.run_suite`) means running its
-units: one training run per (agent, seed), one tournament per fixed match-up. A unit whose outputs are
+units: one training run per (agent, seed), one tournament per fixed match-up, and for Fig. 4 one recorded
+game per team it draws (played once that team's run has trained). A unit whose outputs are
 complete on disk is skipped, so an interrupted suite continues where it
 stopped; a unit that was cut short resumes from its last checkpoint. Training
 runs live in results/<scale>/runs/, named by their settings, so suites that
@@ -326,8 +327,10 @@ def suite_dir(suite: Suite, scale: str, results: Path = RESULTS_DIR) -> Path:
 
 
 def is_staged(agent: str) -> bool:
-    """MAGnet agents have a graph pre-training stage (stage 1) before the decision stage."""
-    return agent.startswith("magnet")
+    """MAGnet's variants (its variant table) have a graph pre-training stage (stage 1) before the decision stage."""
+    from .model.config import VARIANTS
+
+    return agent in VARIANTS
 
 
 def run_dir(unit: dict, scale: str, results: Path = RESULTS_DIR) -> Path:
@@ -348,10 +351,12 @@ def group_units(
     suite: Suite, group: TrainGroup, scale: str, results: Path = RESULTS_DIR, agents: Iterable[str] | None = None
 ) -> list[dict]:
     """The training units of one group (of its `agents` only, when given), negative controls included."""
+    from .harness.seeding import run_seeds
+
     units = []
     budget = suite.group_budget(group, scale)
     for agent in group.agents if agents is None else [a for a in group.agents if a in set(agents)]:
-        for k in range(budget.seeds):
+        for k, run_seed in enumerate(run_seeds(suite.seed, budget.seeds)):
             overrides, rival_overrides = group.overrides(scale)
             episodes = budget.episodes
             eval_start = 0
@@ -364,7 +369,7 @@ def group_units(
             run = f"{agent}-vs-{group.opponent}-seed{k}"
             unit = {
                 "key": run, "agent": agent, "profile": budget.profile, "episodes": episodes,
-                "seed": suite.seed + k, "batch_games": budget.batch_games, "eval_every": budget.eval_every,
+                "seed": run_seed, "batch_games": budget.batch_games, "eval_every": budget.eval_every,
                 "eval_games": budget.eval_games, "eval_batch": budget.eval_batch, "eval_start": eval_start,
                 "opponent": group.opponent, "overrides": overrides,
             }  # fmt: skip
@@ -418,6 +423,7 @@ def tournament_units(suite: Suite, scale: str, results: Path = RESULTS_DIR) -> l
 
 def run_match_unit(**unit: Any) -> dict:
     """Play a fixed match-up on the evaluation seeds; the summary is written beside the records."""
+    from .harness.seeding import EVALUATION_ROOT
     from .harness.store import atomic_write_json
     from .harness.tournament import parse_team
     from .harness.training import evaluate_agent
@@ -425,7 +431,7 @@ def run_match_unit(**unit: Any) -> dict:
     out = Path(unit["out"])
     out.mkdir(parents=True, exist_ok=True)
     a, b = parse_team(unit["team_a"]).build(), parse_team(unit["team_b"]).build()
-    summary = evaluate_agent(a, b, unit["games"], 0, unit["batch"], unit.get("task", "standard"))
+    summary = evaluate_agent(a, b, unit["games"], EVALUATION_ROOT, unit["batch"], unit.get("task", "standard"))
     atomic_write_json(out / "summary.json", {"label": unit["label"], "team_a": unit["team_a"],
                                              "team_b": unit["team_b"], "task": unit.get("task", "standard"),
                                              **summary})  # fmt: skip
@@ -440,3 +446,65 @@ def match_done(unit: dict) -> bool:
         return json.loads(path.read_text()).get("games") == unit["games"]
     except json.JSONDecodeError:
         return False
+
+
+GRAPH_GAME_AGENTS = ("magnet-sa-gs-mg", "magnet-sa-mg")  # Fig. 4: a team's shared graph, a team's individual ones
+
+
+def graph_game_units(suite: Suite, scale: str, results: Path = RESULTS_DIR) -> list[dict]:
+    """Fig. 4's games, one unit per team it draws: evaluation game 0, played by the greedy player of that agent's
+    seed-`suite.seed` run against the heuristic team and recorded with its graphs; only a suite producing the
+    figure has them. Each runs after its training run, whose newest checkpoint plays."""
+    if "figure-graph-vis" not in suite.produces:
+        return []
+    runs = {u["agent"]: u["out"] for u in train_units(suite, scale, results)
+            if u["seed"] == suite.seed and u.get("learn", True)}  # fmt: skip
+    base = suite_dir(suite, scale, results) / "graph-games"
+    return [{"key": f"graph-game-{agent}", "agent": agent, "run": runs[agent], "out": str((base / agent).resolve())}
+            for agent in GRAPH_GAME_AGENTS if agent in runs]  # fmt: skip
+
+
+def run_graph_game_unit(**unit: Any) -> dict:
+    """Play one of Fig. 4's games and store it: the replay with its graphs, and `game.json` naming the checkpoint
+    that played and the replay's file."""
+    from .agents.registry import make
+    from .harness.checkpoint import CheckpointError, list_checkpoints
+    from .harness.play import play_games
+    from .harness.seeding import EVALUATION_ROOT
+    from .harness.store import atomic_write_json
+    from .harness.training import checkpoint_agent, evaluation_games
+    from .replay import Recorder
+
+    out = Path(unit["out"])
+    checkpoints = list_checkpoints(Path(unit["run"]) / "checkpoints")
+    if not checkpoints:
+        raise CheckpointError(f"{unit['run']}: no checkpoint to play Fig. 4's game with (the run has not trained)")
+    recorder = Recorder(out, Recorder.first(1))
+    (record,) = play_games(checkpoint_agent(str(checkpoints[-1])), make("heuristic"),
+                           evaluation_games(EVALUATION_ROOT, 1), batch_size=1, team_names=(unit["agent"], "heuristic"),
+                           recorder=recorder)  # fmt: skip
+    stored = {"agent": unit["agent"], "run": unit["run"], "checkpoint": checkpoints[-1].name,
+              "replay": recorder.written[0].name, "game": record["game"], "game_seed": record["game_seed"],
+              "opponent": "heuristic"}  # fmt: skip
+    atomic_write_json(out / "game.json", stored)
+    return {"length": record["length"], "winner": record["winner"]}
+
+
+def graph_game_replay(unit: dict) -> Path | None:
+    """The stored replay of one of Fig. 4's games, if it is stored and was played by its run's newest checkpoint."""
+    from .harness.checkpoint import list_checkpoints
+
+    path = Path(unit["out"]) / "game.json"
+    found = list_checkpoints(Path(unit["run"]) / "checkpoints")
+    if not path.is_file() or not found:
+        return None
+    try:
+        stored = json.loads(path.read_text())
+    except json.JSONDecodeError:
+        return None
+    replay = Path(unit["out"]) / str(stored.get("replay", ""))
+    return replay if stored.get("checkpoint") == found[-1].name and replay.is_file() else None
+
+
+def graph_game_done(unit: dict) -> bool:
+    return graph_game_replay(unit) is not None

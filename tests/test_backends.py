@@ -231,8 +231,9 @@ def test_tournament_blocks_on_local_units_equal_the_local_tournament(tmp_path):
     specs = tournament_games(4, 90)
     blocks = [specs[i : i + 40] for i in range(0, 90, 40)]
     units = [Unit(f"b{i}", "magnet.harness.tournament:play_block",
-                  {"team_a": {"name": "heuristic"}, "team_b": {"name": "random"}, "games": [[g.index, g.seed, g.seats_a]
-                   for g in block], "batch_size": 16, "seed": 4, "names": ["heuristic", "random"]})
+                  {"team_a": {"name": "heuristic"}, "team_b": {"name": "random"},
+                   "games": [[g.index, g.seed, g.seats_a, g.root] for g in block], "batch_size": 16,
+                   "names": ["heuristic", "random"]})
              for i, block in enumerate(blocks)]  # fmt: skip
     values = run_units(units, "local", workers=2, progress=False)
     pd.testing.assert_frame_equal(records_frame([r for v in values.values() for r in v]), whole)

@@ -148,7 +148,7 @@ GAMES = 12
 
 def random_vs_heuristic(batch: int) -> pd.DataFrame:
     games = tournament_games(5, GAMES)
-    return pd.DataFrame(play_games(registry.make("random"), registry.make("heuristic"), games, batch, root_seed=5))
+    return pd.DataFrame(play_games(registry.make("random"), registry.make("heuristic"), games, batch))
 
 
 @pytest.fixture(scope="module")

@@ -5,6 +5,7 @@ Real engine, real agents, real files and real worker processes throughout.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -22,8 +23,10 @@ from magnet import agents
 from magnet.agents import Agent, register
 from magnet.agents.random import RandomAgent
 from magnet.harness import TOURNAMENT, GameSpec, game_seeds, play_games, tournament
+from magnet.harness.seeding import EVALUATION_ROOT
 from magnet.harness.store import StoreError, TournamentStore
 from magnet.harness.tournament import parse_team, tournament_games
+from magnet.harness.training import evaluation_games
 from magnet.pommerman import game_seed
 from magnet.stats import wilson
 
@@ -180,8 +183,20 @@ def test_records_identical_for_any_batch_size_and_workers(team_b):
 def test_record_fields_are_the_store_schema():
     from magnet.harness.store import SCHEMA
 
-    (record,) = play_games(RandomAgent(), RandomAgent(), tournament_games(0, 1), 1, root_seed=0)
+    (record,) = play_games(RandomAgent(), RandomAgent(), tournament_games(0, 1), 1)
     assert list(record) == SCHEMA.names
+
+
+def test_each_game_carries_the_root_its_seed_came_from():
+    """The record's root seed is the game's own: a tournament's games name their root, a bare game none."""
+    (spec,) = tournament_games(9, 1)
+    assert spec.root == 9
+    (tour,) = play_games(RandomAgent(), RandomAgent(), [spec], 1)
+    (bare,) = play_games(RandomAgent(), RandomAgent(), [dataclasses.replace(spec, root=None)], 1)
+    assert (tour["root_seed"], tour["game_seed"]) == (9, spec.seed) and bare["root_seed"] is None
+    assert {k: v for k, v in tour.items() if k != "root_seed"} == {k: v for k, v in bare.items() if k != "root_seed"}
+    (evaluation,) = evaluation_games(EVALUATION_ROOT, 1)
+    assert evaluation.root == EVALUATION_ROOT
 
 
 def test_play_games_any_order_of_games():

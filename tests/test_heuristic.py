@@ -26,16 +26,8 @@ import numpy as np
 import pytest
 from conftest import CONFORMANCE_DIR
 
-from baselines.heuristic import (
-    T_PASS,
-    HeuristicAgent,
-    _is_stuck,
-    check_decisions,
-    frequency_test,
-    load_decisions,
-    new_scratch,
-    our_counts,
-)
+from baselines.heuristic import T_PASS, HeuristicAgent, _is_stuck, new_scratch
+from baselines.heuristic_check import check_decisions, frequency_test, load_decisions, our_counts
 from magnet.pommerman import BatchedPommerman, GameStreams
 from magnet.pommerman.constants import NO_WINNER, RESULT_NAMES
 
@@ -409,7 +401,7 @@ def test_agent_interface():
 
 def run_cli(*args: str | Path) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "baselines.heuristic", *map(str, args)],
+        [sys.executable, "-m", "baselines.heuristic_check", *map(str, args)],
         cwd=REPO_ROOT,
         capture_output=True,
         text=True,

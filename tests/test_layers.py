@@ -196,25 +196,21 @@ def test_the_registry_names_no_agent_above_its_room():
     tree = ast.parse(MODULES["magnet.agents.registry"].read_text())
     assigned = [n for n in ast.walk(tree) if isinstance(n, ast.Assign)]
     (table,) = [n.value for n in assigned if ast.unparse(n.targets[0]) == "_BUILTIN"]
-    targets = [ast.literal_eval(v).partition(":")[0] for v in table.values]
+    (magnet,) = [n.value for n in assigned if ast.unparse(n.targets[0]) == "_MAGNET_FACTORY"]
+    targets = [ast.literal_eval(v).partition(":")[0] for v in [*table.values, magnet]]
     assert targets and all(t in MODULES for t in targets)
     above = [t for t in targets if layer(t) > layer("magnet.agents.registry")]
     assert not above, f"the registry names agents above the agents' room: {above}"
 
 
-# Reports read stored runs; they do not play games. Known exception, still to move: Fig. 4 (graphvis) plays
-# evaluation game 0 with each run's checkpoint to record its graphs; that recording belongs to the suite run
-# (a replay stored beside the run), the figure should only load it.
-PLAYS_GAMES_ALLOWED = {"magnet.report.graphvis"}
-
-
 def test_reports_play_no_games():
+    """Reports read stored runs: a game a figure draws (Fig. 4's) is a unit of its suite, stored beside it."""
     playing = sorted(
         module
         for module, (imports, _) in GRAPH.items()
         if layer(module) == LAYERS["magnet.report"] and "magnet.harness.play" in imports
     )
-    assert playing == sorted(PLAYS_GAMES_ALLOWED), f"report modules that run the game loop: {playing}"
+    assert playing == [], f"report modules that run the game loop: {playing}"
 
 
 def test_the_checker_sees_what_it_checks():

@@ -15,9 +15,11 @@ from magnet.agents.registry import describe
 from magnet.harness.checkpoint import from_plain, to_plain
 from magnet.harness.play import GameSpec, play_games
 from magnet.harness.training import train
-from magnet.model.agent import SWITCHES, VARIANTS, MAGnetLearner, MAGnetPlayer
+from magnet.model.acting import MAGnetPlayer
+from magnet.model.config import SWITCHES, VARIANTS
 from magnet.model.events import graph_loss
 from magnet.model.graph import NUM_COLS
+from magnet.model.learner import MAGnetLearner
 from magnet.pommerman import BatchedPommerman
 
 torch.set_num_threads(1)

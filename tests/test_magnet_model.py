@@ -8,7 +8,6 @@ import pytest
 import torch
 
 from magnet.agents.encodings import encode_magnet
-from magnet.model.agent import MAGnetLearner, magnet, magnet_gs
 from magnet.model.decision import Critic, GraphBatch, MessagePassingActor, MLPActor, graph_input
 from magnet.model.encoder import ConvEnc, encode_frames, frames_from_obs
 from magnet.model.events import EVENT_KILL, EVENT_POWERUP, graph_loss, hand_built_state
@@ -30,6 +29,7 @@ from magnet.model.graph import (
     initial_graph,
     vertex_inputs,
 )
+from magnet.model.learner import MAGnetLearner, magnet_variant
 from magnet.pommerman import BatchedPommerman
 from magnet.pommerman.constants import EXTRA_BOMB, INCR_RANGE, KICK, WOOD
 
@@ -235,9 +235,9 @@ def _states_differing_in_the_teammate() -> list[dict]:
     return [a, b]
 
 
-@pytest.mark.parametrize(("factory", "shared"), [(magnet, False), (magnet_gs, True)])
-def test_an_individual_graph_never_reads_the_teammate(factory, shared):
-    learner: MAGnetLearner = factory(stage1_episodes=0, warmup_steps=0)
+@pytest.mark.parametrize(("name", "shared"), [("magnet", False), ("magnet-gs", True)])
+def test_an_individual_graph_never_reads_the_teammate(name, shared):
+    learner: MAGnetLearner = magnet_variant(name, stage1_episodes=0, warmup_steps=0)
     player = learner.greedy_agent()
     seats = np.array([[0, 2]])
     graphs, played, actions, views = [], [], [], []

@@ -83,7 +83,7 @@ def _file_lines(name: str) -> tuple[dict, ...]:
 
 
 class RowGraphAgent(GraphAgent):
-    """The same graphs handed over as MAGnet does (`magnet.model.agent`): one record per slot and game, rows with
+    """The same graphs handed over as MAGnet does (`magnet.model.acting`): one record per slot and game, rows with
     their own columns and types. `shared=False` is GS- (row j's column 0 is its own agent, types from its own
     view); `take_graphs` here never forgets, so the recorder must pick each step's graphs by their step count."""
 
@@ -181,7 +181,7 @@ def _write_reference(path: Path, game_id: str, shuffle: bool = False) -> tuple[P
 def _record(tmp_path: Path, games: int, keep: int, batch: int, folder: str = "replays") -> tuple[list, list, Recorder]:
     recorder = Recorder(tmp_path / folder, Recorder.first(keep))
     agent = GraphAgent()
-    records = play_games(agent, make("heuristic"), tournament_games(7, games), batch, root_seed=7,
+    records = play_games(agent, make("heuristic"), tournament_games(7, games), batch,
                          team_names=("graphs", "heuristic"), recorder=recorder)  # fmt: skip
     return records, sorted(recorder.written), recorder
 

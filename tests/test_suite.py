@@ -9,9 +9,19 @@ import pandas as pd
 import pytest
 
 from magnet.harness.checkpoint import list_checkpoints
+from magnet.harness.seeding import EVALUATION_ROOT, evaluation_seeds
+from magnet.replay import load
 from magnet.report.regression import compare, update_reference
 from magnet.runner import run_suite
-from magnet.suite import SUITES_DIR, SuiteError, load_suite, train_units
+from magnet.suite import (
+    SUITES_DIR,
+    SuiteError,
+    graph_game_done,
+    graph_game_replay,
+    graph_game_units,
+    load_suite,
+    train_units,
+)
 
 TINY = """
 [suite]
@@ -263,6 +273,21 @@ def test_every_product_is_drawn_from_real_runs_with_its_caption(tmp_path):
     table = (results / "smoke" / "table1.md").read_text()
     assert "Config at this scale" in table and "warmup_steps = 2" in table
     assert "| `magnet-sa-gs-mg` |" in table and "| `magnet-sa-mg` |" in table
+    # Fig. 4's games are units of the suite, stored in its folder: evaluation game 0, with a team's shared graph
+    # (two rows) and a team's individual graphs (one row each); the figure only reads them
+    games = {u["agent"]: u for u in graph_game_units(suite, "smoke", results)}
+    assert list(games) == ["magnet-sa-gs-mg", "magnet-sa-mg"]
+    stored = {agent: graph_game_replay(unit) for agent, unit in games.items()}
+    for agent, rows in (("magnet-sa-gs-mg", {2}), ("magnet-sa-mg", {1})):
+        replay = load(stored[agent])
+        assert replay.header["game"]["game_seed"] == evaluation_seeds(EVALUATION_ROOT, 1)[0]
+        assert {len(g["rows"]) for step in replay.graphs if step for g in step} == rows, agent
+    stamps = {agent: path.stat().st_mtime_ns for agent, path in stored.items()}
+    run_suite(suite, "smoke", results=results, workers=1, progress=False)  # done: no game is played again
+    assert {agent: path.stat().st_mtime_ns for agent, path in stored.items()} == stamps
+    meta = Path(games["magnet-sa-mg"]["out"]) / "game.json"
+    meta.write_text(json.dumps({**json.loads(meta.read_text()), "checkpoint": "episode-000000001.pt"}))
+    assert not graph_game_done(games["magnet-sa-mg"])  # a game an older checkpoint played is played again
 
 
 def test_a_tournament_only_suite_needs_no_training_budget(tmp_path):

@@ -228,8 +228,8 @@ def replay_file(tmp_path_factory) -> Path:
     """A real recorded game, cut to its first 6 states (a short but complete replay), team names with markup."""
     folder = tmp_path_factory.mktemp("replays")
     recorder = Recorder(folder / "games", Recorder.first(1))
-    games = [GameSpec(0, s, "02") for s in game_seeds(11, TOURNAMENT, 0, range(1))]
-    play_games(make("heuristic"), make("random"), games, 1, root_seed=11, team_names=(MARKUP, "b&<i>"),
+    games = [GameSpec(0, s, "02", 11) for s in game_seeds(11, TOURNAMENT, 0, range(1))]
+    play_games(make("heuristic"), make("random"), games, 1, team_names=(MARKUP, "b&<i>"),
                recorder=recorder)  # fmt: skip
     replay = load(recorder.written[0])
     replay.states, replay.actions = replay.states[:6], replay.actions[:5]

@@ -14,12 +14,12 @@ import pandas as pd
 import pytest
 
 from magnet.report.figures import _level_lines, curve_bands
-from magnet.report.gate import NO_LEARNING, heuristic_curves, learning_gate, levels_not_measured, runs_interval
+from magnet.report.gate import NO_LEARNING, heuristic_curves, learning_gate, levels_not_measured
 from magnet.report.levels import level, read_levels
 from magnet.report.paper import write_report
 from magnet.report.runs import load_runs
 from magnet.runner import run_suite
-from magnet.stats import t_interval, wilson
+from magnet.stats import RATE_INTERVAL_METHOD, wilson
 from magnet.suite import load_suite, train_units
 
 LEVELS = """
@@ -96,20 +96,6 @@ def _claim_rows(report: Path) -> dict[str, str]:
     return rows
 
 
-def test_bootstrap_intervals_over_runs_stay_inside_0_100():
-    # three runs at 0, 0 and 100%: a Student-t interval over runs leaves [0, 100] on both sides
-    t = t_interval([0.0, 0.0, 100.0])["ci"]
-    assert t[0] < 0 and t[1] > 100
-    ci = runs_interval([0, 0, 10], [10, 10, 10])
-    assert 0 <= ci["lo"] <= ci["mean"] <= ci["hi"] <= 100
-    assert ci["runs"] == [0.0, 0.0, 100.0]
-    assert runs_interval([0, 0, 10], [10, 10, 10]) == ci  # seeded: a function of the counts
-    one = runs_interval([3], [20])  # one run: a bootstrap over its games
-    assert 0 <= one["lo"] < 15 < one["hi"] <= 100 and one["runs"] == [15.0]
-    with pytest.raises(ValueError):
-        runs_interval([1], [0])
-
-
 def test_table1_and_curves_list_runs_and_levels_with_intervals_inside_0_100(stored):
     out = stored["results"] / "smoke"
     table = pd.read_csv(out / "table1.csv")
@@ -125,7 +111,7 @@ def test_table1_and_curves_list_runs_and_levels_with_intervals_inside_0_100(stor
     levels = table[table["kind"] == "level"]
     assert list(levels["agent"]) == ["static", "dodger", "heuristic"] and (levels["paper"].isna()).all()
     md = (out / "table1.md").read_text()
-    assert "percentile bootstrap over runs" in md and "Student-t" not in md
+    assert RATE_INTERVAL_METHOD in md and "bootstrap" not in md
     assert "| level: always stop (static) |" in md and "results/smoke/levels.csv" in md
     for agent in ("magnet-sa-gs-mg", "dqn"):
         bands = curve_bands(runs.curves, agent)

@@ -19,7 +19,8 @@ from typing import Any
 import numpy as np
 import torch
 
-# Spawn-key purpose of a learner's own generators (game seeds use 1..3, see magnet.harness.seeding).
+# The seed tree's purpose for a learner's own generators, named in magnet.harness.seeding as LEARNER; the
+# agents sit below the harness, so the number is repeated here (tests/test_seeding.py checks they agree).
 LEARNER_STREAM = 10
 
 

@@ -1,7 +1,9 @@
 """Agents by name: `make("heuristic")`, `register("mine")`, `magnet-bench agents`.
 
 Built-in agents are named by import path and loaded on first use, so the
-registry (and the harness above it) never imports `baselines` eagerly. A
+registry (and the harness above it) never imports `baselines` eagerly (nor
+torch). MAGnet's eight variants are registered from its variant table
+(`magnet.model.config.VARIANTS`), all built by one factory. A
 user's own agent registers with the `register` decorator, or from another
 package through the `magnet_bench.agents` entry-point group
 (`name = "package.module:Factory"`), without editing this project.
@@ -9,6 +11,7 @@ package through the `magnet_bench.agents` entry-point group
 
 from __future__ import annotations
 
+import functools
 import importlib
 import json
 from collections.abc import Callable
@@ -16,6 +19,7 @@ from dataclasses import dataclass, field
 from importlib import metadata
 from typing import Any
 
+from ..model.config import VARIANTS, variant_description
 from .base import Agent
 
 ENTRY_POINT_GROUP = "magnet_bench.agents"
@@ -25,12 +29,15 @@ ENTRY_POINT_GROUP = "magnet_bench.agents"
 class _Entry:
     target: str | Callable[..., Agent]  # "module:attribute" or the factory itself
     description: str | None = None
+    args: tuple = ()  # bound before the caller's config (a MAGnet variant's name)
 
     def factory(self) -> Callable[..., Agent]:
         if callable(self.target):
-            return self.target
-        module, _, attribute = self.target.partition(":")
-        return getattr(importlib.import_module(module), attribute)
+            built_by = self.target
+        else:
+            module, _, attribute = self.target.partition(":")
+            built_by = getattr(importlib.import_module(module), attribute)
+        return functools.partial(built_by, *self.args) if self.args else built_by
 
 
 _BUILTIN = {
@@ -44,16 +51,10 @@ _BUILTIN = {
     "mctsnet": "baselines.mctsnet:MCTSNetLearner",
     "maddpg": "baselines.maddpg:MADDPGLearner",
     "ppo": "baselines.ppo:PPOLearner",
-    "magnet-sa-gs-mg": "magnet.model.agent:magnet_sa_gs_mg",
-    "magnet-sa-gs": "magnet.model.agent:magnet_sa_gs",
-    "magnet-sa-mg": "magnet.model.agent:magnet_sa_mg",
-    "magnet-sa": "magnet.model.agent:magnet_sa",
-    "magnet-gs-mg": "magnet.model.agent:magnet_gs_mg",
-    "magnet-gs": "magnet.model.agent:magnet_gs",
-    "magnet-mg": "magnet.model.agent:magnet_mg",
-    "magnet": "magnet.model.agent:magnet",
 }
+_MAGNET_FACTORY = "magnet.model.learner:magnet_variant"  # called with the variant's name, then the config
 _REGISTRY: dict[str, _Entry] = {name: _Entry(path) for name, path in _BUILTIN.items()}
+_REGISTRY.update({name: _Entry(_MAGNET_FACTORY, variant_description(name), (name,)) for name in VARIANTS})
 _entry_points_loaded = False
 
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
-BENCHMARKS = ("engine", "tournament", "training", "mctsnet", "magnet")
+BENCHMARKS = ("engine", "heuristic", "tournament", "training", "mctsnet", "magnet")
 
 
 def rate(fn: Callable[[], int], min_seconds: float = 1.0, repeats: int = 3) -> float:

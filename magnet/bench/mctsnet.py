@@ -21,30 +21,13 @@ import time
 import numpy as np
 import torch
 
-from baselines.heuristic import HeuristicAgent
 from baselines.mctsnet import MCTSNetLearner, Search, search_draws
 
 from ..pommerman import BatchedPommerman
+from .heuristic import mid_game
 
 TARGETS = {"simulated_step_us": 20.0}
-
-
-def midgame_states(num_games: int, steps: int = 30, seed: int = 0) -> BatchedPommerman:
-    """num_games games after `steps` steps of four heuristic agents (games that ended are dealt again)."""
-    env = BatchedPommerman(num_games, seed=seed, auto_reset=True)
-    env.reset()
-    agent = HeuristicAgent(num_games)
-    all_seats = np.tile(np.arange(4), (num_games, 1))
-    for _ in range(steps):
-        actions = np.zeros((num_games, 4), np.int64)
-        for s in range(4):
-            acting = np.zeros((num_games, 4), bool)
-            acting[:, s] = env.observations.alive[:, s] == 1
-            actions[:, s] = agent.act(env.observations, all_seats, acting, env.streams)[:, s]
-        res = env.step(actions)
-        if res.done.any():
-            agent.reset(res.done)
-    return env
+MID_GAME_STEPS = 30  # the searches start from games this many heuristic steps in
 
 
 def _searchers(env: BatchedPommerman) -> tuple[np.ndarray, np.ndarray]:
@@ -58,7 +41,7 @@ def _searchers(env: BatchedPommerman) -> tuple[np.ndarray, np.ndarray]:
 def decision_rate(simulations: int, num_games: int, seconds: float) -> dict:
     """Decisions/s of searches over all living learner seats of num_games games, and the time split."""
     learner = MCTSNetLearner(seed=0, simulations=simulations)
-    env = midgame_states(num_games)
+    env = mid_game(num_games, MID_GAME_STEPS)
     games, seats = _searchers(env)
     if num_games == 1:
         games, seats = games[:1], seats[:1]
@@ -97,7 +80,7 @@ def decision_rate(simulations: int, num_games: int, seconds: float) -> dict:
 def training_rate(simulations: int, trees: int, seconds: float) -> float:
     """Stored decisions per second through the recomputation with gradients (forward, backward, no step)."""
     learner = MCTSNetLearner(seed=0, simulations=simulations)
-    env = midgame_states(max(trees // 2, 1))
+    env = mid_game(max(trees // 2, 1), MID_GAME_STEPS)
     games, seats = _searchers(env)
     keys = np.column_stack([np.ones(len(games), np.int64), games, np.zeros(len(games), np.int64), seats])
     search = Search(learner.net, simulations, learner.device)

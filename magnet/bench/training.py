@@ -3,9 +3,10 @@
 For DQN and MADDPG: the networks' own forward and training-step times,
 acting throughput on a batch of 64 games, and training against the heuristic
 team through the harness's own round loop (`magnet.harness.training.TrainingRound`),
-timed part by part by wrapping the learner's act / observe / update, the
-heuristic's act, the engine's step and the learner's encoding and forward
-functions (the rest of the loop is the harness's bookkeeping, `loop_rest`).
+timed phase by phase by the loop's own clock (the learner's act / observe /
+update, the heuristic's acts, the engine's step), with the learner's encoding
+and forward functions wrapped inside them (the rest of the loop is the
+harness's bookkeeping, `loop_rest`).
 Untimed warm-up rounds come first, with the learner's warm-up lowered to what
 they stored, so the timed rounds learn at the profile's rate throughout (DQN:
 one gradient step per 4 trainee transitions; MADDPG: one update of 1024 per
@@ -19,7 +20,6 @@ from __future__ import annotations
 import dataclasses
 import os
 import time
-from collections import defaultdict
 from collections.abc import Callable, Iterator
 from contextlib import ExitStack, contextmanager
 
@@ -27,9 +27,11 @@ import numpy as np
 import torch
 
 from ..agents import Agent, Learner, make
-from ..harness.seeding import TRAINING, game_seeds
-from ..harness.training import LEARNER_SEATS, TrainingRound, TrainingTeam, train
+from ..harness.seeding import training_seeds
+from ..harness.training import LEARNER_SEATS, TrainingRound, round_teams, train
 from ..pommerman import BatchedPommerman
+from .heuristic import mid_game
+from .timing import Timers, patched
 
 # docs/PROTOCOL.md#cost-estimates (2-core Xeon, 2 threads). DQN: forward 1.0 ms at batch 1, train step 30 ms at batch
 # 32; about 1,200 DQN episodes per hour with batch-1 acting. MADDPG: actor forward 0.09 ms at batch 1, train step 4.7 ms
@@ -63,77 +65,10 @@ def one_thread() -> Iterator[None]:
         torch.set_num_threads(threads)
 
 
-class Timers:
-    """Wall and CPU seconds per part of the loop; functions called inside a part count as `<part>.<function>`."""
-
-    def __init__(self) -> None:
-        self.wall: dict[str, float] = defaultdict(float)
-        self.cpu: dict[str, float] = defaultdict(float)
-        self.section = ""
-
-    @contextmanager
-    def timing(self, key: str) -> Iterator[None]:
-        w, c = time.perf_counter(), time.process_time()
-        try:
-            yield
-        finally:
-            self.wall[key] += time.perf_counter() - w
-            self.cpu[key] += time.process_time() - c
-
-    def wrap(self, name: str, fn: Callable, part: str | None = None) -> Callable:
-        """fn timed as `<current part>.<name>`, or, with `part`, as that part of the loop."""
-
-        def timed(*args, **kwargs):
-            if part is None:
-                with self.timing(f"{self.section}.{name}"):
-                    return fn(*args, **kwargs)
-            outer, self.section = self.section, part
-            try:
-                with self.timing(part):
-                    return fn(*args, **kwargs)
-            finally:
-                self.section = outer
-
-        return timed
-
-
-_MISSING = object()
-
-
-@contextmanager
-def patched(target, names: list[str], timers: Timers, part: str | None = None) -> Iterator[None]:
-    """Time every call of `target`'s attributes `names` (a module's functions, a class's methods, an object's
-    bound methods) while inside, as `Timers.wrap` does; the attributes are restored on the way out."""
-    own = vars(target)
-    saved = {n: own.get(n, _MISSING) for n in names}
-    try:
-        for n in names:
-            setattr(target, n, timers.wrap(n, getattr(target, n), part))
-        yield
-    finally:
-        for n, fn in saved.items():
-            if fn is _MISSING:
-                delattr(target, n)  # an object's method: its class's again
-            else:
-                setattr(target, n, fn)
-
-
-def mid_game(num_games: int, steps: int = 20, seed: int = 0) -> BatchedPommerman:
-    """A batch of games some steps in (heuristic against heuristic), with bombs on the board."""
-    env = BatchedPommerman(num_games, seed=seed, auto_reset=True)
-    env.reset()
-    heuristic = make("heuristic")
-    seats = np.tile(np.arange(4), (num_games, 1))
-    acting = np.ones((num_games, 4), dtype=np.bool_)
-    for _ in range(steps):
-        env.step(heuristic.act(env.observations, seats, acting, env.streams))
-    return env
-
-
 def play_rounds(learner: Learner, opponent: Agent, env: BatchedPommerman, first: int, rounds: int,
                 timers: Timers | None = None, seed: int = 0) -> dict:  # fmt: skip
     """`rounds` training rounds of `env.num_games` episodes from episode `first`, played by the harness's
-    `TrainingRound`, the learner's team against `opponent`; with `timers`, the loop's parts are timed."""
+    `TrainingRound`, the learner's team against `opponent`; with `timers`, the loop's phases are timed."""
     n = env.num_games
     transitions = 0
     observe = learner.observe
@@ -146,18 +81,12 @@ def play_rounds(learner: Learner, opponent: Agent, env: BatchedPommerman, first:
     steps = 0
     learner.observe = counted
     try:
-        with ExitStack() as stack:
-            if timers is not None:
-                for target, name, part in ((learner, "act", "act"), (learner, "observe", "observe"),
-                                           (learner, "update", "update"), (opponent, "act", "heuristic"),
-                                           (env, "step", "engine")):  # fmt: skip
-                    stack.enter_context(patched(target, [name], timers, part))
-            for r in range(rounds):
-                start = first + r * n
-                learner.start_round(start, n)
-                rnd = TrainingRound(env, (TrainingTeam(learner, learner), TrainingTeam(None, opponent)))
-                _, got = rnd.play(start, n, game_seeds(seed, TRAINING, 0, range(start, start + n)))
-                steps += got
+        for r in range(rounds):
+            start = first + r * n
+            rnd = TrainingRound(env, round_teams((learner, opponent), start, n, {}))
+            seeds = training_seeds(seed, range(start, start + n))
+            _, got = rnd.play(start, n, seeds, clock=None if timers is None else timers.part)
+            steps += got
     finally:
         del learner.observe
     return {"steps": steps, "transitions": transitions, "next": first + rounds * n}
@@ -171,7 +100,7 @@ def split(seconds: dict[str, float], total: float, encoding: str, forward: str, 
     label, inner = update
     parts = {
         "engine": s["engine"],
-        "heuristic": s["heuristic"],
+        "heuristic": s["agents"],  # the other team's acts: the heuristic's
         "encoding": s[f"act.{encoding}"],
         "forward": s[f"act.{forward}"],
         "act_rest": s["act"] - s[f"act.{encoding}"] - s[f"act.{forward}"],
@@ -186,7 +115,7 @@ def split(seconds: dict[str, float], total: float, encoding: str, forward: str, 
 def _acting(learner: Learner, repeats: int, forward_b128: dict, encode: Callable) -> dict:
     """Acting on 64 games mid-game (learners on 0/2 and 1/3 alternately): training and greedy act, encoding."""
     B = 64
-    env = mid_game(B)
+    env = mid_game(B, 20)
     obs = env.observations
     seats = LEARNER_SEATS[np.arange(B) % 2]
     acting = np.ones((B, 2), dtype=np.bool_)

@@ -45,11 +45,13 @@ CAUSES = {1: "died_in_blast", 2: "died_in_flames"}
 
 @dataclass(frozen=True)
 class GameSpec:
-    """One game to play: its index in the tournament, its seed, and team A's seats ("02" or "13")."""
+    """One game to play: its index in the tournament, its seed, team A's seats ("02" or "13"), and the root seed
+    its seed was drawn from (the record's `root_seed`; None for a game given by its seed alone)."""
 
     index: int
     seed: int
     seats_a: str
+    root: int | None = None
 
 
 class _AgentError(Exception):
@@ -253,7 +255,6 @@ def play_games(
     games: Iterable[GameSpec],
     batch_size: int = 64,
     *,
-    root_seed: int | None = None,
     team_names: tuple[str, str] = ("A", "B"),
     on_game: Callable[[dict], None] | None = None,
     recorder=None,
@@ -351,7 +352,7 @@ def play_games(
         # winner and error_team: harness team 0 (A) or 1 (B), or None
         spec = slot_spec[slot]
         record = {
-            "root_seed": root_seed,
+            "root_seed": None if spec.root is None else int(spec.root),
             "game": int(spec.index),
             "game_seed": int(spec.seed),
             "seats_a": spec.seats_a,

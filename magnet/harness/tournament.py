@@ -45,7 +45,7 @@ from ..provenance import provenance
 from ..stats import summarize
 from .backends import BACKENDS, Unit, import_ray, run_units
 from .play import GameSpec, TimeLimit, play_games, warm_up
-from .seeding import TOURNAMENT, game_seeds
+from .seeding import TOURNAMENT, tournament_seed_text, tournament_seeds
 from .store import FORMAT, TournamentStore, records_frame
 
 SEAT_MODES = ("alternate", "02", "13")
@@ -67,9 +67,9 @@ def seats_of(index: int, seats: str) -> str:
 
 
 def tournament_games(seed: int, games: int, seats: str = "alternate", pairing: int = 0) -> list[GameSpec]:
-    """Every game of the tournament: index, seed (root, TOURNAMENT, pairing, index) and team A's seats."""
-    seeds = game_seeds(seed, TOURNAMENT, pairing, range(games))
-    return [GameSpec(i, s, seats_of(i, seats)) for i, s in enumerate(seeds)]
+    """Every game of the tournament: index, seed (root, TOURNAMENT, pairing, index), team A's seats and the root."""
+    seeds = tournament_seeds(seed, pairing, games)
+    return [GameSpec(i, s, seats_of(i, seats), int(seed)) for i, s in enumerate(seeds)]
 
 
 def default_name(team_a: TeamSpec, team_b: TeamSpec, seed: int) -> str:
@@ -125,7 +125,6 @@ def _work(
     team_a: TeamSpec,
     team_b: TeamSpec,
     batch_size: int,
-    seed: int,
     names: tuple[str, str],
     store_path: str | None,
     commit_every: int,
@@ -160,8 +159,8 @@ def _work(
 
         recorder = Recorder(record[0], Recorder.first(record[1]))
     records = play_games(
-        team_a.build(), team_b.build(), shared, batch_size, root_seed=seed, team_names=names, on_game=on_game,
-        recorder=recorder, act_timeout_s=act_timeout_s,
+        team_a.build(), team_b.build(), shared, batch_size, team_names=names, on_game=on_game, recorder=recorder,
+        act_timeout_s=act_timeout_s,
     )  # fmt: skip
     if store is not None and block:
         store.commit(block)
@@ -173,14 +172,13 @@ def play_block(
     team_b: dict,
     games: list[list[int | str]],
     batch_size: int,
-    seed: int,
     names: list[str],
     act_timeout_s: float | None = None,
 ) -> list[dict]:
-    """One block of games on one batch (a unit of the ray backend): [index, seed, seats_a] per game -> records."""
-    specs = [GameSpec(int(i), int(s), str(a)) for i, s, a in games]
+    """One block of games on one batch (a unit of the ray backend): [index, seed, seats_a, root] per game -> records."""
+    specs = [GameSpec(int(i), int(s), str(a), int(r)) for i, s, a, r in games]
     agent_a, agent_b = parse_team(team_a).build(), parse_team(team_b).build()
-    return play_games(agent_a, agent_b, specs, int(batch_size), root_seed=int(seed), team_names=(names[0], names[1]),
+    return play_games(agent_a, agent_b, specs, int(batch_size), team_names=(names[0], names[1]),
                       act_timeout_s=act_timeout_s)  # fmt: skip
 
 
@@ -298,12 +296,7 @@ def tournament(
         manifest = {
             "format": FORMAT,
             "config": config,
-            "seeds": {
-                "root": seed,
-                "rule": "game i: numpy SeedSequence(root, spawn_key=(seed_purpose, pairing, i)), 64-bit state word",
-                "seed_purpose": TOURNAMENT,
-                "pairing": pairing,
-            },
+            "seeds": tournament_seed_text(seed, pairing),
             "runs": [run],
         }
         store.lock()
@@ -329,11 +322,11 @@ def tournament(
     try:
         if backend == "local":
             replays = (str(Path(out) / "replays"), int(record)) if record else None
-            new = _run(missing, team_a, team_b, int(batch_size), seed, names, workers, store, commit_every, bar,
-                       replays, act_timeout_s)  # fmt: skip
+            new = _run(missing, team_a, team_b, int(batch_size), names, workers, store, commit_every, bar, replays,
+                       act_timeout_s)  # fmt: skip
         else:
-            new = _run_blocks(missing, team_a, team_b, int(batch_size), seed, names, workers, store, commit_every,
-                              bar, backend, ray_address, act_timeout_s)  # fmt: skip
+            new = _run_blocks(missing, team_a, team_b, int(batch_size), names, workers, store, commit_every, bar,
+                              backend, ray_address, act_timeout_s)  # fmt: skip
         if store is not None:
             records = store.load(specs, seed)  # what is on disk is what counts
         else:
@@ -358,7 +351,7 @@ def _progress_bar(total: int, initial: int, enabled: bool, desc: str):
 
 
 def _run(
-    missing, team_a, team_b, batch_size, seed, names, workers, store, commit_every, bar, record=None, act_timeout_s=None
+    missing, team_a, team_b, batch_size, names, workers, store, commit_every, bar, record=None, act_timeout_s=None
 ) -> list:
     """Play the missing games in-process (one worker) or on a process pool sharing one queue of games."""
     global _shared
@@ -368,7 +361,7 @@ def _run(
     batch = min(batch_size, math.ceil(len(missing) / workers))  # no empty slots when games are few
     ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else None)
     shared = _Shared(missing, ctx.Value("q", 0), ctx.Value("q", 0))
-    args = (team_a, team_b, batch, seed, names, None if store is None else str(store.path), commit_every, record,
+    args = (team_a, team_b, batch, names, None if store is None else str(store.path), commit_every, record,
             act_timeout_s)  # fmt: skip
     base = bar.n
     if workers == 1:
@@ -395,8 +388,7 @@ def _run(
 
 
 def _run_blocks(
-    missing, team_a, team_b, batch_size, seed, names, workers, store, block, bar, backend, ray_address,
-    act_timeout_s=None,
+    missing, team_a, team_b, batch_size, names, workers, store, block, bar, backend, ray_address, act_timeout_s=None,
 ) -> list[dict]:  # fmt: skip
     """Play the missing games as units of `block` games on `backend`; commit each block here as it returns."""
     new: list[dict] = []
@@ -413,9 +405,8 @@ def _run_blocks(
             kwargs={
                 "team_a": team_a.to_json(),
                 "team_b": team_b.to_json(),
-                "games": [[g.index, g.seed, g.seats_a] for g in chunk],
+                "games": [[g.index, g.seed, g.seats_a, g.root] for g in chunk],
                 "batch_size": batch_size,
-                "seed": seed,
                 "names": list(names),
                 "act_timeout_s": act_timeout_s,
             },

@@ -35,10 +35,12 @@ and curve, bit for bit, as the run that was never interrupted.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -55,7 +57,7 @@ from ..provenance import provenance
 from ..stats import summarize
 from .checkpoint import CheckpointError, compare, list_checkpoints, load_checkpoint, save_checkpoint
 from .play import GameSpec, play_games, scatter_actions, seat_acting
-from .seeding import EVALUATION, TRAINING, game_seeds
+from .seeding import EVALUATION_ROOT, evaluation_seeds, rival_seed, training_seed_text, training_seeds
 from .store import atomic_write_bytes, atomic_write_json
 from .tasks import OWN_OUTCOME, check_task, seat_rewards, start_games
 
@@ -76,7 +78,7 @@ class TrainSettings:
     batch_games: int = 16
     eval_every: int | None = None  # None: episodes / 20 (docs/PROTOCOL.md#evaluation), at least one round
     eval_games: int = 100
-    eval_seed: int = 0
+    eval_seed: int = EVALUATION_ROOT
     eval_batch: int = 64
     eval_start: int = 0  # first evaluation (MAGnet: the start of stage 2, where its curves begin)
     opponent: str = "heuristic"
@@ -202,15 +204,15 @@ def checkpoint_agent(path: str, device: str = "cpu") -> Agent:
 
 def evaluation_games(eval_seed: int, games: int) -> list[GameSpec]:
     """The fixed evaluation list: game i on seeds (EVALUATION, 0, i), learners on 0/2 for even i, 1/3 for odd."""
-    seeds = game_seeds(eval_seed, EVALUATION, 0, range(games))
-    return [GameSpec(i, s, "02" if i % 2 == 0 else "13") for i, s in enumerate(seeds)]
+    seeds = evaluation_seeds(eval_seed, games)
+    return [GameSpec(i, s, "02" if i % 2 == 0 else "13", int(eval_seed)) for i, s in enumerate(seeds)]
 
 
 def evaluate_agent(
     agent: Agent,
     opponent: Agent,
     games: int,
-    eval_seed: int = 0,
+    eval_seed: int = EVALUATION_ROOT,
     batch: int = 64,
     task: str = "standard",
     act_timeout_s: float | None = None,
@@ -220,8 +222,8 @@ def evaluate_agent(
 
     A game lost to an agent's error is a bug here, not a result (it would count as a win for the other team):
     it raises, naming the game, the team and the error; so does a call past `act_timeout_s` (none by default)."""
-    records = play_games(agent, opponent, evaluation_games(eval_seed, games), batch_size=batch, root_seed=eval_seed,
-                         task=task, act_timeout_s=act_timeout_s)  # fmt: skip
+    records = play_games(agent, opponent, evaluation_games(eval_seed, games), batch_size=batch, task=task,
+                         act_timeout_s=act_timeout_s)  # fmt: skip
     failed = [r for r in records if r["error"] is not None]
     if failed:
         r = failed[0]
@@ -288,6 +290,32 @@ def _transitions(
     )  # fmt: skip
 
 
+def round_teams(
+    agents: tuple[Agent, Agent], first: int, n: int, behaviours: dict[str, Agent]
+) -> tuple[TrainingTeam, TrainingTeam]:
+    """The two sides of the round of episodes first..first+n-1. A learner starts its round, then plays its seats
+    itself or through the behaviour policy it names (MAGnet's stage 1: the heuristic), one instance per side kept
+    in `behaviours` across rounds; a fixed agent plays its own seats."""
+    teams = []
+    for t, agent in enumerate(agents):
+        if isinstance(agent, Learner):
+            agent.start_round(first, n)
+            name = agent.behaviour()
+            actor = agent if name is None else behaviours.setdefault(f"{t}:{name}", registry.make(name))
+            teams.append(TrainingTeam(agent, actor))
+        else:
+            teams.append(TrainingTeam(None, agent))
+    return teams[0], teams[1]
+
+
+PHASES = ("act", "agents", "engine", "observe", "update")  # the parts of a step a `TrainingRound` clock times
+_UNTIMED = contextlib.nullcontext()
+
+
+def _untimed(phase: str) -> contextlib.AbstractContextManager:
+    return _UNTIMED
+
+
 class TrainingRound:
     """Plays one round of episodes on the run's batch: team 0 is the learner, team 1 a fixed agent or a learner."""
 
@@ -300,8 +328,25 @@ class TrainingRound:
     ) -> None:
         self.env, self.teams, self.task, self.learn = env, teams, task, learn
 
-    def play(self, first: int, n: int, seeds: list[int], on_step=None) -> tuple[list[dict], int]:
+    def play(
+        self,
+        first: int,
+        n: int,
+        seeds: list[int],
+        on_step: Callable[[int], None] | None = None,
+        *,
+        clock: Callable[[str], contextlib.AbstractContextManager] | None = None,
+        batch_steps: int | None = None,
+    ) -> tuple[list[dict], int]:
+        """Play episodes first..first+n-1 on `seeds` to their end; the records of the games and the team steps.
+
+        `on_step(k)` is told the games that ran each step. For the benchmarks, which time this loop rather than
+        copy it: `clock(phase)` is entered around each of the step's `PHASES` (a learner's act, the other
+        agents' acts, the engine, a learner's observe and update), and `batch_steps` stops after that many steps
+        of the batch, games still in flight."""
         env, teams = self.env, self.teams
+        phase = _untimed if clock is None else clock
+        limit = np.inf if batch_steps is None else int(batch_steps)
         B = env.num_games
         slots = np.arange(n, dtype=np.int64)
         episode = np.full(B, -1, dtype=np.int64)
@@ -328,26 +373,31 @@ class TrainingRound:
         records: list[dict] = []
         steps = 0
         acting_buf = np.empty((B, 2), dtype=np.bool_)
-        while not env.finished.all():
+        played = 0
+        while played < limit and not env.finished.all():
+            played += 1
             obs = env.observations
             running = ~env.finished
             may_act = running[:, None] & (obs.alive == 1)
             acted = [np.take_along_axis(may_act, team_seats[t], axis=1) for t in (0, 1)]
             actions = np.zeros((B, 4), dtype=np.int64)
             for t, team in learners:
-                own = np.asarray(team.learner.act(obs, team_seats[t], acted[t], env.streams), dtype=np.int64)
-                if team.actor is team.learner:
-                    scatter_actions(actions, own, acted[t], team_seats[t])
-            for t, agent in free:
-                if acted[t].any():
-                    out = np.asarray(agent.act(obs, team_seats[t], acted[t], env.streams), dtype=np.int64)
-                    scatter_actions(actions, out, acted[t], team_seats[t])
-            for s in range(4):  # agents on the games' streams: one seat at a time, in seat order
-                for t, agent in stream:
-                    if seat_acting(may_act, owner, s, t, acting_buf):
-                        out = np.asarray(agent.act(obs, team_seats[t], acting_buf, env.streams), dtype=np.int64)
-                        scatter_actions(actions, out, acting_buf, team_seats[t])
-            res = env.step(actions)
+                with phase("act"):
+                    own = np.asarray(team.learner.act(obs, team_seats[t], acted[t], env.streams), dtype=np.int64)
+                    if team.actor is team.learner:
+                        scatter_actions(actions, own, acted[t], team_seats[t])
+            with phase("agents"):
+                for t, agent in free:
+                    if acted[t].any():
+                        out = np.asarray(agent.act(obs, team_seats[t], acted[t], env.streams), dtype=np.int64)
+                        scatter_actions(actions, out, acted[t], team_seats[t])
+                for s in range(4):  # agents on the games' streams: one seat at a time, in seat order
+                    for t, agent in stream:
+                        if seat_acting(may_act, owner, s, t, acting_buf):
+                            out = np.asarray(agent.act(obs, team_seats[t], acting_buf, env.streams), dtype=np.int64)
+                            scatter_actions(actions, out, acting_buf, team_seats[t])
+            with phase("engine"):
+                res = env.step(actions)
             steps += int(running.sum())
             after = env.observations
             for t, team in learners:
@@ -355,9 +405,11 @@ class TrainingRound:
                 step = _transitions(
                     team, team_seats[t], acted[t], running, actions, res, alive_after, episode, after, self.task
                 )
-                team.learner.observe(step)
+                with phase("observe"):
+                    team.learner.observe(step)
                 if self.learn:
-                    team.learner.update()
+                    with phase("update"):
+                        team.learner.update()
             for g in np.flatnonzero(res.done):
                 r = int(res.rewards[g, team_seats[0][g, 0]])
                 outcome = "win" if r > 0 else ("tie" if int(res.winner[g]) < 0 else "loss")
@@ -382,7 +434,7 @@ def train(
     batch_games: int = 16,
     eval_every: int | None = None,
     eval_games: int = 100,
-    eval_seed: int = 0,
+    eval_seed: int = EVALUATION_ROOT,
     eval_batch: int = 64,
     eval_start: int = 0,
     opponent: str = "heuristic",
@@ -473,9 +525,7 @@ def train(
         path.mkdir(parents=True, exist_ok=True)
         manifest = {
             "kind": "training run", "command": command, "settings": settings.to_json(), "config": config,
-            "device": str(torch_device), "seeds": {"root": settings.seed, "training_games": "SeedSequence(root, "
-            "spawn_key=(2, 0, episode))", "evaluation_games": f"SeedSequence({settings.eval_seed}, "
-            "spawn_key=(3, 0, game))"}, **provenance(),
+            "device": str(torch_device), "seeds": training_seed_text(settings.seed, settings.eval_seed), **provenance(),
         }  # fmt: skip
         atomic_write_json(path / "manifest.json", manifest)
         if resume:  # a kill between a checkpoint and its tables left them one point behind: the checkpoint is right
@@ -541,19 +591,11 @@ def train(
                 evaluate_now(0)
         while done_episodes < settings.episodes:
             n = min(B, next(m for m in milestones if m > done_episodes) - done_episodes)
-            seeds = game_seeds(settings.seed, TRAINING, 0, range(done_episodes, done_episodes + n))
-            teams = []
+            seeds = training_seeds(settings.seed, range(done_episodes, done_episodes + n))
             against = stages[stage]
             opponent_agent = rival if rival is not None else _named(train_opponents, against)
-            for t, agent_t in enumerate((learner, opponent_agent)):
-                if isinstance(agent_t, Learner):
-                    agent_t.start_round(done_episodes, n)
-                    name = agent_t.behaviour()  # e.g. MAGnet's stage 1: the heuristic acts in its seats
-                    actor = agent_t if name is None else behaviour_cache.setdefault(f"{t}:{name}", registry.make(name))
-                    teams.append(TrainingTeam(agent_t, actor))
-                else:
-                    teams.append(TrainingTeam(None, agent_t))
-            rnd = TrainingRound(env, (teams[0], teams[1]), settings.task, settings.learn)
+            teams = round_teams((learner, opponent_agent), done_episodes, n, behaviour_cache)
+            rnd = TrainingRound(env, teams, settings.task, settings.learn)
 
             def on_step(k: int) -> None:
                 nonlocal steps_total
@@ -587,8 +629,9 @@ def _named(cache: dict[str, Agent], name: str) -> Agent:
 
 def _rival_settings(settings: TrainSettings) -> TrainSettings:
     """The other team's learner: its own agent and config, and its own seed drawn from the run's."""
-    seed = int(np.random.SeedSequence(settings.seed, spawn_key=(TRAINING, 1)).generate_state(1, np.uint64)[0] >> 1)
-    return dataclasses.replace(settings, agent=settings.opponent, overrides=settings.opponent_overrides, seed=seed)
+    return dataclasses.replace(
+        settings, agent=settings.opponent, overrides=settings.opponent_overrides, seed=rival_seed(settings.seed)
+    )
 
 
 def _fmt(rate: float | None) -> str:

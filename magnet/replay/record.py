@@ -367,7 +367,7 @@ def split_graphs(
     - a batch of graphs made by one `act` call: `games` int[n] (slots),
       `rows` int[n, R] (agent ids), `columns` int[n, 4], `weights` float[n, R, 125],
       `types` int[n, 125];
-    - a record of one game in one slot (MAGnet's, `magnet.model.agent`): `slot`,
+    - a record of one game in one slot (MAGnet's, `magnet.model.acting`): `slot`,
       `seats` [2] (the rows' agents), `columns` int[2, 4] and, per graph made,
       `step` int[T] (the step count it was made at), `weights` float[T, 2, 125],
       `types` int[T, 2, 125] (per row). Rows with the same columns and types

@@ -12,9 +12,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
-from ..stats import t_interval, wilson  # noqa: E402
+from ..stats import RATE_INTERVAL_METHOD, rate_over_runs, t_interval, wilson  # noqa: E402
 from ..suite import Budget  # noqa: E402
-from .gate import BOOTSTRAP_METHOD, LEVEL_LABELS, runs_interval  # noqa: E402
+from .gate import LEVEL_LABELS  # noqa: E402
 from .levels import level, read_levels  # noqa: E402
 from .runs import Runs, paper_results  # noqa: E402
 
@@ -28,7 +28,7 @@ LABELS = {
 LEVELS_DRAWN = ("static", "dodger")  # the reference levels drawn beside the Default line
 
 
-def _caption(budget: Budget, scale: str, what: str, staged: str = "", bands: str = BOOTSTRAP_METHOD) -> str:
+def _caption(budget: Budget, scale: str, what: str, staged: str = "", bands: str = RATE_INTERVAL_METHOD) -> str:
     """`staged`: who plays the graph episodes first, where not every curve's learner does (Fig. 2a: MAGnet);
     `bands`: how the bands over runs are taken."""
     after = f"after {budget.graph_episodes:,} graph episodes" if budget.graph_episodes else ""
@@ -56,13 +56,17 @@ def save_figure(fig, out: Path, name: str, dpi: int = 120) -> list[Path]:
     return paths
 
 
+def _win_band(wins, games) -> dict:
+    """Mean win % over runs with its 95% band (`stats.rate_over_runs`), in %."""
+    ci = rate_over_runs(wins, games)
+    return {"mean": 100 * ci["mean"], "lo": 100 * ci["ci"][0], "hi": 100 * ci["ci"][1], "runs": ci["n"]}
+
+
 def curve_bands(curves: pd.DataFrame, agent: str) -> pd.DataFrame:
-    """Per evaluation point of `agent`: mean win % over runs with its 95% bootstrap band (`gate.runs_interval`)."""
+    """Per evaluation point of `agent`: mean win % over runs with its 95% band (`stats.rate_over_runs`)."""
     rows = []
     for episodes, group in curves[curves["agent"] == agent].groupby("episodes"):
-        ci = runs_interval(group["wins"].to_numpy(), group["games"].to_numpy())
-        rows.append({"episodes": int(episodes), "mean": ci["mean"], "lo": ci["lo"], "hi": ci["hi"],
-                     "runs": len(group)})  # fmt: skip
+        rows.append({"episodes": int(episodes), **_win_band(group["wins"], group["games"])})
     return pd.DataFrame(rows)
 
 
@@ -196,7 +200,7 @@ def figure_graph_loss(runs: Runs, budget: Budget, scale: str, out: Path) -> list
 
 
 def head_to_head_blocks(episodes: pd.DataFrame, block: int) -> pd.DataFrame:
-    """Team A's win % per block of training episodes after stage 1, over runs with its bootstrap band."""
+    """Team A's win % per block of training episodes after stage 1, over runs with its band (`_win_band`)."""
     df = episodes[episodes["episode"] >= 0].assign(block=lambda d: d["episode"] // block)
     per_run = (
         df.groupby(["agent", "opponent", "seed", "block"])["result"]
@@ -205,9 +209,8 @@ def head_to_head_blocks(episodes: pd.DataFrame, block: int) -> pd.DataFrame:
     )
     rows = []
     for (agent, opponent, b), group in per_run.groupby(["agent", "opponent", "block"]):
-        ci = runs_interval(group["wins"].to_numpy(), group["games"].to_numpy())
-        rows.append({"agent": agent, "opponent": opponent, "episodes": int((b + 1) * block), "mean": ci["mean"],
-                     "lo": ci["lo"], "hi": ci["hi"], "runs": len(group)})  # fmt: skip
+        rows.append({"agent": agent, "opponent": opponent, "episodes": int((b + 1) * block),
+                     **_win_band(group["wins"], group["games"])})  # fmt: skip
     return pd.DataFrame(rows)
 
 

@@ -9,27 +9,19 @@ run's last curve point, wins / games) lies above the upper bound of the
 `static` reference level. Without measured levels the gate is undecided
 (None), and so is every claim behind it.
 
-Intervals over runs are percentile bootstraps (`runs_interval`), which stay
-inside [0, 100] where a Student-t interval over three runs need not.
+Intervals over runs are logit-scale t intervals (`magnet.stats.rate_over_runs`),
+which stay inside [0, 100] where a Student-t interval over three runs need not.
 """
 
 from __future__ import annotations
 
-import numpy as np
 import pandas as pd
 
-from ..stats import CONFIDENCE, wilson
+from ..stats import wilson
 from ..suite import Suite
 from .levels import level
 from .runs import Runs, final_points
 
-BOOTSTRAP_RESAMPLES = 10_000
-BOOTSTRAP_SEED = 0
-BOOTSTRAP_METHOD = (
-    f"percentile bootstrap over runs ({BOOTSTRAP_RESAMPLES:,} resamples, seed {BOOTSTRAP_SEED}: runs drawn with "
-    "replacement, then each drawn run's evaluation games drawn with replacement; zero width when every game of "
-    "every run has the same result)"
-)
 LEVEL_LABELS = {
     "static": "always stop (static)",
     "mover": "random mover, never bombs (mover)",
@@ -42,26 +34,6 @@ NO_LEARNING = "not testable at this budget: no learning against the heuristic te
 
 def levels_not_measured(scale: str) -> str:
     return f"not testable: reference levels not measured (make levels SCALE={scale})"
-
-
-def runs_interval(wins, games, n_resamples: int = BOOTSTRAP_RESAMPLES, seed: int = BOOTSTRAP_SEED) -> dict:
-    """Mean win % over runs with its 95% percentile bootstrap interval, stratified as runs and the games in them.
-
-    Each resample draws as many runs as there are, with replacement, then redraws each drawn run's games with
-    replacement (a binomial draw at that run's win rate), and takes the mean over runs of the redrawn win %.
-    One run is a bootstrap over its games. The generator is seeded, so the interval is a function of the counts,
-    and every resampled rate is a proportion, so the interval lies inside [0, 100]."""
-    k, n = np.asarray(wins, dtype=np.int64), np.asarray(games, dtype=np.int64)
-    if k.size == 0 or k.shape != n.shape or (n <= 0).any():
-        raise ValueError("every run needs its wins and a positive number of games")
-    rates = k / n
-    rng = np.random.default_rng(seed)
-    drawn = rng.integers(0, k.size, size=(n_resamples, k.size))
-    dist = 100 * (rng.binomial(n[drawn], rates[drawn]) / n[drawn]).mean(axis=1)
-    alpha = 1.0 - CONFIDENCE
-    lo, hi = np.quantile(dist, [alpha / 2, 1 - alpha / 2])
-    runs = [float(r) for r in 100 * rates]
-    return {"mean": float(100 * rates.mean()), "lo": float(lo), "hi": float(hi), "runs": runs}
 
 
 def runs_text(values) -> str:

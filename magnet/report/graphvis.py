@@ -2,15 +2,15 @@
 
 The game is evaluation game 0 of the fixed evaluation list, played by each
 agent's trained greedy player against the heuristic team and recorded with
-its graphs; each chosen step is drawn as (A) the board and (B/C) the graph
-rows of that step. Edges: the `top` largest weights of each row (self
-excluded); a spring layout whose spring strength grows with the weight, so a
-shorter edge means a higher relevance.
+its graphs: a unit of the suite (`magnet.suite.graph_game_units`), so this
+module only reads the stored replay. Each chosen step is drawn as (A) the
+board and (B/C) the graph rows of that step. Edges: the `top` largest
+weights of each row (self excluded); a spring layout whose spring strength
+grows with the weight, so a shorter edge means a higher relevance.
 """
 
 from __future__ import annotations
 
-import tempfile
 from pathlib import Path
 
 import matplotlib
@@ -21,7 +21,8 @@ import networkx as nx  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ..pommerman.render import render_rgb  # noqa: E402
-from ..suite import Budget, Suite, train_units  # noqa: E402
+from ..replay import load  # noqa: E402
+from ..suite import Budget, Suite, graph_game_replay, graph_game_units  # noqa: E402
 from .figures import caption_title, save_figure  # noqa: E402
 
 # vertex type -> colour (docs/PROTOCOL.md#figures: own team red, opponents purple, walls green, bombs black)
@@ -67,28 +68,24 @@ def _draw_graph(ax, graph: dict, top: int, title: str) -> None:
     ax.axis("off")
 
 
-def record_game(checkpoint_dir: Path, folder: Path):
-    """Evaluation game 0 played by the checkpoint's greedy player against the heuristic team, with its graphs."""
-    from baselines.heuristic import HeuristicAgent
-
-    from ..harness.play import play_games
-    from ..harness.training import checkpoint_agent, evaluation_games
-    from ..replay import Recorder, load
-
-    player = checkpoint_agent(str(checkpoint_dir))
-    recorder = Recorder(folder, Recorder.first(1))
-    play_games(player, HeuristicAgent(), evaluation_games(0, 1), batch_size=1, recorder=recorder)
-    return load(recorder.written[0])
+def stored_games(suite: Suite, scale: str, results: Path) -> dict:
+    """Each drawn agent's stored game (a replay with its graphs), as the suite's run recorded it."""
+    replays = {}
+    for unit in graph_game_units(suite, scale, results):
+        path = graph_game_replay(unit)
+        if path is None:
+            raise FileNotFoundError(f"{unit['out']}: Fig. 4's game of {unit['agent']} is not stored (or was played "
+                                    f"by an older checkpoint of {unit['run']}); run the suite to play it")  # fmt: skip
+        replays[unit["agent"]] = load(path)
+    return replays
 
 
 def figure_graph_vis(suite: Suite, budget: Budget, scale: str, out: Path, results: Path) -> list[Path]:
-    runs = {u["agent"]: Path(u["out"]) for u in train_units(suite, scale, results) if u["seed"] == suite.seed}
-    agents = [a for a in ("magnet-sa-gs-mg", "magnet-sa-mg") if a in runs]
+    replays = stored_games(suite, scale, results)
+    agents = list(replays)
     steps = list(budget.vis_steps)
     fig, axes = plt.subplots(len(steps), 3 * len(agents), figsize=(12 * len(agents), 4 * len(steps)),
                              squeeze=False)  # fmt: skip
-    with tempfile.TemporaryDirectory() as tmp:
-        replays = {a: record_game(runs[a], Path(tmp) / a) for a in agents}
     for i, step in enumerate(steps):
         for n, agent in enumerate(agents):
             replay = replays[agent]

@@ -1,4 +1,4 @@
-"""Reading a suite's finished runs back from disk: curves per run, aggregated over seeds with their intervals."""
+"""Reading a suite's finished runs back from disk: curves, episodes and match summaries per run."""
 
 from __future__ import annotations
 
@@ -6,11 +6,9 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 
-from ..stats import t_interval, wilson
-from ..suite import Suite, suite_dir, tournament_units, train_units
+from ..suite import Suite, graph_game_done, graph_game_units, suite_dir, tournament_units, train_units
 
 PAPER_RESULTS = Path(__file__).resolve().parent.parent.parent / "results" / "paper" / "paper-results.json"
 
@@ -66,31 +64,12 @@ def load_runs(suite: Suite, scale: str, results: Path) -> Runs:
             matches[unit["label"]] = json.loads(path.read_text())
         else:
             missing.append(unit["key"])
+    missing += [unit["key"] for unit in graph_game_units(suite, scale, results) if not graph_game_done(unit)]
     curves = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
     extra_frames = {k: pd.concat(v, ignore_index=True) for k, v in extra.items()}
     episodes = pd.concat(played, ignore_index=True) if played else pd.DataFrame()
     control_curves = pd.concat(controls, ignore_index=True) if controls else pd.DataFrame()
     return Runs(curves, extra_frames, matches, missing, seconds, episodes, control_curves)
-
-
-def aggregate(curves: pd.DataFrame, agent: str, opponent: str | None = None) -> pd.DataFrame:
-    """Per evaluation point: mean win % over seeds with its 95% band (Student-t over runs; Wilson with one run)."""
-    df = curves[curves["agent"] == agent]
-    if opponent is not None:
-        df = df[df["opponent"] == opponent]
-    rows = []
-    for episodes, group in df.groupby("episodes"):
-        rates = 100 * group["win_rate"].to_numpy()
-        if len(group) >= 2:
-            ti = t_interval(rates)
-            lo, hi, band = ti["ci"][0], ti["ci"][1], "t over runs"
-        else:
-            g = group.iloc[0]
-            lo, hi = (100 * v for v in wilson(int(g["wins"]), int(g["games"])))
-            band = "Wilson over games"
-        rows.append({"episodes": int(episodes), "mean": float(np.mean(rates)), "lo": float(lo), "hi": float(hi),
-                     "runs": len(group), "games": int(group["games"].iloc[0]), "band": band})  # fmt: skip
-    return pd.DataFrame(rows)
 
 
 def final_points(curves: pd.DataFrame, agent: str, at: int | None = None) -> pd.DataFrame:

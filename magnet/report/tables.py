@@ -6,22 +6,28 @@ from pathlib import Path
 
 import pandas as pd
 
+from ..model.config import SWITCH_LABELS, VARIANTS
+from ..stats import RATE_INTERVAL_METHOD, rate_over_runs
 from ..suite import Budget
-from .gate import BOOTSTRAP_METHOD, LEVEL_LABELS, gate_row, learning_gate, runs_interval, runs_text
+from .gate import LEVEL_LABELS, gate_row, learning_gate, runs_text
 from .levels import read_levels
 from .runs import Runs, final_points, paper_results
 
-SWITCHES = (("sa", "SA"), ("gs", "GS"), ("mg", "MG"))
+SWITCHES = tuple((label.lower(), label) for label in SWITCH_LABELS)  # (key, column): ("sa", "SA"), ...
 
 
 def switches(agent: str) -> dict[str, bool]:
-    parts = set(agent.split("-")[1:])
-    return {key: key in parts for key, _ in SWITCHES}
+    """The agent's switches by key, from MAGnet's variant table; an agent that is no variant has none on."""
+    on = VARIANTS.get(agent, (False,) * len(SWITCHES))
+    return {key: bool(flag) for (key, _), flag in zip(SWITCHES, on, strict=True)}
 
 
 def _interval(points: pd.DataFrame) -> dict:
-    """Mean win % over runs, its 95% percentile bootstrap interval over runs (`gate.runs_interval`), each run's."""
-    return runs_interval(points["wins"].to_numpy(), points["games"].to_numpy())
+    """Mean win % over runs, its 95% interval over runs (`stats.rate_over_runs`), each run's win % and its label."""
+    ci = rate_over_runs(points["wins"], points["games"])
+    label = f"logit t, {ci['n']} runs" if ci["n"] > 1 else f"Wilson, 1 run of {int(points['games'].iloc[0])} games"
+    return {"mean": 100 * ci["mean"], "lo": 100 * ci["ci"][0], "hi": 100 * ci["ci"][1],
+            "runs": [100 * r for r in ci["runs"]], "interval": label}  # fmt: skip
 
 
 def _level_rows(levels: pd.DataFrame | None) -> list[dict]:
@@ -55,7 +61,7 @@ def table1_frame(
             ci = _interval(points)
             heuristic = gate_row(learning_gate(points, levels, at), agent)
             row.update(episodes=int(points["episodes"].max()), win=round(ci["mean"], 1), lo=round(ci["lo"], 1),
-                       hi=round(ci["hi"], 1), runs=runs_text(ci["runs"]), interval=f"bootstrap, {len(points)} runs",
+                       hi=round(ci["hi"], 1), runs=runs_text(ci["runs"]), interval=ci["interval"],
                        beats_static=None if heuristic is None else heuristic["passed"],
                        gate=_gate_text(heuristic, levels))  # fmt: skip
         p = paper.get(agent)
@@ -125,7 +131,7 @@ def write_table1(runs: Runs, agents: list[str], budget: Budget, scale: str, out:
         f"Table 1 at scale `{scale}` ({budget.profile} profile): win % against the heuristic team after "
         f"{budget.episodes:,} stage-2 episodes (stage 1: {budget.graph_episodes:,} graph episodes), "
         f"{budget.seeds} run(s), {budget.eval_games:,} greedy evaluation games per run; 95% interval: "
-        f"{BOOTSTRAP_METHOD}; 'runs' lists each run's win %. 'beats always stop': the Wilson 95% lower bound of "
+        f"{RATE_INTERVAL_METHOD}; 'runs' lists each run's win %. 'beats always stop': the Wilson 95% lower bound of "
         "the runs' pooled final evaluation games lies above the always-stop level's upper bound (the learning "
         "gate; only agents that pass it are compared in REPORT.md)." + where + " Paper: 50,000 graph episodes, "
         "then 50,000 or 500,000 decision episodes (ambiguity 1); its ± is unexplained." + budget.note

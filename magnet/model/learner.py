@@ -1,11 +1,8 @@
-"""MAGnet as a learner: the configuration (three switches, two profiles), the two-stage schedule, DDPG.
+"""MAGnet as a learner: the two-stage schedule, graph training on Eq. 5 and DDPG, and the variants' factory.
 
-One implementation serves the eight variants of docs/PROTOCOL.md#magnet-variants; the switches
-pick the graph network's form (SA: self-attention or MLP), whether the team
-shares one graph (GS) and the actor's form (MG: message passing or MLP). A
-learner (and its greedy player) is a team controller: every call acts for
-both seats of the team in every game of the batch, with one forward pass per
-network for the whole batch.
+One implementation serves the eight variants of docs/PROTOCOL.md#magnet-variants (`config.VARIANTS`); the
+switches pick the graph network's form (SA: self-attention or MLP), whether the team shares one graph (GS)
+and the actor's form (MG: message passing or MLP). Acting, shared with the greedy player, is `acting`.
 
 Schedule (docs/PROTOCOL.md#magnet-schedule). Stage 1, the first `stage1_episodes` episodes: `behaviour()`
 names the heuristic agent, which plays the learners' seats; the learner still
@@ -19,24 +16,13 @@ learners' frames at t, their previous actions, W_{t-1} and W_t, the step's
 events, and for stage 2 the relaxed actions, rewards and terminal flags. Graph
 samples reach back to t-1 and t-2 and DDPG transitions forward to t+1 through
 links to the neighbouring entries of the same game.
-
-Recording. `record_graphs(True)` makes the learner (or a greedy player) keep
-every graph it produces while acting; `take_graphs()` hands them over, one
-record per game and slot: {"slot", "episode" (training episode, or None),
-"game" (ordinal of the game in that slot), "seats" [2], "columns" int8[2, 4]
-(the seat shown by each agent column of each row), "step" int16[T],
-"weights" float32[T, 2, 125], "types" int8[T, 2, 125] (vertex type per column
-as that row's graph saw it, -1 inactive)}. Rows are the learners in seat
-order; with GS- row j is learner j's own graph (column 0 = itself).
 """
 
 from __future__ import annotations
 
 import contextlib
 import copy
-import zlib
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -58,94 +44,27 @@ from ..agents.learning import (
 )
 from ..pommerman import GameStreams, Observations
 from ..pommerman.constants import NUM_ACTIONS
-from .decision import Critic, GraphBatch, MessagePassingActor, MLPActor, graph_input
+from .acting import (
+    KEY_DROPOUT,
+    KEY_GRAPH0,
+    KEY_GUMBEL,
+    KEY_INIT,
+    KEY_TRAIN,
+    MAGnetPlayer,
+    TeamActing,
+    check_team,
+)
+from .config import PROFILES, SWITCHES, VARIANTS, MAGnetConfig
+from .decision import Critic, MessagePassingActor, MLPActor, graph_input
 from .encoder import FRAME_SCALARS, S_ALIVE, encode_frames, frames_from_obs
 from .events import detect_events, graph_loss, graph_loss_sums
-from .graph import NUM_COLS, GraphStage, column_seats, initial_graph, vertex_inputs
+from .graph import NUM_COLS, GraphStage, initial_graph
 
-
-@dataclass(frozen=True)
-class MAGnetConfig:
-    """Hyper-parameters (docs/PROTOCOL.md#magnet). The cpu profile's reductions: replay 200,000 team steps,
-    one DDPG gradient step per 4 team steps, eps decaying over 10% of the stage-2 budget (of `total_episodes`
-    - `stage1_episodes`, 100 episodes when the run length is unknown), a 200-episode stage 1 and 20-episode
-    graph-loss blocks; its departures, sized to a few hundred DDPG updates: tau 0.01 and a 1,000-step warm-up;
-    budgets are set per run."""
-
-    profile: str
-    # The three switches (fixed by the variant's registry name).
-    self_attention: bool = False
-    graph_sharing: bool = False
-    message_generation: bool = False
-    # Graph generating network.
-    sa_layers: int = 1  # Transformer encoder and decoder layers (6 = the authors' size)
-    graph_dropout: float = 0.4  # p_g in the output head
-    kill_target: float = 100.0
-    powerup_target: float = 10.0
-    kill_target_sign: int = 1  # -1 reproduces the authors' code
-    graph_clip: float = 200.0  # graphs produced while acting are clipped to +-this (twice the largest target)
-    # Decision stage.
-    critic_dropout: float = 0.4  # p_c
-    mp_hidden: int = 32
-    mp_steps: int = 5
-    # Schedule.
-    stage1_episodes: int = 50_000
-    ggn_train_in_stage2: bool = True
-    # Graph training (Adam, minibatch from the last `graph_window` samples, one update per 4 team steps).
-    graph_lr: float = 1e-4
-    graph_batch: int = 64
-    graph_window: int = 100_000
-    graph_update_every: int = 4
-    graph_curve_block: int = 1_000  # episodes per point of the graph-loss curve
-    probe_games: int = 100  # fixed games scoring the graph network at each stage-1 block's end (0: none)
-    # DDPG with Gumbel-softmax (docs/PROTOCOL.md#gumbel-ddpg).
-    actor_lr: float = 1e-4
-    critic_lr: float = 1e-3
-    gamma: float = 0.99
-    tau: float = 1e-3
-    replay_capacity: int = 1_000_000  # team steps
-    batch_size: int = 64
-    warmup_steps: int = 10_000  # stage-2 team steps of uniformly random actions before the first update
-    eps_start: float = 1.0
-    eps_end: float = 0.1
-    exploration_episodes: int | None = 10_000  # stage-2 episodes of the eps decay; None: 10% of stage 2
-    total_episodes: int | None = None  # the run's length (set by the training harness)
-    ddpg_update_every: int = 1  # team steps per gradient step
-    gumbel_tau: float = 1.0
-    logit_penalty: float = 1e-3
-
-
-PROFILES = {
-    "paper": MAGnetConfig(profile="paper"),
-    "cpu": MAGnetConfig(
-        profile="cpu",
-        stage1_episodes=200,
-        graph_curve_block=20,
-        probe_games=50,
-        replay_capacity=200_000,
-        exploration_episodes=None,
-        ddpg_update_every=4,
-        tau=0.01,  # docs/PROTOCOL.md#cpu-departures: a few hundred updates at 1e-3 leave targets ~60% initial
-        warmup_steps=1_000,  # docs/PROTOCOL.md#cpu-departures: stage 2 at the cpu scale is ~2,000 team steps
-    ),
-}
-SWITCHES = ("self_attention", "graph_sharing", "message_generation")
-
-# Keys of the learner's generators under the run's seed (magnet.agents.learning).
-_KEY_INIT, _KEY_TRAIN, _KEY_GUMBEL, _KEY_DROPOUT, _KEY_GRAPH0, _KEY_PLAYER_GRAPH0 = range(6)
-_ACTION_PLANES = slice(19, 25)  # E_M planes of the previous action
 _NONE = -1  # a link to no entry
 
 
 def _team_seats(seat0: np.ndarray) -> np.ndarray:
     return np.stack([seat0, seat0 + 2], axis=1).astype(np.int64)
-
-
-def _check_team(seats: np.ndarray) -> np.ndarray:
-    seats = np.asarray(seats, dtype=np.int64)
-    if seats.ndim != 2 or seats.shape[1] != 2 or not np.all(seats[:, 1] == seats[:, 0] + 2):
-        raise ValueError(f"MAGnet is a team controller: seats must be [B, 2] rows (0, 2) or (1, 3), got {seats}")
-    return seats
 
 
 class MAGnetNets(nn.Module):
@@ -159,204 +78,7 @@ class MAGnetNets(nn.Module):
         self.critic = Critic(c.critic_dropout)
 
 
-class _TeamActing:
-    """What the learner and its greedy player share: the per-slot history and one acting step of the team.
-
-    Per slot: the E_M planes of t-1 (with a(t-2)) and t-2, the previous actions, the last graph W_{t-1}
-    and the number of steps seen in the episode."""
-
-    config: MAGnetConfig
-    device: torch.device
-    graph: GraphStage
-    actor: nn.Module
-
-    def _allocate(self, B: int) -> None:
-        self.num_slots = B
-        self.hist = np.zeros((B, 2, 2, 25, 11, 11), np.float32)
-        self.prev_action = np.full((B, 2), -1, np.int64)
-        self.w_last = np.zeros((B, 2, NUM_COLS), np.float32)
-        self.t = np.zeros(B, np.int64)
-        self._open: dict[int, dict] = {}
-
-    def _tensor(self, x: np.ndarray, dtype: torch.dtype = torch.float32) -> torch.Tensor:
-        return torch.from_numpy(np.ascontiguousarray(x)).to(self.device, dtype)
-
-    @torch.no_grad()
-    def _team_step(self, obs: Observations, seats: np.ndarray, idx: np.ndarray):
-        """W_t of the teams in slots idx from their histories; the frames and planes of t for the actor."""
-        s = seats[idx]
-        maps, scal = frames_from_obs(obs, s, idx)
-        planes = encode_frames(maps, scal, s, self.prev_action[idx])
-        hist = self.hist[idx]
-        fresh = self.t[idx] == 0  # t = 0: three copies of the first state, no actions
-        hist[fresh, :, 0] = planes[fresh]
-        hist[fresh, :, 1] = planes[fresh]
-        older = hist[:, :, 1].copy()
-        older[:, :, _ACTION_PLANES] = 0
-        stack = np.stack([planes, hist[:, :, 0], older], axis=2)
-        self.graph.eval()
-        w = self.graph(self._tensor(stack), self._tensor(self.w_last[idx])).cpu().numpy()
-        np.clip(w, -self.config.graph_clip, self.config.graph_clip, out=w)  # W_t feeds W_{t+1}: keep it bounded
-        self.hist[idx, :, 1] = hist[:, :, 0]
-        self.hist[idx, :, 0] = planes
-        self.w_last[idx] = w
-        self.t[idx] += 1
-        if self._recording:
-            self._record(obs, s, idx, maps, scal, w)
-        return maps, scal, planes, w
-
-    def _logits(self, actor, maps, scal, seats, planes, w, learners=None) -> torch.Tensor:
-        """Actor logits: [N, 2, 6] for both learners of N team steps, or [N, 6] for learners[n] of step n.
-
-        maps, scal: numpy frames [N, 2, ...]; seats [N, 2]; planes, w: torch [N, 2, 25, 11, 11], [N, 2, 125]."""
-        c = self.config
-        N = planes.shape[0]
-        both = learners is None
-        if both:
-            rows, cols = np.repeat(np.arange(N), 2), np.tile(np.arange(2), N)
-        else:
-            rows, cols = np.arange(N), np.asarray(learners, dtype=np.int64)
-        r_t, c_t = self._tensor(rows, torch.long), self._tensor(cols, torch.long)
-        if not c.message_generation:
-            alive = self._tensor(scal[rows, :, S_ALIVE] == 1, torch.bool)
-            out = actor(planes[r_t, c_t], graph_input(w[r_t], c_t, c.graph_sharing, alive))
-        elif c.graph_sharing:  # one team graph per step yields both learners' logits
-            types, feats = vertex_inputs(maps, scal, column_seats(seats, True)[:, 0], 2)
-            team = actor(GraphBatch(self._tensor(types, torch.long), self._tensor(feats), w, planes))
-            out = team[r_t, c_t]
-        else:  # each learner on its own star graph
-            cs = column_seats(seats, False)[rows, cols]
-            types, feats = vertex_inputs(maps[rows, cols][:, None], scal[rows, cols][:, None], cs, 1)
-            graphs = GraphBatch(
-                self._tensor(types, torch.long), self._tensor(feats), w[r_t, c_t][:, None], planes[r_t, c_t][:, None]
-            )
-            out = actor(graphs)[:, 0]
-        return out.reshape(N, 2, NUM_ACTIONS) if both else out
-
-    # -- recording ------------------------------------------------------------------------------
-
-    _recording = False
-
-    def record_graphs(self, on: bool = True) -> None:
-        """Keep (or stop keeping) every graph produced while acting; see `take_graphs`."""
-        self._recording = bool(on)
-        if not on:
-            self._records, self._open = [], {}
-        elif not hasattr(self, "_records"):
-            self._records = []
-
-    def take_graphs(self) -> list[dict]:
-        """The graphs recorded since the last call, one record per (slot, game), as numpy arrays."""
-        out = []
-        for rec in [*getattr(self, "_records", []), *getattr(self, "_open", {}).values()]:
-            if rec["step"]:
-                out.append(
-                    {
-                        **{k: rec[k] for k in ("slot", "episode", "game", "seats", "columns")},
-                        "step": np.array(rec["step"], np.int16),
-                        "weights": np.stack(rec["weights"]).astype(np.float32),
-                        "types": np.stack(rec["types"]).astype(np.int8),
-                    }
-                )
-            rec["step"], rec["weights"], rec["types"] = [], [], []
-        self._records = []
-        return out
-
-    def _episode_of(self, slot: int) -> int | None:
-        return None
-
-    def _record(self, obs, seats, idx, maps, scal, w) -> None:
-        c = self.config
-        if c.graph_sharing:
-            types, _ = vertex_inputs(maps, scal, column_seats(seats, True)[:, 0], 2)
-            types = np.repeat(types[:, None], 2, axis=1)
-        else:
-            n = len(idx)
-            cs = column_seats(seats, False).reshape(n * 2, 4)
-            types, _ = vertex_inputs(maps.reshape(n * 2, 1, 5, 11, 11), scal.reshape(n * 2, 1, FRAME_SCALARS), cs, 1)
-            types = types.reshape(n, 2, NUM_COLS)
-        columns = column_seats(seats, c.graph_sharing).astype(np.int8)
-        for k, g in enumerate(idx.tolist()):
-            rec = self._open.get(g)
-            if rec is None or self.t[g] == 1:  # the slot's first step of a game
-                if rec is not None:
-                    self._records.append(rec)
-                game = 0 if rec is None else rec["game"] + 1
-                rec = {"slot": g, "episode": self._episode_of(g), "game": game, "seats": seats[k].tolist(),
-                       "columns": columns[k], "step": [], "weights": [], "types": []}  # fmt: skip
-                self._open[g] = rec
-            rec["step"].append(int(obs.step_count[g]))
-            rec["weights"].append(w[k].copy())
-            rec["types"].append(types[k])
-
-
-class MAGnetPlayer(_TeamActing, Agent):
-    """A MAGnet team playing greedily (graph in eval mode, argmax of the actor's logits) with fixed weights.
-
-    Its initial graph W_{-1} per game is drawn from the learner's seed and the game's first observations, so
-    a game's play depends on nothing but the game (not on the slot, batch or order of dealing)."""
-
-    description = "MAGnet greedy player"
-
-    def __init__(self, config: MAGnetConfig, seed: int, device: torch.device, graph: GraphStage, actor: nn.Module):
-        self.config, self.seed, self.device = config, int(seed), device
-        self.graph, self.actor = graph.eval(), actor.eval()
-        self.num_slots = None
-
-    def reset(self, games: np.ndarray) -> None:
-        if self.num_slots is None:
-            return
-        idx = np.atleast_1d(np.asarray(games))
-        idx = np.flatnonzero(idx) if idx.dtype == np.bool_ else idx.astype(np.int64)
-        self.t[idx] = 0
-        self.prev_action[idx] = -1
-
-    def _initial_graphs(self, obs: Observations, seats: np.ndarray, idx: np.ndarray) -> np.ndarray:
-        """W_{-1} of fresh games from the first observations of the graph's own rows (GS-: the agent's own)."""
-        shared = self.config.graph_sharing
-        out = np.empty((len(idx), 2, NUM_COLS), np.float32)
-        for k, g in enumerate(idx.tolist()):
-            for j in (0,) if shared else (0, 1):
-                seen = seats[g] if shared else seats[g, j : j + 1]
-                key = zlib.crc32(obs.maps[g, seen].tobytes() + obs.position[g, seen].tobytes())
-                rng = np.random.Generator(np.random.PCG64(seed_sequence(self.seed, _KEY_PLAYER_GRAPH0, key)))
-                w = initial_graph(rng, 1, shared)[0]
-                if shared:
-                    out[k] = w
-                else:
-                    out[k, j] = w[j]
-        return out
-
-    def graphs(self, obs: Observations, seats: np.ndarray, idx: np.ndarray):
-        """W_{t-1} and (frames, planes, W_t) of the teams in slots idx; a game's first call draws its W_{-1}."""
-        if self.num_slots != obs.board.shape[0]:
-            self._allocate(obs.board.shape[0])
-        fresh = idx[self.t[idx] == 0]
-        if fresh.size:
-            self.w_last[fresh] = self._initial_graphs(obs, seats, fresh)
-        w_prev = self.w_last[idx].copy()
-        return w_prev, self._team_step(obs, seats, idx)
-
-    @torch.no_grad()
-    def act(self, obs: Observations, seats: np.ndarray, acting: np.ndarray, streams: GameStreams) -> np.ndarray:
-        seats = _check_team(seats)
-        B = obs.board.shape[0]
-        if self.num_slots != B:
-            self._allocate(B)
-        out = np.zeros((B, 2), np.int64)
-        idx = np.flatnonzero(np.asarray(acting).any(axis=1))
-        if idx.size == 0:
-            return out
-        _, (maps, scal, planes, w) = self.graphs(obs, seats, idx)
-        self.actor.eval()
-        logits = self._logits(self.actor, maps, scal, seats[idx], self._tensor(planes), self._tensor(w))
-        a = logits.argmax(dim=-1).cpu().numpy()
-        out[idx] = np.where(acting[idx], a, 0)
-        self.prev_action[idx] = out[idx]
-        return out
-
-
-class MAGnetLearner(_TeamActing, Learner):
+class MAGnetLearner(TeamActing, Learner):
     """MAGnet (docs/PROTOCOL.md#magnet): relevance graph + decision network, trained in two stages; module doc."""
 
     description = "MAGnet"
@@ -367,7 +89,7 @@ class MAGnetLearner(_TeamActing, Learner):
             raise ValueError(f"kill_target_sign must be 1 or -1, got {c.kill_target_sign}")
         self.seed = int(seed)
         self.device = resolve_device(device)
-        with seeded_init(self.seed, _KEY_INIT):
+        with seeded_init(self.seed, KEY_INIT):
             self.nets = MAGnetNets(c).to(self.device)
         self.graph, self.actor, self.critic = self.nets.graph, self.nets.actor, self.nets.critic
         self.target_actor = copy.deepcopy(self.actor).eval()
@@ -398,11 +120,9 @@ class MAGnetLearner(_TeamActing, Learner):
                 "reward": ((2,), np.float32),
             },
         )
-        self.rng = numpy_generator(self.seed, _KEY_TRAIN)
-        self.gumbel = torch_generator(self.seed, _KEY_GUMBEL, device=self.device)
-        self._dropout_state = self._seeded_global_state(
-            int(seed_sequence(self.seed, _KEY_DROPOUT).generate_state(1)[0])
-        )
+        self.rng = numpy_generator(self.seed, KEY_TRAIN)
+        self.gumbel = torch_generator(self.seed, KEY_GUMBEL, device=self.device)
+        self._dropout_state = self._seeded_global_state(int(seed_sequence(self.seed, KEY_DROPOUT).generate_state(1)[0]))
         self.counters = {
             "episodes_started": 0,
             "team_steps": 0,
@@ -491,7 +211,7 @@ class MAGnetLearner(_TeamActing, Learner):
         c = self.config
         self.w0 = np.zeros((B, 2, NUM_COLS), np.float32)
         for g, e in enumerate(self._episodes()[: self.round_size].tolist()):
-            self.w0[g] = initial_graph(numpy_generator(self.seed, _KEY_GRAPH0, e), 1, c.graph_sharing)[0]
+            self.w0[g] = initial_graph(numpy_generator(self.seed, KEY_GRAPH0, e), 1, c.graph_sharing)[0]
         self.cur = np.full(B, _NONE, np.int64)  # entry of the slot's latest step
         self.prv = np.full(B, _NONE, np.int64)  # entry of the step before
         self.pend = np.full((B, 2), _NONE, np.int64)  # entry where each learner last acted (stage 2)
@@ -519,7 +239,7 @@ class MAGnetLearner(_TeamActing, Learner):
         return np.asarray(serial) % self.store.capacity
 
     def act(self, obs: Observations, seats: np.ndarray, acting: np.ndarray, streams: GameStreams) -> np.ndarray:
-        seats = _check_team(seats)
+        seats = check_team(seats)
         B = obs.board.shape[0]
         if self.num_slots is None:
             self._allocate(B)
@@ -575,7 +295,7 @@ class MAGnetLearner(_TeamActing, Learner):
             return
         if np.any(self.cur[idx] == _NONE):
             raise RuntimeError("observe before act: every running game needs an act() at its first step")
-        seats = _check_team(step.seats)[idx]
+        seats = check_team(step.seats)[idx]
         maps, scal = frames_from_obs(step.obs, seats, idx)
         executed = np.take_along_axis(np.asarray(step.actions)[idx], seats, axis=1)
         events = detect_events(self.last_maps[idx], self.last_scal[idx], maps, scal)
@@ -875,63 +595,9 @@ class MAGnetLearner(_TeamActing, Learner):
         self.stage = state["stage"]
 
 
-# -- the eight registered variants ----------------------------------------------------------------
-
-
-def _variant(switches: tuple[bool, bool, bool], profile: str, seed: int, device: str, overrides: dict) -> MAGnetLearner:
+def magnet_variant(name: str, profile: str = "cpu", seed: int = 0, device: str = "cpu", **overrides) -> MAGnetLearner:
+    """The registered variant `name` of `config.VARIANTS`, the one factory of all eight: the table sets its switches."""
     fixed = sorted(set(overrides) & set(SWITCHES))
     if fixed:
         raise ValueError(f"{', '.join(fixed)} is fixed by the variant's name; pick another magnet-* agent instead")
-    return MAGnetLearner(profile, seed, device, **dict(zip(SWITCHES, switches, strict=True)), **overrides)
-
-
-def magnet_sa_gs_mg(profile: str = "cpu", seed: int = 0, device: str = "cpu", **overrides) -> MAGnetLearner:
-    """MAGnet: self-attention graph, shared team graph, message-passing actor (paper's best, Table 1: 71.3%)"""
-    return _variant((True, True, True), profile, seed, device, overrides)
-
-
-def magnet_sa_gs(profile: str = "cpu", seed: int = 0, device: str = "cpu", **overrides) -> MAGnetLearner:
-    """MAGnet: self-attention graph, shared team graph, MLP actor (Table 1: 56.7%)"""
-    return _variant((True, True, False), profile, seed, device, overrides)
-
-
-def magnet_sa_mg(profile: str = "cpu", seed: int = 0, device: str = "cpu", **overrides) -> MAGnetLearner:
-    """MAGnet: self-attention graph, individual graphs, message-passing actor (Table 1: 62.4%)"""
-    return _variant((True, False, True), profile, seed, device, overrides)
-
-
-def magnet_sa(profile: str = "cpu", seed: int = 0, device: str = "cpu", **overrides) -> MAGnetLearner:
-    """MAGnet: self-attention graph, individual graphs, MLP actor (Table 1: 54.5%)"""
-    return _variant((True, False, False), profile, seed, device, overrides)
-
-
-def magnet_gs_mg(profile: str = "cpu", seed: int = 0, device: str = "cpu", **overrides) -> MAGnetLearner:
-    """MAGnet: MLP graph network, shared team graph, message-passing actor (Table 1: 67.1%)"""
-    return _variant((False, True, True), profile, seed, device, overrides)
-
-
-def magnet_gs(profile: str = "cpu", seed: int = 0, device: str = "cpu", **overrides) -> MAGnetLearner:
-    """MAGnet: MLP graph network, shared team graph, MLP actor (Table 1: 52.0%)"""
-    return _variant((False, True, False), profile, seed, device, overrides)
-
-
-def magnet_mg(profile: str = "cpu", seed: int = 0, device: str = "cpu", **overrides) -> MAGnetLearner:
-    """MAGnet: MLP graph network, individual graphs, message-passing actor (Table 1: 45.2%)"""
-    return _variant((False, False, True), profile, seed, device, overrides)
-
-
-def magnet(profile: str = "cpu", seed: int = 0, device: str = "cpu", **overrides) -> MAGnetLearner:
-    """MAGnet: MLP graph network, individual graphs, MLP actor (Table 1: 32.7%)"""
-    return _variant((False, False, False), profile, seed, device, overrides)
-
-
-VARIANTS = {
-    "magnet-sa-gs-mg": magnet_sa_gs_mg,
-    "magnet-sa-gs": magnet_sa_gs,
-    "magnet-sa-mg": magnet_sa_mg,
-    "magnet-sa": magnet_sa,
-    "magnet-gs-mg": magnet_gs_mg,
-    "magnet-gs": magnet_gs,
-    "magnet-mg": magnet_mg,
-    "magnet": magnet,
-}
+    return MAGnetLearner(profile, seed, device, **VARIANTS[name]._asdict(), **overrides)
