@@ -178,10 +178,11 @@ def test_message_passing_with_zero_graph_weights_reduces_to_the_init_mlps(rows):
         zero_steps = MessagePassingActor(steps=0)
         zero_steps.load_state_dict(actor.state_dict())
         assert torch.allclose(zero_steps(graphs), actor.choice(mu0), atol=1e-6)
-        # T = 5: each row agent's LSTM runs on an empty inbox; nothing else reaches it.
+        # T = 5: each row agent's residual LSTM update runs on an empty inbox; nothing else reaches it.
         h, c = mu0.reshape(-1, 32), torch.zeros(4 * rows, 32)
         for _ in range(5):
-            h, c = actor.update[T_ALLY](torch.zeros(4 * rows, 32), (h, c))
+            step, c = actor.update[T_ALLY](torch.zeros(4 * rows, 32), (h, c))
+            h = h + step
         assert torch.allclose(actor(graphs), actor.choice(h.reshape(4, rows, 32)), atol=1e-6)
         other = _random_graphs(4, rows, seed=9)
         other.features[:, :rows], other.planes, other.types[:, :rows] = graphs.features[:, :rows], graphs.planes, T_ALLY

@@ -90,7 +90,7 @@ class GraphBatch:
 
 
 class MessagePassingActor(nn.Module):
-    """MG+: typed init MLPs, typed message MLPs per edge type, typed LSTM updates, T steps, a choice MLP.
+    """MG+: typed init MLPs, typed message MLPs per edge type, typed residual LSTM updates, T steps, a choice MLP.
 
     An undirected edge joins each row agent r with every other active vertex u. The receiver v weighs what
     u sends by W[row(v), u] / 100 when v is a row agent and by W[row(u), v] / 100 otherwise. Messages come
@@ -148,10 +148,11 @@ class MessagePassingActor(nn.Module):
             inbox[:, NUM_AGENT_COLS:] = torch.einsum("grv,grh->gvh", from_rows[:, :, NUM_AGENT_COLS:], m_object[:, :R])
             inbox[:, :NUM_AGENT_COLS] = torch.einsum("grv,grh->gvh", from_rows[:, :, :NUM_AGENT_COLS], m_agent[:, :R])
             inbox[:, :R] = torch.bmm(to_rows, sent_to_agent)
-            new_mu, new_cell = torch.zeros_like(mu), torch.zeros_like(cell)
+            # A residual update (docs/PROTOCOL.md#departure-residual-update): h <- h + LSTM(m, (h, c)).
+            new_mu, new_cell = mu.clone(), torch.zeros_like(cell)
             for t, (g, v) in groups:
                 h, c = self.update[t](inbox[g, v], (mu[g, v], cell[g, v]))
-                new_mu = new_mu.index_put((g, v), h)
+                new_mu = new_mu.index_put((g, v), h, accumulate=True)
                 new_cell = new_cell.index_put((g, v), c)
             mu, cell = new_mu, new_cell
         # 4. Choice for each row agent.
