@@ -161,7 +161,7 @@ def _bombing_is_safe(board, dist, queue, reached, row, col, ammo, blast):
 
 
 @njit(cache=True, inline="always")
-def _is_stuck(start, strength, me, board, small, seen, queue):
+def is_stuck(start, strength, me, board, small, seen, queue):
     """Rule A's dead-end test from the next cell `start` on the board with me marked as a bomb.
 
     The reference's best-first search stops (not stuck) at the first popped cell off
@@ -326,7 +326,7 @@ def decide(board, bbs, row, col, ammo, blast, e0, e1, e2, recent, nrecent, prev_
                 q = _STEP[me, direction]
                 if q == OFF or not small[T_PASS + board[q]]:
                     continue
-                if not _is_stuck(q, small[T_THREAT + direction], me, board, small, flags[1], queue):
+                if not is_stuck(q, small[T_THREAT + direction], me, board, small, flags[1], queue):
                     action = direction
                     break
             _, p = next_below(mt, g, p, 1)  # random.choice of a one-element list still draws

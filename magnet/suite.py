@@ -453,12 +453,15 @@ GRAPH_GAME_AGENTS = ("magnet-sa-gs-mg", "magnet-sa-mg")  # Fig. 4: a team's shar
 
 def graph_game_units(suite: Suite, scale: str, results: Path = RESULTS_DIR) -> list[dict]:
     """Fig. 4's games, one unit per team it draws: evaluation game 0, played by the greedy player of that agent's
-    seed-`suite.seed` run against the heuristic team and recorded with its graphs; only a suite producing the
-    figure has them. Each runs after its training run, whose newest checkpoint plays."""
+    first run against the heuristic team and recorded with its graphs; only a suite producing the figure has
+    them. Each runs after its training run, whose newest checkpoint plays."""
     if "figure-graph-vis" not in suite.produces:
         return []
+    from .harness.seeding import run_seeds
+
+    first = run_seeds(suite.seed, 1)[0]
     runs = {u["agent"]: u["out"] for u in train_units(suite, scale, results)
-            if u["seed"] == suite.seed and u.get("learn", True)}  # fmt: skip
+            if u["seed"] == first and u.get("learn", True)}  # fmt: skip
     base = suite_dir(suite, scale, results) / "graph-games"
     return [{"key": f"graph-game-{agent}", "agent": agent, "run": runs[agent], "out": str((base / agent).resolve())}
             for agent in GRAPH_GAME_AGENTS if agent in runs]  # fmt: skip

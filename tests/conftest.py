@@ -11,8 +11,34 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from magnet.agents import TrainStep
+
+
+@pytest.fixture
+def one_torch_thread():
+    """Tiny networks at small batches: torch's thread pool only adds synchronisation (and stalls on a busy
+    machine). A test module opts in with `pytestmark = pytest.mark.usefixtures("one_torch_thread")`."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def run_suite_file(root: Path, name: str, text: str, scale: str = "smoke", complete: bool = True):
+    """Write suite `text` to root/<name>.toml, run it into root/results on one worker; (suite, results).
+    `complete`: every product's inputs must exist afterwards (a gated suite may leave rungs unrun)."""
+    from magnet.runner import run_suite
+    from magnet.suite import load_suite
+
+    (root / f"{name}.toml").write_text(text)
+    suite = load_suite(root / f"{name}.toml")
+    results = root / "results"
+    out = run_suite(suite, scale, results=results, workers=1, progress=False)
+    assert not complete or out["missing"] == [], out["missing"]
+    return suite, results
+
 
 CONFORMANCE_DIR = Path(__file__).resolve().parent / "data" / "conformance"
 

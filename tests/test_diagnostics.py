@@ -18,8 +18,8 @@ from conftest import CONFORMANCE_DIR
 from test_engine import empty_state
 
 from magnet.agents import registry
-from magnet.harness.play import _tally, play_games
-from magnet.harness.store import _BASE_SCHEMA, TournamentStore
+from magnet.harness.play import play_games, tally_events
+from magnet.harness.store import BASE_SCHEMA, TournamentStore
 from magnet.harness.tournament import tournament_games
 from magnet.pommerman import BatchedPommerman
 from magnet.pommerman.conformance import iter_lines
@@ -104,7 +104,7 @@ def one_step(state: dict, actions=(0, 0, 0, 0)) -> dict:
     chosen = np.zeros((1, 4, NUM_ACTIONS), dtype=np.int64)
     own = np.zeros((1, 4), dtype=np.bool_)
     owner = np.array([[0, 1, 0, 1]], dtype=np.int64)
-    _tally(res.events, res.killed_by, np.ones(1, np.bool_), may_act, acts, owner, env.step_count, bombs, kicks,
+    tally_events(res.events, res.killed_by, np.ones(1, np.bool_), may_act, acts, owner, env.step_count, bombs, kicks,
            powerups, death_step, cause, chosen, own, kills)  # fmt: skip
     return {"res": res, "own": own[0].tolist(), "kills": kills[0].tolist(), "death_step": death_step[0],
             "acts": chosen[0]}  # fmt: skip
@@ -199,7 +199,7 @@ def test_summary_diagnostics_are_team_a_figures(records):
 
 def test_records_from_before_the_diagnostics_still_load_and_summarize(records, tmp_path):
     rows = records.astype(object).where(records.notna(), None).to_dict("records")
-    old = pa.Table.from_pylist(rows, schema=_BASE_SCHEMA)
+    old = pa.Table.from_pylist(rows, schema=BASE_SCHEMA)
     store = TournamentStore(tmp_path)
     store.games_path.mkdir(parents=True)
     pq.write_table(old, store.games_path / "part-000000000-n12.parquet")

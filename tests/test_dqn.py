@@ -27,12 +27,7 @@ from magnet.pommerman import BatchedPommerman
 SEATS = np.array([[0, 2], [1, 3]], dtype=np.int64)
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def play_round(learner: DQNLearner, first: int, n: int, opponent: str = "random", seed: int = 0) -> dict:

@@ -26,7 +26,7 @@ import numpy as np
 import pytest
 from conftest import CONFORMANCE_DIR
 
-from baselines.heuristic import T_PASS, HeuristicAgent, _is_stuck, new_scratch
+from baselines.heuristic import T_PASS, HeuristicAgent, is_stuck, new_scratch
 from baselines.heuristic_check import check_decisions, frequency_test, load_decisions, our_counts
 from magnet.pommerman import BatchedPommerman, GameStreams
 from magnet.pommerman.constants import NO_WINNER, RESULT_NAMES
@@ -120,7 +120,7 @@ def reference_is_stuck(board: np.ndarray, me: tuple, start: tuple, strength: int
 
 
 def test_dead_end_search_equals_the_specified_best_first_search():
-    """`_is_stuck` replaces the reference's priority-queue search by a plain BFS (the answer does not
+    """`is_stuck` replaces the reference's priority-queue search by a plain BFS (the answer does not
     depend on the pop order); random boards, every start cell next to `me`, strengths 1-10."""
     rng = np.random.default_rng(7)
     values = np.array([0, 0, 0, 0, 1, 2, 3, 4, 6, 7, 8, 10, 11, 12, 13])
@@ -139,7 +139,7 @@ def test_dead_end_search_equals_the_specified_best_first_search():
                 continue
             strength = int(rng.integers(1, 11))
             want = reference_is_stuck(board, me, start, strength, enemies)
-            got = _is_stuck(
+            got = is_stuck(
                 start[0] * 11 + start[1], strength, me[0] * 11 + me[1], board.reshape(121), small, flags[1], scratch[2]
             )
             assert got == want, (board.tolist(), me, start, strength, enemies)

@@ -6,11 +6,11 @@ import shutil
 from pathlib import Path
 
 import pandas as pd
+from conftest import run_suite_file
 
 from magnet.report.ladder import NOT_RUN, ladder_frame
 from magnet.report.runs import load_runs
-from magnet.runner import run_suite
-from magnet.suite import group_units, load_suite
+from magnet.suite import group_units
 
 # the levels a ladder judges against: the random team on the escape task, always stop and the dodger
 LEVEL_MATCHES = """
@@ -61,10 +61,7 @@ batch_games = 4
 
 
 def test_a_learner_that_fails_the_first_rung_trains_for_no_later_one(tmp_path):
-    (tmp_path / "tinyladder.toml").write_text(GATED)
-    suite = load_suite(tmp_path / "tinyladder.toml")
-    results = tmp_path / "results"
-    run_suite(suite, "smoke", results=results, workers=1, progress=False)
+    suite, results = run_suite_file(tmp_path, "tinyladder", GATED, complete=False)
     first, second = (group_units(suite, g, "smoke", results) for g in suite.train)
     assert all((Path(u["out"]) / "curve.parquet").is_file() for u in first)  # runs and controls of rung (a)
     assert not any(Path(u["out"]).exists() for u in second)  # 4 episodes teach nothing: rung (b) never runs
@@ -110,10 +107,7 @@ batch_games = 16
 def test_a_learner_that_passes_the_first_rung_is_graded_on_the_next_with_its_controls(tmp_path):
     """PPO escapes (rung (a), with controls that fail); rung (b), which has negative controls of its own, is
     graded against the levels, not taken for a second learning check; a rung whose runs are gone reads 'not run'."""
-    (tmp_path / "tinyladder2.toml").write_text(GRADED)
-    suite = load_suite(tmp_path / "tinyladder2.toml")
-    results = tmp_path / "results"
-    run_suite(suite, "smoke", results=results, workers=1, progress=False)
+    suite, results = run_suite_file(tmp_path, "tinyladder2", GRADED, complete=False)
     second = group_units(suite, suite.train[1], "smoke", results)
     assert len(second) == 4 and all((Path(u["out"]) / "curve.parquet").is_file() for u in second)
     row = pd.read_csv(results / "smoke" / "ladder.csv").set_index("agent").loc["ppo"]

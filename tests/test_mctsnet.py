@@ -34,13 +34,7 @@ SMALL = dict(
 )  # fmt: skip
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """Tiny networks at batch 1: torch's thread pool only adds synchronisation (and stalls on a busy machine)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _midgame(num_games: int = 3, steps: int = 12, seed: int = 11) -> BatchedPommerman:

@@ -19,12 +19,7 @@ from magnet.pommerman import BatchedPommerman
 RUN = dict(episodes=32, batch_games=8, eval_every=16, eval_games=8, opponent="static", task="escape", seed=3)
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")

@@ -23,12 +23,7 @@ RUN = dict(episodes=16, batch_games=8, eval_every=8, eval_games=8, opponent="sta
 ON = {"action_filter": True}
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def unsafe_taken(obs, seats: np.ndarray, acting: np.ndarray, actions: np.ndarray) -> tuple[int, int]:

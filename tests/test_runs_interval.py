@@ -7,12 +7,11 @@ from __future__ import annotations
 
 import pandas as pd
 import pytest
+from conftest import run_suite_file
 
 from magnet.report.figures import curve_bands, head_to_head_blocks
 from magnet.report.runs import load_runs
-from magnet.runner import run_suite
 from magnet.stats import RATE_INTERVAL_METHOD, rate_over_runs, t_interval, wilson
-from magnet.suite import load_suite
 
 
 @pytest.mark.parametrize(
@@ -94,10 +93,7 @@ batch_games = 2
 @pytest.fixture(scope="module")
 def stored(tmp_path_factory) -> dict:
     root = tmp_path_factory.mktemp("runs-interval")
-    (root / "table1.toml").write_text(SUITE)
-    suite = load_suite(root / "table1.toml")
-    results = root / "results"
-    assert run_suite(suite, "smoke", results=results, workers=1, progress=False)["missing"] == []
+    suite, results = run_suite_file(root, "table1", SUITE)
     return {"suite": suite, "results": results, "runs": load_runs(suite, "smoke", results)}
 
 

@@ -9,19 +9,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from magnet.agents.learning import LEARNER_STREAM, seed_sequence
+from magnet.agents.learning import seed_sequence
 from magnet.harness import seeding
 from magnet.harness.tournament import tournament_games
-from magnet.harness.training import TrainSettings, _rival_settings, evaluation_games
+from magnet.harness.training import TrainSettings, evaluation_games, rival_settings
 
 
 def _word(root: int, *key: int) -> int:
     return int(np.random.SeedSequence(root, spawn_key=key).generate_state(1, np.uint64)[0])
 
 
-def test_purposes_are_distinct_and_the_learners_number_agrees():
+def test_purposes_are_distinct_and_the_learners_streams_use_theirs():
     assert len(set(seeding.PURPOSES.values())) == len(seeding.PURPOSES)
-    assert seeding.LEARNER == LEARNER_STREAM  # the agents repeat it because they cannot import the harness
     assert seed_sequence(4, 2, 7).spawn_key == (seeding.LEARNER, 2, 7)
     with pytest.raises(ValueError, match="purpose"):
         seeding.game_seeds(0, seeding.LEARNER, 0, [0])  # a learner's stream is no game seed
@@ -36,7 +35,7 @@ def test_each_purpose_derives_its_documented_spawn_key(root):
     # the harness's lists use them
     assert [g.seed for g in evaluation_games(root, 4)] == seeding.evaluation_seeds(root, 4)
     assert [g.seed for g in tournament_games(root, 4, pairing=5)] == seeding.tournament_seeds(root, 5, 4)
-    rival = _rival_settings(TrainSettings(agent="dqn", episodes=1, seed=root, opponent="dqn", opponent_learns=True))
+    rival = rival_settings(TrainSettings(agent="dqn", episodes=1, seed=root, opponent="dqn", opponent_learns=True))
     assert rival.seed == seeding.rival_seed(root)
 
 

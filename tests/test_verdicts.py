@@ -12,15 +12,15 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import pandas as pd
 import pytest
+from conftest import run_suite_file
 
-from magnet.report.figures import _level_lines, curve_bands
+from magnet.report.figures import curve_bands, level_lines
 from magnet.report.gate import NO_LEARNING, heuristic_curves, learning_gate, levels_not_measured
 from magnet.report.levels import level, read_levels
 from magnet.report.paper import write_report
 from magnet.report.runs import load_runs
-from magnet.runner import run_suite
 from magnet.stats import RATE_INTERVAL_METHOD, wilson
-from magnet.suite import load_suite, train_units
+from magnet.suite import train_units
 
 LEVELS = """
 [suite]
@@ -77,13 +77,8 @@ batch_games = 2
 def stored(tmp_path_factory) -> dict:
     """A results tree holding the levels and the untrained learners' runs at the smoke scale."""
     root = tmp_path_factory.mktemp("verdicts")
-    (root / "levels.toml").write_text(LEVELS)
-    (root / "figure-baselines.toml").write_text(LEARNERS)
-    levels, learners = load_suite(root / "levels.toml"), load_suite(root / "figure-baselines.toml")
-    results = root / "results"
-    run_suite(levels, "smoke", results=results, workers=1, progress=False)
-    out = run_suite(learners, "smoke", results=results, workers=1, progress=False)
-    assert out["missing"] == []
+    levels, results = run_suite_file(root, "levels", LEVELS)
+    learners, _ = run_suite_file(root, "figure-baselines", LEARNERS)
     return {"root": root, "results": results, "levels": levels, "learners": learners}
 
 
@@ -121,7 +116,7 @@ def test_table1_and_curves_list_runs_and_levels_with_intervals_inside_0_100(stor
 def test_the_figures_draw_the_levels_as_labelled_lines(stored):
     levels = read_levels(stored["results"], "smoke")
     fig, ax = plt.subplots()
-    _level_lines(ax, levels)
+    level_lines(ax, levels)
     labels = {line.get_label(): line.get_ydata()[0] for line in ax.get_lines()}
     plt.close(fig)
     assert labels == {

@@ -19,8 +19,8 @@ from typing import Any
 import numpy as np
 import torch
 
-# The seed tree's purpose for a learner's own generators, named in magnet.harness.seeding as LEARNER; the
-# agents sit below the harness, so the number is repeated here (tests/test_seeding.py checks they agree).
+# The seed tree's purpose for a learner's own generators (magnet.harness.seeding names it LEARNER beside the
+# other purposes; never renumber it).
 LEARNER_STREAM = 10
 
 

@@ -12,6 +12,16 @@ from collections.abc import Callable
 
 BENCHMARKS = ("engine", "heuristic", "tournament", "training", "mctsnet", "magnet")
 
+# Where the reference implementations' figures come from. They are printed beside this machine's figures and
+# never divided by them: a ratio means something only between figures of one machine.
+REFERENCE_MACHINE = "the project's 2-core x86-64 cloud VM (Intel Xeon), one core, team-competition settings"
+REFERENCE_MEASURED = "2026-12"
+
+
+def reference_note() -> str:
+    """The line under a table with reference rows: where and when they were measured."""
+    return f"(reference rows: measured on {REFERENCE_MACHINE}, {REFERENCE_MEASURED}; shown beside, never divided by)"
+
 
 def rate(fn: Callable[[], int], min_seconds: float = 1.0, repeats: int = 3) -> float:
     """Best-of-`repeats` throughput of fn (which returns the units it did), units/s."""

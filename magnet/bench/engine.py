@@ -9,13 +9,13 @@ from __future__ import annotations
 import numpy as np
 
 from ..pommerman import BatchedPommerman, parallel_env
-from . import rate
+from . import REFERENCE_MACHINE, REFERENCE_MEASURED, rate, reference_note
 
-# Measured on this project's 2-core machine, one core, team-competition settings.
+# The reference implementations, measured side by side on REFERENCE_MACHINE (random actions).
 REFERENCE = {
-    "reference forward model (Python)": 13_500,
-    "reference env.step with 4 observations (Python)": 1_700,
-    "pomcpp (C++, per thread)": 1_500_000,
+    "reference forward model (Python)": 4_713,
+    "reference env.step with 4 observations (Python)": 865,
+    "pomcpp (C++, per thread)": 1_160_000,
 }
 TARGETS = {"engine_b1024": 500_000, "pettingzoo": 20_000, "memory_b1024_mb": 10.0}
 
@@ -94,6 +94,7 @@ def run(quick: bool = False) -> dict:
         "pettingzoo_steps_per_s": pettingzoo_rate(seconds),
         "state_mb_b1024": state_megabytes(1024),
         "reference_steps_per_s": REFERENCE,
+        "reference_measured_on": f"{REFERENCE_MACHINE}, {REFERENCE_MEASURED}",
         "targets": TARGETS,
     }
 
@@ -111,4 +112,5 @@ def table(f: dict) -> str:
     lines.append(f"{'state of 1024 games (MB)':<{width}}  {f['state_mb_b1024']:>12.2f}")
     mean_len = f["engine"]["1024"]["mean_game_length"]
     lines.append(f"(random-action games last {mean_len:.1f} steps on average, so board dealing is part of the figure)")
+    lines.append(reference_note())
     return "\n".join(lines)

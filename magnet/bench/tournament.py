@@ -13,13 +13,11 @@ import time
 from ..agents import make
 from ..harness.play import play_games
 from ..harness.tournament import DEFAULT_BATCH, tournament, tournament_games
+from . import REFERENCE_MACHINE, REFERENCE_MEASURED, reference_note
 
-# Measured on this project's 2-core machine, one core, 4 SimpleAgents, team-competition settings.
-REFERENCE = {
-    "reference, 4 SimpleAgents (Python)": 310,
-    "pomcpp (C++), its SimpleAgents, low end": 400_000,
-    "pomcpp (C++), its SimpleAgents, high end": 630_000,
-}
+# The reference's 4 SimpleAgents with its forward model, measured on REFERENCE_MACHINE. pomcpp's own
+# SimpleAgents are not listed: no figure of them on a known machine is at hand.
+REFERENCE = {"reference, 4 SimpleAgents (Python)": 162}
 TARGETS = {"heuristic_steps_per_s": 100_000, "heuristic_steps_per_s_aim": 400_000, "speedup_2_workers": 1.8}
 
 
@@ -76,6 +74,7 @@ def run(quick: bool = False) -> dict:
         "speedup_2_workers": rates["2"]["games_per_s"] / rates["1"]["games_per_s"],
         "control_speedup_2_processes": parallel_control(),
         "reference_steps_per_s": REFERENCE,
+        "reference_measured_on": f"{REFERENCE_MACHINE}, {REFERENCE_MEASURED}",
         "targets": TARGETS,
     }
 
@@ -100,4 +99,5 @@ def table(f: dict) -> str:
     lines.append(control + "  (below 2: the machine lends less than 2 free cores now)")
     mean_len = f["heuristic_steps"]["64"]["mean_length"]
     lines.append(f"(heuristic games last {mean_len:.0f} steps on average)")
+    lines.append(reference_note())
     return "\n".join(lines)

@@ -202,7 +202,7 @@ def scatter_actions(actions, out, acting, seats) -> None:
 
 
 @njit(cache=True)
-def _tally(
+def tally_events(
     events, killed_by, running, may_act, actions, owner, step_count, bombs, kicks, powerups, death_step, death_cause,
     acts, own_bomb_death, kills,
 ) -> None:  # fmt: skip
@@ -245,8 +245,8 @@ def warm_up() -> None:
     actions = np.zeros((B, 4), dtype=np.int64)
     res = env.step(actions)
     acts, own_bomb_death = np.zeros((B, 4, NUM_ACTIONS), dtype=np.int64), np.zeros((B, 4), dtype=np.bool_)
-    _tally(res.events, res.killed_by, ~env.finished, may_act, actions, owner, env.step_count, *counts, acts,
-           own_bomb_death, counts[0].copy())  # fmt: skip
+    tally_events(res.events, res.killed_by, ~env.finished, may_act, actions, owner, env.step_count, *counts, acts,
+                 own_bomb_death, counts[0].copy())  # fmt: skip
 
 
 def play_games(
@@ -418,8 +418,8 @@ def play_games(
             res = env.step(actions)
             if recorder is not None:
                 recorder.stepped(actions, running)
-            _tally(res.events, res.killed_by, running, may_act, actions, owner, env.step_count, bombs, kicks, powerups,
-                   death_step, death_cause, acts, own_bomb_death, kills)  # fmt: skip
+            tally_events(res.events, res.killed_by, running, may_act, actions, owner, env.step_count, bombs, kicks,
+                         powerups, death_step, death_cause, acts, own_bomb_death, kills)  # fmt: skip
             ended = np.flatnonzero(res.done)
             if ended.size:
                 for slot in ended:

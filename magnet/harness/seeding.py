@@ -28,15 +28,16 @@ from collections.abc import Iterable
 
 import numpy as np
 
+from ..agents.learning import LEARNER_STREAM
 from ..pommerman import game_seed
 
 # Purposes: the first word of every spawn key. Never renumber one; add new ones at the end.
 TOURNAMENT = 1
 TRAINING = 2
 EVALUATION = 3
-# The learners' own streams. The agents sit below the harness and cannot import this module, so
-# magnet.agents.learning repeats the number as LEARNER_STREAM; tests/test_seeding.py checks the two agree.
-LEARNER = 10
+# The learners' own streams: the agents sit below the harness and draw from it themselves, so the number is
+# theirs (magnet.agents.learning) and named here.
+LEARNER = LEARNER_STREAM
 PURPOSES = {"tournament": TOURNAMENT, "training": TRAINING, "evaluation": EVALUATION, "learner": LEARNER}
 GAME_PURPOSES = (TOURNAMENT, TRAINING, EVALUATION)  # purposes whose children are game seeds
 

@@ -57,7 +57,7 @@ GAMES = "games.parquet"
 SUMMARY = "summary.json"
 
 _STR, _INT = pa.string(), pa.int64()
-_BASE_SCHEMA = pa.schema(
+BASE_SCHEMA = pa.schema(
     [
         ("root_seed", _INT),
         ("game", _INT),
@@ -81,7 +81,7 @@ DIAGNOSTIC_COLUMNS = [
     for s in range(4)
     for k in (*(f"act{a}" for a in range(6)), "own_bomb_death", "kills")
 ]
-SCHEMA = pa.schema([*_BASE_SCHEMA, *(pa.field(name, kind) for name, kind in DIAGNOSTIC_COLUMNS)])
+SCHEMA = pa.schema([*BASE_SCHEMA, *(pa.field(name, kind) for name, kind in DIAGNOSTIC_COLUMNS)])
 
 
 class StoreError(Exception):
@@ -262,7 +262,7 @@ class TournamentStore:
                 table = pq.read_table(path)
             except Exception as e:  # noqa: BLE001 - any failure to read is a corrupt file
                 raise StoreError(f"{path}: not a readable parquet file ({type(e).__name__}: {e})") from e
-            if table.schema.names == _BASE_SCHEMA.names:  # written before the diagnostics: null there
+            if table.schema.names == BASE_SCHEMA.names:  # written before the diagnostics: null there
                 for name, kind in DIAGNOSTIC_COLUMNS:
                     table = table.append_column(pa.field(name, kind), pa.nulls(table.num_rows, kind))
             if table.schema.names != SCHEMA.names:

@@ -472,7 +472,7 @@ def train(
     learner = learner_for(settings, str(torch_device))
     rival = None  # the other team's learner in head-to-head training
     if settings.opponent_learns:
-        rival = learner_for(_rival_settings(settings), str(torch_device))
+        rival = learner_for(rival_settings(settings), str(torch_device))
     stages = settings.curriculum or (opponent,)  # without a curriculum, one stage: the fixed team
     stage = 0  # the stage the next round trains against
     # agents keep per-slot state sized to one batch: one instance per name for training, one for stage evaluations
@@ -627,7 +627,7 @@ def _named(cache: dict[str, Agent], name: str) -> Agent:
     return cache[name]
 
 
-def _rival_settings(settings: TrainSettings) -> TrainSettings:
+def rival_settings(settings: TrainSettings) -> TrainSettings:
     """The other team's learner: its own agent and config, and its own seed drawn from the run's."""
     return dataclasses.replace(
         settings, agent=settings.opponent, overrides=settings.opponent_overrides, seed=rival_seed(settings.seed)

@@ -93,7 +93,7 @@ def _default_line(ax, runs: Runs, label: str = "Default") -> None:
     ax.axhspan(lo, hi, color="black", alpha=0.1, linewidth=0)
 
 
-def _level_lines(ax, levels: pd.DataFrame | None) -> None:
+def level_lines(ax, levels: pd.DataFrame | None) -> None:
     """The reference levels a learner must clear (always stop, dodger) as labelled horizontal lines."""
     for name, style in zip(LEVELS_DRAWN, (":", "-."), strict=True):
         row = level(levels, name)
@@ -117,7 +117,7 @@ def figure_baselines(runs: Runs, budget: Budget, scale: str, out: Path) -> list[
     levels = read_levels(Path(out).parent, scale)
     _curves(ours, runs, agents)
     _default_line(ours, runs)
-    _level_lines(ours, levels)
+    level_lines(ours, levels)
     ours.set_title("This suite")
     ours.legend(fontsize=8)
     data = paper_results()["figure2a"]
@@ -141,7 +141,7 @@ def figure_modules(runs: Runs, budget: Budget, scale: str, out: Path) -> list[Pa
     for ax, agents in ((left, sa), (right, every)):
         _curves(ax, runs, agents)
         _default_line(ax, runs)
-        _level_lines(ax, levels)
+        level_lines(ax, levels)
     left.set_title("Self-attention variants (the paper's Fig. 2b)")
     left.legend(fontsize=8)
     right.set_title("All eight module combinations")
