@@ -190,7 +190,7 @@ def _tensors(maps: np.ndarray, position: np.ndarray, action: np.ndarray, device)
 
 
 @njit(cache=True)
-def _seed_streams(mt, pos, slots, seeds):
+def seed_streams(mt, pos, slots, seeds):
     """Fill the Mersenne Twister words of `slots` from 64-bit seeds (splitmix64) and start at word 0.
 
     A heuristic model in the tree then draws from a stream fixed by the search's
@@ -237,7 +237,7 @@ def _joint_actions(dst, seats, action, model_seats, model_actions, acting, actio
 
 
 @njit(cache=True)
-def _outcomes(dst, seats, rewards, done, agents, actions, reward, terminal, own_outcome):
+def simulation_outcomes(dst, seats, rewards, done, agents, actions, reward, terminal, own_outcome):
     """Edge reward and terminal flag of each new node (game over or searcher dead); clears the joint actions.
     With `own_outcome` (the task's rule, docs/PROTOCOL.md#tasks) a searcher that died scores -1."""
     for i in range(dst.shape[0]):
@@ -437,7 +437,7 @@ class Search:
                 src, dst = t * K + parent, t * K + new
                 t0 = clock()
                 te.copy_games(te, src, dst)
-                _seed_streams(te.mt, te.mt_pos, dst, stream_seeds[t, m])
+                seed_streams(te.mt, te.mt_pos, dst, stream_seeds[t, m])
                 _prepare_models(src, dst, heur.recent, heur.nrecent, heur.prev_dir, te.agents, model_seats, acting)
                 t1 = clock()
                 out = heur.act(te.observations, model_seats, acting, te.streams)
@@ -448,7 +448,9 @@ class Search:
                 te.finished[dst] = True
                 reward = np.empty(n, np.float32)
                 terminal = np.empty(n, np.bool_)
-                _outcomes(dst, s, res.rewards, res.done, te.agents, actions, reward, terminal, self.own_outcome)
+                simulation_outcomes(
+                    dst, s, res.rewards, res.done, te.agents, actions, reward, terminal, self.own_outcome
+                )
                 tree["reward"][t, new] = reward
                 tree["terminal"][t, new] = terminal
                 maps, position = node_inputs(te, dst, s)

@@ -220,3 +220,13 @@ def test_the_checker_sees_what_it_checks():
     assert "magnet.pommerman.batch" in GRAPH["magnet.pommerman"][0]  # `from .batch import ...` in a package
     cycle = strongly_connected({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}})
     assert sorted(map(len, cycle)) == [1, 3]
+
+
+def test_the_tests_import_no_private_names():
+    """The tests use what the modules offer: a helper a test needs is public, as it is to any other caller."""
+    found = []
+    for path in sorted((ROOT / "tests").glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+            if isinstance(node, ast.ImportFrom) and project_module(node.module or "") is not None:
+                found += [f"{path.name}:{node.lineno}: {a.name}" for a in node.names if is_private(a.name)]
+    assert not found, "private names imported by tests:\n" + "\n".join(found)

@@ -13,11 +13,11 @@ from baselines.mctsnet import (
     MCTSNet,
     MCTSNetLearner,
     Search,
-    _outcomes,
-    _seed_streams,
     planes_e4,
     replay_trees,
     search_draws,
+    seed_streams,
+    simulation_outcomes,
 )
 from magnet.agents import describe, make
 from magnet.agents.encodings import encode_e4
@@ -137,7 +137,7 @@ def reference_tree(net: MCTSNet, env, game, seat, prev, uniforms, seeds, M):
             parent = nodes[node]
             one = BatchedPommerman(1, auto_reset=False)
             one.set_state(0, parent["state"])
-            _seed_streams(one.mt, one.mt_pos, np.array([0]), np.array([seeds[m]], np.uint64))
+            seed_streams(one.mt, one.mt_pos, np.array([0]), np.array([seeds[m]], np.uint64))
             model = HeuristicAgent(1)
             model.recent[0], model.nrecent[0], model.prev_dir[0] = (x.copy() for x in parent["memory"])
             joint = np.zeros((1, 4), np.int64)
@@ -374,7 +374,7 @@ def test_the_search_scores_a_dead_searcher_by_the_tasks_reward_rule():
     dst, seats = np.array([0, 1, 0]), np.array([0, 0, 2])
     for own, expected in ((False, [1.0, 0.0, 1.0]), (True, [-1.0, -1.0, 1.0])):
         reward, terminal = np.empty(3, np.float32), np.empty(3, np.bool_)
-        _outcomes(dst, seats, rewards, done, agents, np.zeros((2, 4), np.int64), reward, terminal, own)
+        simulation_outcomes(dst, seats, rewards, done, agents, np.zeros((2, 4), np.int64), reward, terminal, own)
         assert reward.tolist() == expected and terminal.tolist() == [True, True, True]
     learner = make("mctsnet", profile="cpu", seed=0, simulations=2)
     learner.reward_rule(True)
