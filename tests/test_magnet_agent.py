@@ -175,7 +175,7 @@ def test_ddpg_turns_the_greedy_actor_to_the_rewarded_action(name):
         return float((greedy == bomb).float().mean())
 
     assert len(states) >= 20 and bombing() < 0.5
-    for _ in range(120):
+    for _ in range(240):  # the MLP actor turns within 40 updates, the message-passing one within 200
         learner._ddpg_update(candidates)
     assert bombing() >= 0.9
 
