@@ -33,6 +33,7 @@ from magnet.agents.encodings import FLAT_SIZE, encode_flat
 from magnet.agents.learning import (
     ReplayBuffer,
     checkpoint_parts,
+    frozen,
     gumbel_softmax,
     make_config,
     numpy_generator,
@@ -457,9 +458,8 @@ class MADDPGLearner(Learner):
         y_new = gumbel_softmax(logits, self.update_gen, cfg.gumbel_tau)  # reparameterised
         y0 = torch.stack([y_new[0], y[1, :, 0]])  # learner i's own batch takes its fresh sample, the other's stored y
         y1 = torch.stack([y[0, :, 1], y_new[1]])
-        self.critic.requires_grad_(False)  # the actor loss differentiates through the critic, not into it
-        q_actor = self.critic(b["critic_obs"], self._actions(b, b["opp"], y0, y1)).squeeze(-1)
-        self.critic.requires_grad_(True)
+        with frozen(self.critic):  # the actor loss differentiates through the critic, not into it
+            q_actor = self.critic(b["critic_obs"], self._actions(b, b["opp"], y0, y1)).squeeze(-1)
         actor_loss = -q_actor.mean(1) + cfg.logit_penalty * (logits**2).mean((1, 2))
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.sum().backward()

@@ -167,15 +167,16 @@ def test_ddpg_turns_the_greedy_actor_to_the_rewarded_action(name):
     d["reward"][:n] = np.where(d["y"][:n].argmax(axis=-1) == bomb, 1.0, -1.0)
     candidates = learner._transition_candidates()
     states = np.unique(candidates // 2)
+    acting = torch.from_numpy(d["acted"][states])  # a dead teammate's column is no transition: not measured
 
     def bombing() -> float:
         maps, scal, seats, planes, w = learner._decision_inputs(states)
         with torch.no_grad():
-            greedy = learner._logits(learner.actor, maps, scal, seats, planes, w).argmax(-1)
-        return float((greedy == bomb).float().mean())
+            greedy = learner._logits(learner.actor, maps, scal, seats, planes, w).argmax(-1).cpu()
+        return float((greedy[acting] == bomb).float().mean())
 
-    assert len(states) >= 20 and bombing() < 0.5
-    for _ in range(240):  # the MLP actor turns within 40 updates, the message-passing one within 200
+    assert acting.sum() >= 20 and bombing() < 0.5
+    for _ in range(120):  # both actors turn within 40 updates
         learner._ddpg_update(candidates)
     assert bombing() >= 0.9
 

@@ -64,6 +64,22 @@ def seeded_init(seed: int, *key: int) -> Iterator[None]:
         yield
 
 
+@contextlib.contextmanager
+def frozen(*modules: torch.nn.Module) -> Iterator[None]:
+    """Inside the block the modules' parameters need no gradient: an actor loss then differentiates through a
+    critic without computing (or accumulating) the critic's weight gradients. Each parameter's own flag comes
+    back afterwards, also when the block raises."""
+    params = [p for m in modules for p in m.parameters()]
+    flags = [p.requires_grad for p in params]
+    try:
+        for p in params:
+            p.requires_grad_(False)
+        yield
+    finally:
+        for p, flag in zip(params, flags, strict=True):
+            p.requires_grad_(flag)
+
+
 def resolve_device(device: str | torch.device) -> torch.device:
     """'auto' -> CUDA when present, else CPU; 'cuda' without CUDA is an error that says so."""
     name = str(device)
@@ -191,12 +207,23 @@ def checkpoint_parts(learner: Any, parts: tuple[str, ...]) -> dict:
     return state
 
 
+def with_added_fields(stored: Mapping[str, Any], config: Any) -> dict:
+    """A config saved in a checkpoint, completed with the fields added to `config`'s class since it was saved, each
+    at its default: a new field's default keeps the behaviour from before it existed, so older checkpoints load."""
+    if config is None:
+        return dict(stored)
+    added = {f.name: f.default for f in dataclasses.fields(config)
+             if f.name not in stored and f.default is not dataclasses.MISSING}  # fmt: skip
+    return {**stored, **added}
+
+
 def restore_parts(learner: Any, state: Mapping[str, Any], parts: tuple[str, ...], what: str) -> None:
     """Load what `checkpoint_parts` saved into the learner's same parts; a checkpoint made with another config
     is refused, naming the keys that differ (`what` names the learner in the message)."""
     mine = dataclasses.asdict(learner.config)
-    if state["config"] != mine:
-        changed = sorted(k for k in mine if state["config"].get(k) != mine[k])
+    stored = with_added_fields(state["config"], learner.config)
+    if stored != mine:
+        changed = sorted(k for k in mine if stored.get(k) != mine[k])
         raise ValueError(f"checkpoint was made with another {what} config (differs in {', '.join(changed)})")
     for name in parts:
         part = getattr(learner, name)

@@ -18,9 +18,14 @@ REFERENCE_MACHINE = "the project's 2-core x86-64 cloud VM (Intel Xeon), one core
 REFERENCE_MEASURED = "2026-12"
 
 
+def reference_measured_on() -> str:
+    """Where and when the reference rows were measured, as a benchmark's figures record it."""
+    return f"{REFERENCE_MACHINE}, {REFERENCE_MEASURED}"
+
+
 def reference_note() -> str:
     """The line under a table with reference rows: where and when they were measured."""
-    return f"(reference rows: measured on {REFERENCE_MACHINE}, {REFERENCE_MEASURED}; shown beside, never divided by)"
+    return f"(reference rows: measured on {reference_measured_on()}; shown beside, never divided by)"
 
 
 def rate(fn: Callable[[], int], min_seconds: float = 1.0, repeats: int = 3) -> float:

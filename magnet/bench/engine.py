@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..pommerman import BatchedPommerman, parallel_env
-from . import REFERENCE_MACHINE, REFERENCE_MEASURED, rate, reference_note
+from . import rate, reference_measured_on, reference_note
 
 # The reference implementations, measured side by side on REFERENCE_MACHINE (random actions).
 REFERENCE = {
@@ -94,7 +94,7 @@ def run(quick: bool = False) -> dict:
         "pettingzoo_steps_per_s": pettingzoo_rate(seconds),
         "state_mb_b1024": state_megabytes(1024),
         "reference_steps_per_s": REFERENCE,
-        "reference_measured_on": f"{REFERENCE_MACHINE}, {REFERENCE_MEASURED}",
+        "reference_measured_on": reference_measured_on(),
         "targets": TARGETS,
     }
 

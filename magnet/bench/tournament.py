@@ -13,7 +13,7 @@ import time
 from ..agents import make
 from ..harness.play import play_games
 from ..harness.tournament import DEFAULT_BATCH, tournament, tournament_games
-from . import REFERENCE_MACHINE, REFERENCE_MEASURED, reference_note
+from . import reference_measured_on, reference_note
 
 # The reference's 4 SimpleAgents with its forward model, measured on REFERENCE_MACHINE. pomcpp's own
 # SimpleAgents are not listed: no figure of them on a known machine is at hand.
@@ -74,7 +74,7 @@ def run(quick: bool = False) -> dict:
         "speedup_2_workers": rates["2"]["games_per_s"] / rates["1"]["games_per_s"],
         "control_speedup_2_processes": parallel_control(),
         "reference_steps_per_s": REFERENCE,
-        "reference_measured_on": f"{REFERENCE_MACHINE}, {REFERENCE_MEASURED}",
+        "reference_measured_on": reference_measured_on(),
         "targets": TARGETS,
     }
 

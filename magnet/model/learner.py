@@ -32,6 +32,7 @@ from ..agents.base import Agent, Learner, TrainStep
 from ..agents.learning import (
     ReplayBuffer,
     checkpoint_parts,
+    frozen,
     gumbel_softmax,
     make_config,
     numpy_generator,
@@ -479,12 +480,11 @@ class MAGnetLearner(TeamActing, Learner):
         self.actor.train()
         logits = self._logits(self.actor, maps, scal, seats, planes, w, j)
         y_pi = gumbel_softmax(logits, self.gumbel, c.gumbel_tau)
-        self.critic.requires_grad_(False)  # the actor loss differentiates through the critic, not into it
-        q_pi = self.critic(planes[rows, jt], g, y_pi)
-        actor_loss = -q_pi.mean() + c.logit_penalty * (logits**2).mean()
-        self.actor_opt.zero_grad(set_to_none=True)
-        actor_loss.backward()
-        self.critic.requires_grad_(True)
+        with frozen(self.critic):  # the actor loss differentiates through the critic, not into it
+            q_pi = self.critic(planes[rows, jt], g, y_pi)
+            actor_loss = -q_pi.mean() + c.logit_penalty * (logits**2).mean()
+            self.actor_opt.zero_grad(set_to_none=True)
+            actor_loss.backward()
         self.actor_opt.step()
         self.actor.eval()
         polyak(self.target_actor, self.actor, c.tau)

@@ -20,10 +20,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import networkx as nx  # noqa: E402
 import numpy as np  # noqa: E402
 
-from ..harness.seeding import run_seeds  # noqa: E402
 from ..pommerman.render import render_rgb  # noqa: E402
 from ..replay import load  # noqa: E402
-from ..suite import Budget, Suite, graph_game_replay, graph_game_units  # noqa: E402
+from ..suite import Budget, Suite, first_run_seed, graph_game_replay, graph_game_units  # noqa: E402
 from .figures import caption_title, save_figure  # noqa: E402
 
 # vertex type -> colour (docs/PROTOCOL.md#figures: own team red, opponents purple, walls green, bombs black)
@@ -107,7 +106,7 @@ def figure_graph_vis(suite: Suite, budget: Budget, scale: str, out: Path, result
     caption_title(
         fig,
         f"Relevance graphs, scale {scale} ({budget.profile} profile; the first runs, seed "
-        f"{run_seeds(suite.seed, 1)[0]}, after "
+        f"{first_run_seed(suite)}, after "
         f"{budget.graph_episodes:,} graph and {budget.episodes:,} training episodes): evaluation game 0 against the "
         f"heuristic team; the {budget.vis_top} strongest edges per agent; red: own team, purple: opponents, "
         "green: wood, black: bombs." + budget.note,
