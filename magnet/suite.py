@@ -43,6 +43,7 @@ PRODUCTS = (
     "costs",
     "levels",
     "ladder",
+    "figure-ppo",
 )
 _KEYS = {
     "suite": {"name", "title", "description", "produces", "seed", "gated"},
@@ -347,6 +348,23 @@ def train_units(suite: Suite, scale: str, results: Path = RESULTS_DIR) -> list[d
     return [unit for group in suite.train for unit in group_units(suite, group, scale, results)]
 
 
+def slug(label: str) -> str:
+    """A label as a file and key name: lower case, runs of other characters as one hyphen."""
+    return re.sub(r"[^A-Za-z0-9]+", "-", label).strip("-").lower()
+
+
+def _group_tag(suite: Suite, group: TrainGroup, agent: str) -> str:
+    """The run key's group tag: empty for the only group training `agent` against its opponent, else "-<label
+    slug>", so that two groups of one agent (e.g. with and without the action filter) keep their runs apart."""
+    twins = [g for g in suite.train if agent in g.agents and g.opponent == group.opponent]
+    if len(twins) == 1:
+        return ""
+    if not group.label or len({g.label for g in twins}) < len(twins):
+        raise SuiteError(f"suite {suite.name!r}: the [[train]] groups of {agent!r} against {group.opponent!r} need "
+                         "distinct labels to keep their runs apart")  # fmt: skip
+    return f"-{slug(group.label)}"
+
+
 def group_units(
     suite: Suite, group: TrainGroup, scale: str, results: Path = RESULTS_DIR, agents: Iterable[str] | None = None
 ) -> list[dict]:
@@ -366,7 +384,7 @@ def group_units(
                 eval_start = budget.graph_episodes
             if group.opponent_learns and is_staged(group.opponent):
                 rival_overrides["stage1_episodes"] = budget.graph_episodes
-            run = f"{agent}-vs-{group.opponent}-seed{k}"
+            run = f"{agent}-vs-{group.opponent}{_group_tag(suite, group, agent)}-seed{k}"
             unit = {
                 "key": run, "agent": agent, "profile": budget.profile, "episodes": episodes,
                 "seed": run_seed, "batch_games": budget.batch_games, "eval_every": budget.eval_every,
@@ -412,7 +430,7 @@ def tournament_units(suite: Suite, scale: str, results: Path = RESULTS_DIR) -> l
     """Fixed match-ups, evaluated like the learners: the evaluation protocol's games and seeds."""
     budget = suite.budget(scale)
     return [
-        {"key": f"match-{re.sub(r'[^A-Za-z0-9]+', '-', m.label).strip('-').lower()}", "label": m.label,
+        {"key": f"match-{slug(m.label)}", "label": m.label,
          "team_a": m.team_a, "team_b": m.team_b, "games": budget.eval_games, "batch": budget.eval_batch,
          "task": m.task,
          "out": str((suite_dir(suite, scale, results) / "matches" / re.sub(r"[^A-Za-z0-9]+", "-", m.label).lower())
@@ -451,15 +469,20 @@ def match_done(unit: dict) -> bool:
 GRAPH_GAME_AGENTS = ("magnet-sa-gs-mg", "magnet-sa-mg")  # Fig. 4: a team's shared graph, a team's individual ones
 
 
+def first_run_seed(suite: Suite) -> int:
+    """The run seed of each agent's first run in the suite: the run whose games Fig. 4 draws."""
+    from .harness.seeding import run_seeds
+
+    return run_seeds(suite.seed, 1)[0]
+
+
 def graph_game_units(suite: Suite, scale: str, results: Path = RESULTS_DIR) -> list[dict]:
     """Fig. 4's games, one unit per team it draws: evaluation game 0, played by the greedy player of that agent's
     first run against the heuristic team and recorded with its graphs; only a suite producing the figure has
     them. Each runs after its training run, whose newest checkpoint plays."""
     if "figure-graph-vis" not in suite.produces:
         return []
-    from .harness.seeding import run_seeds
-
-    first = run_seeds(suite.seed, 1)[0]
+    first = first_run_seed(suite)
     runs = {u["agent"]: u["out"] for u in train_units(suite, scale, results)
             if u["seed"] == first and u.get("learn", True)}  # fmt: skip
     base = suite_dir(suite, scale, results) / "graph-games"

@@ -50,7 +50,7 @@ import pandas as pd
 
 from .. import agents as registry
 from ..agents import Agent, Learner, TrainStep
-from ..agents.learning import deterministic_torch, resolve_device
+from ..agents.learning import deterministic_torch, resolve_device, with_added_fields
 from ..pommerman import BatchedPommerman
 from ..pommerman.constants import ACTION_NAMES
 from ..provenance import provenance
@@ -179,6 +179,7 @@ def load_learner(path: str | Path, device: str = "cpu") -> tuple[Learner, dict]:
         raise CheckpointError(f"{path}: the stored settings are not valid ({e})") from e
     learner = learner_for(settings, str(resolve_device(device)))
     stored = payload["config"]["learner"] if settings.opponent_learns else payload["config"]
+    stored = with_added_fields(stored, getattr(learner, "config", None))
     compare(Path(path), stored, _config_json(learner), f"the {settings.agent} config")
     try:
         learner.load_state_dict(payload["learner"])
@@ -197,6 +198,19 @@ def checkpoint_agent(path: str, device: str = "cpu") -> Agent:
         path = str(found[-1])
     learner, _ = load_learner(path, device)
     return learner.greedy_agent()
+
+
+KEPT = Path(__file__).resolve().parents[2] / "results" / "cpu"  # agents kept by the cpu-scale reports
+PPO_BEST = "ppo-best.pt"  # the best run of `make figure-ppo SCALE=cpu`, kept there by magnet.report.ppo
+
+
+def ppo_best(device: str = "cpu") -> Agent:
+    """The greedy player of the best cpu-scale PPO run of `make figure-ppo` (an addition; registry `ppo-best`)."""
+    path = KEPT / PPO_BEST
+    if not path.is_file():
+        raise CheckpointError(f"ppo-best: {path} is missing; `make figure-ppo SCALE=cpu` keeps the best run's final "
+                              "checkpoint there")  # fmt: skip
+    return checkpoint_agent(str(path), device)
 
 
 # -- evaluation -----------------------------------------------------------------
@@ -501,7 +515,13 @@ def train(
         payload = load_checkpoint(found[-1])
         compare(found[-1], {k: v for k, v in payload["settings"].items() if k != "episodes"},
                 {k: v for k, v in settings.to_json().items() if k != "episodes"}, "the run's settings")  # fmt: skip
-        compare(found[-1], payload["config"], config, f"the {agent} config")
+        stored = payload["config"]
+        if rival is None:
+            stored = with_added_fields(stored, getattr(learner, "config", None))
+        else:
+            stored = {"learner": with_added_fields(stored["learner"], getattr(learner, "config", None)),
+                      "opponent": with_added_fields(stored["opponent"], getattr(rival, "config", None))}  # fmt: skip
+        compare(found[-1], stored, config, f"the {agent} config")
         if payload["episodes_done"] > settings.episodes:
             raise CheckpointError(
                 f"{found[-1]}: the checkpoint is at episode {payload['episodes_done']}, past this run's "

@@ -13,10 +13,10 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from ..stats import RATE_INTERVAL_METHOD, rate_over_runs, t_interval, wilson  # noqa: E402
-from ..suite import Budget  # noqa: E402
+from ..suite import Budget, load_suite  # noqa: E402
 from .gate import LEVEL_LABELS  # noqa: E402
 from .levels import level, read_levels  # noqa: E402
-from .runs import Runs, paper_results  # noqa: E402
+from .runs import Runs, final_points, load_runs, paper_results  # noqa: E402
 
 LABELS = {
     "magnet-sa-gs-mg": "MAGNet-SA-GS-MG", "magnet-sa-gs": "MAGNet-SA-GS", "magnet-sa-mg": "MAGNet-SA-MG",
@@ -28,7 +28,7 @@ LABELS = {
 LEVELS_DRAWN = ("static", "dodger")  # the reference levels drawn beside the Default line
 
 
-def _caption(budget: Budget, scale: str, what: str, staged: str = "", bands: str = RATE_INTERVAL_METHOD) -> str:
+def figure_caption(budget: Budget, scale: str, what: str, staged: str = "", bands: str = RATE_INTERVAL_METHOD) -> str:
     """`staged`: who plays the graph episodes first, where not every curve's learner does (Fig. 2a: MAGnet);
     `bands`: how the bands over runs are taken."""
     after = f"after {budget.graph_episodes:,} graph episodes" if budget.graph_episodes else ""
@@ -83,7 +83,7 @@ def _curves(ax, runs: Runs, agents: list[str]) -> None:
     ax.grid(alpha=0.3)
 
 
-def _default_line(ax, runs: Runs, label: str = "Default") -> None:
+def default_line(ax, runs: Runs, label: str = "Default") -> None:
     summary = runs.matches.get(label)
     if summary is None:
         return
@@ -104,11 +104,30 @@ def level_lines(ax, levels: pd.DataFrame | None) -> None:
         ax.axhspan(row["win_lo"], row["win_hi"], color="dimgrey", alpha=0.08, linewidth=0)
 
 
-def _levels_caption(levels: pd.DataFrame | None, scale: str) -> str:
+def levels_caption(levels: pd.DataFrame | None, scale: str) -> str:
     if levels is None:
         return f" Reference levels not measured at this scale (make levels SCALE={scale})."
     return (f" Grey lines: reference levels (fixed agents against the heuristic team on the same evaluation seeds, "
             f"results/{scale}/levels.csv), shaded: their Wilson 95% intervals.")  # fmt: skip
+
+
+def ppo_lines(ax, scale: str, results: Path) -> str:
+    """PPO (an addition, trained by its own suite) as labelled lines: each group's final win %, pooled over its runs;
+    the caption's sentence for them ("" when the PPO suite has no runs at this scale)."""
+    suite = load_suite("ppo")
+    if scale not in suite.scales:
+        return ""
+    curves = load_runs(suite, scale, results).curves
+    if curves.empty:
+        return ""
+    for (group, runs), style in zip(curves.groupby("group", sort=False), ("-", "--"), strict=False):
+        last = final_points(runs, "ppo")
+        rate = 100 * last["wins"].sum() / last["games"].sum()
+        episodes = int(last["episodes"].max())
+        ax.axhline(rate, color="tab:olive", linestyle=style, linewidth=1.2,
+                   label=f"{group} (an addition), {episodes:,} episodes: {rate:.1f}%")  # fmt: skip
+    return (" Olive lines: PPO, an addition to the paper's agents (suites/ppo.toml), its final win % pooled over its "
+            "runs, which train for more episodes than this figure's axis.")  # fmt: skip
 
 
 def figure_baselines(runs: Runs, budget: Budget, scale: str, out: Path) -> list[Path]:
@@ -116,8 +135,9 @@ def figure_baselines(runs: Runs, budget: Budget, scale: str, out: Path) -> list[
     fig, (ours, paper) = plt.subplots(1, 2, figsize=(12, 4.5))
     levels = read_levels(Path(out).parent, scale)
     _curves(ours, runs, agents)
-    _default_line(ours, runs)
+    default_line(ours, runs)
     level_lines(ours, levels)
+    additions = ppo_lines(ours, scale, Path(out).parent)
     ours.set_title("This suite")
     ours.legend(fontsize=8)
     data = paper_results()["figure2a"]
@@ -128,8 +148,8 @@ def figure_baselines(runs: Runs, budget: Budget, scale: str, out: Path) -> list[
     paper.set_ylim(0, 100)
     paper.grid(alpha=0.3)
     paper.legend(fontsize=8)
-    caption = _caption(budget, scale, "Win % against the heuristic team", staged="MAGnet's")
-    caption_title(fig, caption + _levels_caption(levels, scale))
+    caption = figure_caption(budget, scale, "Win % against the heuristic team", staged="MAGnet's")
+    caption_title(fig, caption + levels_caption(levels, scale) + additions)
     return save_figure(fig, out, "figure-baselines")
 
 
@@ -140,13 +160,13 @@ def figure_modules(runs: Runs, budget: Budget, scale: str, out: Path) -> list[Pa
     fig, (left, right) = plt.subplots(1, 2, figsize=(12, 4.5))
     for ax, agents in ((left, sa), (right, every)):
         _curves(ax, runs, agents)
-        _default_line(ax, runs)
+        default_line(ax, runs)
         level_lines(ax, levels)
     left.set_title("Self-attention variants (the paper's Fig. 2b)")
     left.legend(fontsize=8)
     right.set_title("All eight module combinations")
     right.legend(fontsize=7, ncol=2)
-    caption_title(fig, _caption(budget, scale, "Win % vs stage-2 episodes") + _levels_caption(levels, scale))
+    caption_title(fig, figure_caption(budget, scale, "Win % vs stage-2 episodes") + levels_caption(levels, scale))
     return save_figure(fig, out, "figure-modules")
 
 
@@ -195,7 +215,7 @@ def figure_graph_loss(runs: Runs, budget: Budget, scale: str, out: Path) -> list
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     bands = "Student-t over runs of the loss (none with one run)"
-    caption_title(fig, _caption(budget, scale, "Graph loss during graph pre-training", bands=bands))
+    caption_title(fig, figure_caption(budget, scale, "Graph loss during graph pre-training", bands=bands))
     return save_figure(fig, out, "figure-graph-loss")
 
 
@@ -231,5 +251,6 @@ def figure_graph_evaluation(runs: Runs, budget: Budget, scale: str, out: Path) -
     ax.set_ylim(0, 100)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    caption_title(fig, _caption(budget, scale, f"Shared vs individual graphs, blocks of {budget.block_episodes}"), 8)
+    what = f"Shared vs individual graphs, blocks of {budget.block_episodes}"
+    caption_title(fig, figure_caption(budget, scale, what), 8)
     return save_figure(fig, out, "figure-graph-evaluation")

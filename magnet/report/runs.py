@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from ..suite import Suite, graph_game_done, graph_game_units, suite_dir, tournament_units, train_units
+from ..suite import Suite, graph_game_done, graph_game_units, group_units, suite_dir, tournament_units
 
 PAPER_RESULTS = Path(__file__).resolve().parent.parent.parent / "results" / "paper" / "paper-results.json"
 
@@ -21,7 +21,7 @@ def paper_results() -> dict:
 class Runs:
     """Every evaluation point of every finished run: one row per (agent, seed, point)."""
 
-    curves: pd.DataFrame  # agent, opponent, seed, episodes (since the start of the curve), games, wins, ...
+    curves: pd.DataFrame  # agent, opponent, seed, group (its [[train]] label), episodes (from the curve's start), ...
     extra: dict[str, pd.DataFrame]  # the learners' own curves (e.g. graph_loss), with agent and seed columns
     matches: dict[str, dict]  # fixed match-ups: label -> tournament summary
     missing: list[str]  # units with no results yet
@@ -32,7 +32,8 @@ class Runs:
 
 def load_runs(suite: Suite, scale: str, results: Path) -> Runs:
     frames, extra, missing, seconds, played, controls = [], {}, [], 0.0, [], []
-    for unit in train_units(suite, scale, results):
+    grouped = [(group.label, unit) for group in suite.train for unit in group_units(suite, group, scale, results)]
+    for label, unit in grouped:
         out = Path(unit["out"])
         if not (out / "curve.parquet").is_file():
             missing.append(unit["key"])
@@ -42,7 +43,7 @@ def load_runs(suite: Suite, scale: str, results: Path) -> Runs:
             missing.append(unit["key"])
             continue
         curve = curve.assign(
-            agent=unit["agent"], opponent=unit["opponent"], seed=unit["seed"],
+            agent=unit["agent"], opponent=unit["opponent"], seed=unit["seed"], group=label,
             episodes=curve["episodes"] - unit["eval_start"],
         )  # fmt: skip
         seconds += float(curve["train_seconds"].max())
@@ -52,7 +53,7 @@ def load_runs(suite: Suite, scale: str, results: Path) -> Runs:
         frames.append(curve)
         if (out / "episodes.parquet").is_file():
             ep = pd.read_parquet(out / "episodes.parquet")
-            played.append(ep.assign(agent=unit["agent"], opponent=unit["opponent"], seed=unit["seed"],
+            played.append(ep.assign(agent=unit["agent"], opponent=unit["opponent"], seed=unit["seed"], group=label,
                                     episode=ep["episode"] - unit["eval_start"]))  # fmt: skip
         for path in sorted(out.glob("curve_*.parquet")):
             name = path.stem.removeprefix("curve_")

@@ -1,0 +1,158 @@
+"""PPO against the heuristic team (`make figure-ppo`): its curves, whether each run beat its untrained self, and
+the best run's final agent kept as `ppo-best`.
+
+PPO is an addition to the paper's agents (docs/PROTOCOL.md#ppo). Each run's
+first curve point is its untrained greedy policy on the same fixed evaluation
+games as every later point, so "learned" is read per run: the Wilson 95%
+interval of the last point lies wholly above that of the first. The aim line
+is the paper's headline win % (MAGnet-SA-GS-MG, Table 1).
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import pandas as pd  # noqa: E402
+
+from ..stats import t_interval, wilson  # noqa: E402
+from ..suite import Budget, Suite, group_units  # noqa: E402
+from .figures import caption_title, default_line, figure_caption, level_lines, levels_caption, save_figure  # noqa: E402
+from .gate import LEVEL_LABELS  # noqa: E402
+from .levels import level, read_levels  # noqa: E402
+from .runs import Runs  # noqa: E402
+
+OUTCOMES = (("win", "wins", "tab:green"), ("tie", "ties", "tab:grey"), ("loss", "losses", "tab:red"))
+PAPER_HEADLINE = 71.3  # MAGnet-SA-GS-MG's win % against the heuristic team in the paper's Table 1
+
+
+def run_rows(runs: Runs, levels: pd.DataFrame | None) -> pd.DataFrame:
+    """One row per PPO run: its untrained and final greedy win % with Wilson intervals, and the verdicts."""
+    dodger = level(levels, "dodger")
+    rows = []
+    if runs.curves.empty:
+        return pd.DataFrame(rows)
+    frames = runs.episodes.groupby(["group", "seed"])["length"].sum() if not runs.episodes.empty else None
+    for (group, seed), curve in runs.curves.groupby(["group", "seed"], sort=False):
+        curve = curve.sort_values("episodes")
+        first, last = curve.iloc[0], curve.iloc[-1]
+        lo0, hi0 = wilson(int(first["wins"]), int(first["games"]))
+        lo, hi = wilson(int(last["wins"]), int(last["games"]))
+        rows.append({
+            "group": group, "seed": int(seed), "episodes": int(last["episodes"]), "games": int(last["games"]),
+            "untrained": 100 * first["wins"] / first["games"], "untrained_lo": 100 * lo0, "untrained_hi": 100 * hi0,
+            "final": 100 * last["wins"] / last["games"], "final_lo": 100 * lo, "final_hi": 100 * hi,
+            "final_tie": 100 * last["ties"] / last["games"], "bombs_per_agent": float(last["bombs_per_agent"]),
+            "learned": bool(lo > hi0), "above_dodger": None if dodger is None else bool(100 * lo > dodger["win_hi"]),
+            "team_steps": None if frames is None else int(frames.get((group, seed), 0)),
+            "train_seconds": float(last["train_seconds"]),
+        })  # fmt: skip
+    return pd.DataFrame(rows)
+
+
+def _panel(ax, curves: pd.DataFrame, title: str) -> None:
+    """Per outcome: each run's curve with its Wilson band (thin), the mean over runs with its t band (thick)."""
+    for outcome, count, color in OUTCOMES:
+        for _, curve in curves.groupby("seed"):
+            curve = curve.sort_values("episodes")
+            bands = [wilson(int(k), int(n)) for k, n in zip(curve[count], curve["games"], strict=True)]
+            ax.plot(curve["episodes"], 100 * curve[count] / curve["games"], color=color, linewidth=0.7, alpha=0.6)
+            ax.fill_between(curve["episodes"], [100 * b[0] for b in bands], [100 * b[1] for b in bands],
+                            color=color, alpha=0.08, linewidth=0)  # fmt: skip
+        points = []
+        for episodes, at in curves.groupby("episodes"):
+            ti = t_interval(100 * at[count] / at["games"])
+            lo, hi = ti["ci"] if ti["ci"] is not None else (ti["mean"], ti["mean"])
+            points.append((episodes, ti["mean"], lo, hi))
+        frame = pd.DataFrame(points, columns=["episodes", "mean", "lo", "hi"])
+        ax.plot(frame["episodes"], frame["mean"], color=color, linewidth=2, marker="o", markersize=3,
+                label=f"{outcome} %, mean of {curves['seed'].nunique()} run(s)")  # fmt: skip
+        ax.fill_between(frame["episodes"], frame["lo"], frame["hi"], color=color, alpha=0.2, linewidth=0)
+    ax.axhline(PAPER_HEADLINE, color="tab:purple", linestyle=(0, (1, 3)), linewidth=1,
+               label=f"paper's headline, MAGnet-SA-GS-MG {PAPER_HEADLINE}% wins")  # fmt: skip
+    ax.set_title(title)
+    ax.set_xlabel("Number of training episodes")
+    ax.set_ylabel("% of evaluation games")
+    ax.set_ylim(0, 100)
+    ax.grid(alpha=0.3)
+
+
+def write_table(rows: pd.DataFrame, levels: pd.DataFrame | None, budget: Budget, scale: str, out: Path,
+                best: str) -> Path:  # fmt: skip
+    dodger = level(levels, "dodger")
+    lines = [
+        f"PPO (an addition to the paper's agents, docs/PROTOCOL.md#ppo) against the heuristic team at scale `{scale}`: "
+        f"{budget.episodes:,} training episodes per run in rounds of {budget.batch_games} games, sparse reward (the "
+        f"game's own), greedy evaluations on the same {budget.eval_games:,} fixed games at every point. Win % with "
+        "Wilson 95% intervals over games; a run learned when its final interval lies wholly above its untrained one"
+        + (f"; above the dodger level ({LEVEL_LABELS['dodger']}, {dodger['win']:.1f}% [{dodger['win_lo']:.1f}, "
+           f"{dodger['win_hi']:.1f}]) likewise." if dodger is not None else "; reference levels not measured.")
+        + budget.note,
+        "",
+        "| group | run seed | untrained win % | final win % | final tie % | bombs per agent | learned | above dodger "
+        "| team steps | training s |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]  # fmt: skip
+    for r in rows.to_dict("records"):
+        above = "not measured" if r["above_dodger"] is None else ("yes" if r["above_dodger"] else "no")
+        steps = "" if r["team_steps"] is None else f"{r['team_steps']:,}"
+        lines.append(f"| {r['group']} | {r['seed']} | {r['untrained']:.1f} [{r['untrained_lo']:.1f}, "
+                     f"{r['untrained_hi']:.1f}] | {r['final']:.1f} [{r['final_lo']:.1f}, {r['final_hi']:.1f}] | "
+                     f"{r['final_tie']:.1f} | {r['bombs_per_agent']:.2f} | {'yes' if r['learned'] else 'no'} | "
+                     f"{above} | {steps} | {r['train_seconds']:,.0f} |")  # fmt: skip
+    lines += ["", best]
+    path = out / "ppo.md"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def keep_best(suite: Suite, rows: pd.DataFrame, scale: str, results: Path, out: Path) -> tuple[str, Path | None]:
+    """Copy the newest checkpoint of the run with the highest final win % to out/ppo-best.pt: what was kept, in
+    words, and the copy's path (None when none was)."""
+    from ..harness.checkpoint import list_checkpoints
+    from ..harness.training import PPO_BEST
+
+    if rows.empty:
+        return "No finished run: `ppo-best` not written.", None
+    best = rows.sort_values(["final", "seed"], ascending=[False, True]).iloc[0]
+    for group in suite.train:
+        if group.label != best["group"]:
+            continue
+        for unit in group_units(suite, group, scale, results):
+            if unit["seed"] == best["seed"] and unit.get("learn", True):
+                found = list_checkpoints(Path(unit["out"]) / "checkpoints")
+                if found:
+                    shutil.copyfile(found[-1], out / PPO_BEST)
+                    text = (f"`ppo-best` (`results/{scale}/{PPO_BEST}`, e.g. `magnet-bench tournament ppo-best "
+                            f"heuristic`): the final checkpoint of run seed {best['seed']} of \"{best['group']}\", "
+                            f"{best['final']:.1f}% wins in its last evaluation.")  # fmt: skip
+                    return text, out / PPO_BEST
+    return "The best run's checkpoint was not found: `ppo-best` not written.", None
+
+
+def figure_ppo(suite: Suite, runs: Runs, budget: Budget, scale: str, out: Path, results: Path) -> list[Path]:
+    """figure-ppo.png/pdf (one panel per [[train]] group), ppo.md, ppo.csv and the kept best agent."""
+    levels = read_levels(Path(out).parent, scale)
+    groups = [g.label for g in suite.train]
+    fig, axes = plt.subplots(1, len(groups), figsize=(6.5 * len(groups), 4.5), squeeze=False)
+    for ax, group in zip(axes[0], groups, strict=True):
+        curves = runs.curves[runs.curves["group"] == group] if not runs.curves.empty else runs.curves
+        if not curves.empty:
+            _panel(ax, curves, group)
+        default_line(ax, runs)
+        level_lines(ax, levels)
+        ax.legend(fontsize=7, loc="upper left")
+    what = "PPO (an addition) against the heuristic team: win, tie and loss %"
+    caption = figure_caption(budget, scale, what, bands="Wilson per run (thin), Student-t over runs (thick)")
+    caption += " Sparse reward; the action filter only where the panel says so." + levels_caption(levels, scale)
+    caption_title(fig, caption)
+    paths = save_figure(fig, out, "figure-ppo")
+    rows = run_rows(runs, levels)
+    best, kept = keep_best(suite, rows, scale, results, out)
+    csv = out / "ppo.csv"
+    csv.write_text(rows.to_csv(index=False))
+    return [*paths, write_table(rows, levels, budget, scale, out, best), csv, *([kept] if kept else [])]

@@ -1,0 +1,85 @@
+"""The PPO suite's report: two groups of one agent keep their runs apart, every run is judged against its own
+untrained point, and the best run's final agent is kept and plays."""
+
+from __future__ import annotations
+
+import pandas as pd
+import pytest
+from conftest import run_suite_file
+
+from magnet.agents import make
+from magnet.harness.training import PPO_BEST, evaluate_agent
+from magnet.report import write_products
+from magnet.stats import wilson
+from magnet.suite import SuiteError, load_suite, train_units
+
+TWO_GROUPS = """
+[suite]
+name = "tinyppo"
+produces = ["figure-ppo"]
+seed = 3
+
+[[train]]
+label = "PPO + action filter"
+agents = ["ppo"]
+opponent = "mover"
+config = {action_filter = true}
+
+[[train]]
+label = "PPO"
+agents = ["ppo"]
+opponent = "mover"
+
+[scale.smoke]
+episodes = 8
+seeds = 2
+eval_games = 8
+eval_every = 4
+batch_games = 4
+"""
+
+
+def test_the_ppo_report_judges_each_run_against_its_untrained_self_and_keeps_the_best(tmp_path):
+    suite, results = run_suite_file(tmp_path, "tinyppo", TWO_GROUPS)
+    units = train_units(suite, "smoke", results)
+    assert len({u["out"] for u in units}) == 4  # the groups' runs are apart: a tag from each label in the key
+    assert {u["key"] for u in units} == {f"ppo-vs-mover-{tag}-seed{k}" for tag in ("ppo-action-filter", "ppo")
+                                         for k in (0, 1)}  # fmt: skip
+    written = write_products(suite, "smoke", results)["written"]["figure-ppo"]
+    out = results / "smoke"
+    assert {p.rsplit("/", 1)[1] for p in written} == {"figure-ppo.png", "figure-ppo.pdf", "ppo.md", "ppo.csv", PPO_BEST}
+    rows = pd.read_csv(out / "ppo.csv")
+    assert sorted(zip(rows["group"], rows["seed"], strict=True)) == sorted(
+        (g, s) for g in ("PPO", "PPO + action filter") for s in (3, 4)
+    )
+    for unit, group in zip(units, ["PPO + action filter"] * 2 + ["PPO"] * 2, strict=True):
+        curve = pd.read_parquet(f"{unit['out']}/curve.parquet").sort_values("episodes")
+        first, last = curve.iloc[0], curve.iloc[-1]
+        row = rows[(rows["group"] == group) & (rows["seed"] == unit["seed"])].iloc[0]
+        assert row["untrained"] == pytest.approx(100 * first["wins"] / first["games"])
+        assert row["final"] == pytest.approx(100 * last["wins"] / last["games"]) and row["episodes"] == 8
+        learned = wilson(int(last["wins"]), 8)[0] > wilson(int(first["wins"]), 8)[1]
+        assert bool(row["learned"]) == learned
+    best = rows.sort_values(["final", "seed"], ascending=[False, True]).iloc[0]
+    table = (out / "ppo.md").read_text()
+    assert f'run seed {best["seed"]} of "{best["group"]}"' in table
+    # the kept agent is a working player: the checkpoint registry entry plays it
+    kept = make("checkpoint", path=str(out / PPO_BEST))
+    summary = evaluate_agent(kept, make("mover"), games=4, batch=4)
+    assert summary["games"] == 4
+
+
+def test_twin_groups_need_distinct_labels(tmp_path):
+    text = TWO_GROUPS.replace('label = "PPO"\n', 'label = "PPO + action filter"\n')
+    (tmp_path / "twins.toml").write_text(text)
+    with pytest.raises(SuiteError, match="need distinct labels"):
+        train_units(load_suite(tmp_path / "twins.toml"), "smoke", tmp_path)
+
+
+def test_ppo_best_names_the_missing_file(tmp_path, monkeypatch):
+    from magnet.harness import training
+    from magnet.harness.checkpoint import CheckpointError
+
+    monkeypatch.setattr(training, "KEPT", tmp_path)
+    with pytest.raises(CheckpointError, match=r"ppo-best: .*ppo-best\.pt is missing; `make figure-ppo SCALE=cpu`"):
+        make("ppo-best")
