@@ -26,6 +26,16 @@ checkpoints says so) masks the policy with the action filter
 probability 0 in training and can never win the greedy player's argmax. The
 mask of every transition is kept in the rollout, so the update's ratios and
 entropy are those of the same masked distribution the actions were drawn from.
+
+`shaping` (off by default, and never on in the paper's suites; on, the run's config and the learner's
+description say so) adds a small shaped reward to the game's in the rollout, so GAE and the returns see it,
+while evaluation still scores the game's win, tie or loss (docs/PROTOCOL.md#ppo-shaping). A seat's transition
+from step t earns, for what happened in step t: `shape_kill` per opponent that died in it, `shape_powerup` per
+power-up the seat picked up, and, alive after it on a cell it had not stood on before in its game,
+`shape_explore` times a weight that falls linearly from 1 at episode 0 to 0 at `shape_anneal_episodes`. Deaths
+and pick-ups are the engine's step events (`TrainStep.events`), the cell is the seat's own observed position.
+The cells stood on are kept for the round's games only and the weight follows from the episode index, so the
+shaping has no state in a checkpoint and a resumed run is the uninterrupted one.
 """
 
 from __future__ import annotations
@@ -50,7 +60,17 @@ from magnet.agents.learning import (
     torch_generator,
 )
 from magnet.pommerman import Observations
-from magnet.pommerman.constants import MAX_STEPS, NUM_ACTIONS
+from magnet.pommerman.constants import (
+    BOARD_SIZE,
+    EV_DIED_IN_BLAST,
+    EV_DIED_IN_FLAMES,
+    EV_PICKED_EXTRA_BOMB,
+    EV_PICKED_INCR_RANGE,
+    EV_PICKED_KICK,
+    MAX_STEPS,
+    NUM_ACTIONS,
+    NUM_CELLS,
+)
 
 
 @dataclass(frozen=True)
@@ -70,6 +90,12 @@ class PPOConfig:
     max_grad_norm: float = 0.5
     norm_adv: bool = True  # normalise advantages per minibatch
     action_filter: bool = False  # mask the actions of certain death (see the module docstring)
+    # Reward shaping, an addition (module docstring): off, the reward is the game's alone, as for every other agent.
+    shaping: bool = False
+    shape_kill: float = 0.2  # per opponent that dies: a step towards the win the game rewards only at the end
+    shape_powerup: float = 0.05  # per power-up picked: more bombs, range or kick make kills possible
+    shape_explore: float = 0.01  # per new cell: leaving the start corner, where the sparse reward gives no signal
+    shape_anneal_episodes: int = 1000  # the exploration bonus falls to 0 by this episode, leaving the game's goal
 
 
 # Not one of the paper's agents, so no `paper` profile: `cpu` is the only one.
@@ -122,6 +148,81 @@ def gae(
     return adv.astype(np.float32), (adv + value).astype(np.float32)
 
 
+SHAPING_TERMS = ("kill", "powerup", "explore")  # the shaped reward's terms, in `shaping_counts`'s order
+DEATHS = [EV_DIED_IN_BLAST, EV_DIED_IN_FLAMES]
+PICK_UPS = [EV_PICKED_EXTRA_BOMB, EV_PICKED_INCR_RANGE, EV_PICKED_KICK]
+
+
+def cell_index(position: np.ndarray) -> np.ndarray:
+    """int64 row * 11 + col of int8[..., 2] positions."""
+    return position[..., 0].astype(np.int64) * BOARD_SIZE + position[..., 1]
+
+
+def explore_weight(episode: np.ndarray, anneal_episodes: int) -> np.ndarray:
+    """The exploration bonus's weight in each training episode: 1 at episode 0, linearly down to 0 at
+    `anneal_episodes`, 0 after."""
+    return np.clip(1.0 - np.asarray(episode, np.float64) / anneal_episodes, 0.0, 1.0)
+
+
+def shaping_counts(
+    events: np.ndarray,
+    seats: np.ndarray,
+    acted: np.ndarray,
+    alive_after: np.ndarray,
+    cell_after: np.ndarray,
+    visited: np.ndarray,
+) -> np.ndarray:
+    """float64[B, 2, 3]: what each learner seat that acted at a step is shaped for, in `SHAPING_TERMS` order: the
+    opponents that died in the step (each counts for both teammates), the power-ups the seat picked up, and 1
+    when the seat is alive after the step on a cell it had not stood on before in its game; 0 for seats that
+    did not act. `events` int8[B, 4, NUM_EVENTS] are the step's engine events, `seats` int[B, 2] the learners'
+    seats, `acted` and `alive_after` bool[B, 2], `cell_after` int[B, 2] the seats' cells after the step
+    (`cell_index`) and `visited` bool[B, 2, 121] the cells each seat stood on before it."""
+    rows, cols = np.arange(len(seats))[:, None], np.arange(2)[None, :]
+    own = np.zeros(events.shape[:2], np.bool_)
+    own[rows, seats] = True
+    kills = (events[..., DEATHS].any(-1) & ~own).sum(1)  # [B]
+    picks = events[rows, seats][..., PICK_UPS].sum(-1)  # [B, 2]
+    new_cell = alive_after & ~visited[rows, cols, cell_after]
+    counts = np.stack([np.broadcast_to(kills[:, None], picks.shape), picks, new_cell], axis=-1)
+    return np.where(acted[..., None], counts, 0).astype(np.float64)
+
+
+def shaped_reward(counts: np.ndarray, episode: np.ndarray, config: PPOConfig) -> np.ndarray:
+    """float32[B, 2]: `shaping_counts` weighted by the config's coefficients, the exploration bonus's annealed
+    at each game's training `episode` (int[B])."""
+    weights = np.empty((len(counts), len(SHAPING_TERMS)), np.float64)
+    weights[:, 0], weights[:, 1] = config.shape_kill, config.shape_powerup
+    weights[:, 2] = config.shape_explore * explore_weight(episode, config.shape_anneal_episodes)
+    return (counts * weights[:, None, :]).sum(-1).astype(np.float32)
+
+
+class Shaping:
+    """The shaped reward of one round's games: the cells each learner seat has stood on in its game (a round's
+    slots play one game each, so nothing outlives the round), and each step's reward for the seats that acted."""
+
+    def __init__(self, config: PPOConfig, slots: int) -> None:
+        self.config = config
+        self.visited = np.zeros((slots, 2, NUM_CELLS), np.bool_)
+
+    @staticmethod
+    def cells(obs: Observations, seats: np.ndarray) -> np.ndarray:
+        """int64[B, 2]: the cell each seat sees itself on."""
+        return cell_index(obs.position[np.arange(len(seats))[:, None], seats])
+
+    def stand(self, obs: Observations, seats: np.ndarray, acting: np.ndarray) -> None:
+        """The acting seats stand where they are, before they act (so a seat's start cell is never new)."""
+        g, j = np.nonzero(acting)
+        self.visited[g, j, self.cells(obs, seats)[g, j]] = True
+
+    def reward(self, step: TrainStep) -> np.ndarray:
+        """float32[B, 2]: the shaped reward of the transitions that start at the step `step` shows."""
+        alive = step.obs.alive[np.arange(len(step.seats))[:, None], step.seats] == 1
+        counts = shaping_counts(step.events, step.seats, step.acted, alive, self.cells(step.obs, step.seats),
+                                self.visited)  # fmt: skip
+        return shaped_reward(counts, step.episode, self.config)
+
+
 class Rollout:
     """One round's transitions.
 
@@ -129,10 +230,11 @@ class Rollout:
     the first until it dies or its game ends), so GAE runs down the step axis for every seat at once. Steps
     where no seat acts (every game over or every learner dead) are not stored: nothing acts after them.
     Observations are kept only for the seats that acted, step by step in the order `np.nonzero` gives, which
-    is the order in which the dense mask `valid` selects them.
+    is the order in which the dense mask `valid` selects them. With `shaping`, each transition's shaped reward
+    is kept beside the game's (`shaped`) and the two are summed for GAE.
     """
 
-    def __init__(self, slots: int, games: int) -> None:
+    def __init__(self, slots: int, games: int, shaping: Shaping | None = None) -> None:
         shape = (MAX_STEPS, slots, 2)
         self.valid = np.zeros(shape, np.bool_)  # the seat acted at this step: a transition starts here
         self.action = np.zeros(shape, np.int64)
@@ -147,6 +249,8 @@ class Rollout:
         self.ended = np.zeros(slots, np.bool_)
         self.ended[games:] = True  # slots without a game this round
         self.steps = 0
+        self.shaping = shaping
+        self.shaped = None if shaping is None else np.zeros(shape, np.float32)  # the shaped part of the reward
 
     def add(self, acting: np.ndarray, obs: np.ndarray, action: np.ndarray, logp: np.ndarray, value: np.ndarray,
             safe: np.ndarray | None = None):  # fmt: skip
@@ -164,7 +268,13 @@ class Rollout:
         self.steps += 1
 
     def observe(self, step: TrainStep) -> None:
-        """Complete the transitions `step` completes (reward and terminal flag at the step they started)."""
+        """Complete the transitions `step` completes (reward and terminal flag at the step they started); with
+        shaping, give the transitions that start at this step their shaped reward."""
+        if self.shaping is not None:
+            g, j = np.nonzero(step.acted)
+            if (self.open[g, j] < 0).any():
+                raise RuntimeError("a seat acted that PPO never saw act (act was not called for it)")
+            self.shaped[self.open[g, j], g, j] = self.shaping.reward(step)[g, j]
         g, j = np.nonzero(step.complete)
         t = self.open[g, j]
         if (t < 0).any():
@@ -178,20 +288,41 @@ class Rollout:
     def over(self) -> bool:
         return bool(self.ended.all())
 
+    def rewards(self) -> np.ndarray:
+        """float32[MAX_STEPS, slots, 2]: each transition's reward, the game's plus the shaped (the game's alone,
+        the same array, without shaping)."""
+        return self.reward if self.shaped is None else self.reward + self.shaped
+
     def batch(self, gamma: float, lam: float) -> dict[str, np.ndarray]:
         """Every transition of the round, flattened in (step, slot, column) order, with advantages and returns."""
         T = self.steps
         valid = self.valid[:T]
         if not (self.completed[:T] == valid).all() or (self.open >= 0).any():
             raise RuntimeError("the rollout holds transitions that never completed: was the round played out?")
-        reward, value, done = (x[:T].reshape(T, -1) for x in (self.reward, self.value, self.done))
+        reward, value, done = (x[:T].reshape(T, -1) for x in (self.rewards(), self.value, self.done))
         adv, ret = (x.reshape(valid.shape)[valid] for x in gae(reward, value, done, gamma, lam))
         obs = np.concatenate(self.obs) if self.obs else np.zeros((0, FLAT_SIZE), np.float32)
         out = {"obs": obs, "action": self.action[:T][valid], "logp": self.logp[:T][valid],
                "value": self.value[:T][valid], "advantage": adv, "return": ret}  # fmt: skip
         if self.safe:
             out["safe"] = np.concatenate(self.safe)
+        if self.shaped is not None:
+            out["shaped"] = self.shaped[:T][valid]  # not learned from (it is in `return`): for the curve
         return out
+
+
+def check_shaping(config: PPOConfig) -> None:
+    """Refuse shaping settings that cannot mean what they say (a string for the switch, an annealing length
+    under one episode, a coefficient that is not a finite number)."""
+    if not isinstance(config.shaping, bool):  # "false" from a command line would be a true string
+        raise ValueError(f"shaping must be true or false, got {config.shaping!r}")
+    anneal = config.shape_anneal_episodes
+    if isinstance(anneal, bool) or not isinstance(anneal, int) or anneal < 1:
+        raise ValueError(f"shape_anneal_episodes must be a whole number of episodes, at least 1, got {anneal!r}")
+    for name in ("shape_kill", "shape_powerup", "shape_explore"):
+        value = getattr(config, name)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
+            raise ValueError(f"{name} must be a finite number, got {value!r}")
 
 
 class PPOGreedy(Agent):
@@ -200,10 +331,12 @@ class PPOGreedy(Agent):
 
     description = "PPO greedy player (argmax of the policy's logits)"
 
-    def __init__(self, policy: nn.Module, device: torch.device, action_filter: bool = False) -> None:
+    def __init__(self, policy: nn.Module, device: torch.device, action_filter: bool = False, shaped: bool = False):
         self.policy, self.device, self.action_filter = policy, device, bool(action_filter)
         if self.action_filter:
             self.description = "PPO greedy player (argmax of the policy's logits, with the action filter)"
+        if shaped:  # plays as any other, but its weights were trained on a shaped reward
+            self.description = f"{self.description}; trained with reward shaping"
 
     @torch.no_grad()
     def act(self, obs: Observations, seats: np.ndarray, acting: np.ndarray, streams: GameStreams) -> np.ndarray:
@@ -231,6 +364,9 @@ class PPOLearner(Learner):
             raise ValueError(f"action_filter must be true or false, got {cfg.action_filter!r}")
         if cfg.action_filter:
             self.description = f"{self.description}; with the action filter"
+        check_shaping(cfg)
+        if cfg.shaping:
+            self.description = f"{self.description}; with reward shaping (kills, power-ups, exploration)"
         self.seed = int(seed)
         self.device = resolve_device(device)
         with seeded_init(self.seed, INIT_KEY):
@@ -280,8 +416,11 @@ class PPOLearner(Learner):
         value = self.critic(x)[:, 0]
         if self.rollout is None:
             B = seats.shape[0]
-            self.rollout = Rollout(B, B if self.games is None else self.games)
+            shaping = Shaping(self.config, B) if self.config.shaping else None
+            self.rollout = Rollout(B, B if self.games is None else self.games, shaping)
         self.rollout.add(acting, flat, action.cpu().numpy(), logp.cpu().numpy(), value.cpu().numpy(), safe)
+        if self.rollout.shaping is not None:
+            self.rollout.shaping.stand(obs, seats, acting)
         out[acting] = action.cpu().numpy()
         return out
 
@@ -339,6 +478,8 @@ class PPOLearner(Learner):
         row = {"updates": self.updates, "episodes": self.episodes, "gradient_steps": self.gradient_steps,
                "samples": n, **{k: v / steps for k, v in sums.items()},
                "explained_variance": None if spread == 0 else 1 - float(np.var(returns - values)) / spread}  # fmt: skip
+        if "shaped" in batch:  # the mean shaped reward per transition (only with shaping on: the row is unchanged)
+            row["shaped_reward"] = float(batch["shaped"].astype(np.float64).mean())
         self.history.append(row)
         return row
 
@@ -346,7 +487,7 @@ class PPOLearner(Learner):
 
     def greedy_agent(self) -> Agent:
         policy = copy.deepcopy(self.policy).requires_grad_(False).eval()
-        return PPOGreedy(policy, self.device, self.config.action_filter)
+        return PPOGreedy(policy, self.device, self.config.action_filter, self.config.shaping)
 
     def curves(self) -> dict[str, list[dict]]:
         return {"losses": list(self.history)}

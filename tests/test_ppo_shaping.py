@@ -1,0 +1,291 @@
+"""PPO's optional reward shaping (docs/PROTOCOL.md#ppo-shaping): the terms on hand-built steps, one real step of
+the engine that earns all three, annealing, the rollout's rewards with shaping off and on, bit-for-bit
+equality with the unshaped run when every coefficient is 0, resume, labels, and no suite turning it on.
+
+Training runs are short real runs through the harness against the random team (kills happen: random agents
+die on their own bombs), a few seconds each.
+"""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from conftest import learner_step
+
+from baselines.ppo import PPOConfig, PPOLearner, Shaping, cell_index, explore_weight, shaped_reward, shaping_counts
+from magnet.agents import register
+from magnet.harness.training import TIMING_COLUMNS, train
+from magnet.pommerman import BatchedPommerman
+from magnet.pommerman.constants import (
+    AGENT0,
+    BOMB,
+    EV_DIED_IN_BLAST,
+    EV_DIED_IN_FLAMES,
+    EV_PICKED_EXTRA_BOMB,
+    EV_PICKED_INCR_RANGE,
+    EV_PICKED_KICK,
+    INCR_RANGE,
+    LEFT,
+    NUM_CELLS,
+    NUM_EVENTS,
+    PASSAGE,
+    RIGHT,
+    START_POSITIONS,
+    STOP,
+)
+
+ROOT = Path(__file__).resolve().parent.parent
+RUN = dict(episodes=16, batch_games=8, eval_every=8, eval_games=8, opponent="random", seed=7)
+SHAPED = {"shaping": True}
+ZERO = {"shaping": True, "shape_kill": 0.0, "shape_powerup": 0.0, "shape_explore": 0.0}
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+
+def weights(learner: PPOLearner) -> list[torch.Tensor]:
+    return [p.detach().clone() for net in (learner.policy, learner.critic) for p in net.parameters()]
+
+
+def same(a: list[torch.Tensor], b: list[torch.Tensor]) -> bool:
+    return all(torch.equal(x, y) for x, y in zip(a, b, strict=True))
+
+
+def counts_of(events, seats, acted, alive=None, cells=None, visited=None) -> np.ndarray:
+    B = len(seats)
+    alive = np.ones((B, 2), bool) if alive is None else alive
+    cells = np.zeros((B, 2), np.int64) if cells is None else cells
+    visited = np.ones((B, 2, NUM_CELLS), bool) if visited is None else visited  # every cell seen: no new cell
+    return shaping_counts(events, np.asarray(seats), np.asarray(acted), alive, cells, visited)
+
+
+def test_an_opponents_death_counts_for_both_teammates_that_acted_and_a_teammates_for_nobody():
+    events = np.zeros((3, 4, NUM_EVENTS), np.int8)
+    events[0, 1, EV_DIED_IN_BLAST] = events[0, 3, EV_DIED_IN_FLAMES] = 1  # learners 0, 2: both opponents die
+    events[1, 0, EV_DIED_IN_BLAST] = 1  # learners 1, 3: opponent 0 dies
+    events[2, 2, EV_DIED_IN_BLAST] = 1  # learners 0, 2: their own seat 2 dies, not a kill
+    counts = counts_of(events, [[0, 2], [1, 3], [0, 2]], [[True, False], [True, True], [True, True]])
+    assert counts[..., 0].tolist() == [[2, 0], [1, 1], [0, 0]]  # seat 2 of game 0 did not act: nothing
+    assert (counts[..., 1:] == 0).all()
+    reward = shaped_reward(counts, np.zeros(3, np.int64), PPOConfig())
+    np.testing.assert_array_equal(reward, np.float32([[0.4, 0], [0.2, 0.2], [0, 0]]))
+
+
+def test_power_ups_count_for_the_seat_that_picked_them():
+    events = np.zeros((2, 4, NUM_EVENTS), np.int8)
+    events[0, 2, EV_PICKED_EXTRA_BOMB] = 1
+    events[0, 1, EV_PICKED_KICK] = 1  # an opponent's pick-up: nothing
+    events[1, 3, EV_PICKED_INCR_RANGE] = events[1, 1, EV_PICKED_KICK] = 1
+    counts = counts_of(events, [[0, 2], [1, 3]], np.ones((2, 2), bool))
+    assert counts[..., 1].tolist() == [[0, 1], [1, 1]]
+    assert (counts[..., [0, 2]] == 0).all()
+    reward = shaped_reward(counts, np.array([5, 5]), PPOConfig(shape_powerup=0.25))
+    np.testing.assert_array_equal(reward, np.float32([[0, 0.25], [0.25, 0.25]]))
+
+
+def test_a_new_cell_counts_once_only_for_a_living_seat():
+    visited = np.zeros((1, 2, NUM_CELLS), bool)
+    visited[0, 0, cell_index(np.array([1, 1]))] = visited[0, 1, cell_index(np.array([1, 2]))] = True
+    cells = cell_index(np.array([[[1, 2], [1, 2]]]))  # both stand on (1, 2): new for column 0 only
+    events = np.zeros((1, 4, NUM_EVENTS), np.int8)
+    alive = np.ones((1, 2), bool)
+    assert counts_of(events, [[0, 2]], alive, alive, cells, visited)[..., 2].tolist() == [[1, 0]]
+    dead = np.array([[False, True]])
+    assert counts_of(events, [[0, 2]], alive, dead, cells, visited)[..., 2].tolist() == [[0, 0]]  # died there
+    reward = shaped_reward(np.float64([[[0, 0, 1], [0, 0, 0]]]), np.array([0]), PPOConfig())
+    np.testing.assert_array_equal(reward, np.float32([[0.01, 0]]))
+
+
+def test_the_exploration_bonus_anneals_to_zero_and_the_other_terms_do_not():
+    assert explore_weight(np.array([0, 250, 500, 999, 1000, 5000]), 1000).tolist() == [
+        1.0, 0.75, 0.5, pytest.approx(0.001), 0.0, 0.0]  # fmt: skip
+    counts = np.ones((4, 2, 3))  # a kill, a pick-up and a new cell everywhere
+    reward = shaped_reward(counts, np.array([0, 50, 100, 200]), PPOConfig(shape_anneal_episodes=100))
+    np.testing.assert_allclose(reward[:, 0], [0.26, 0.255, 0.25, 0.25], rtol=1e-6)
+
+
+def one_step_state() -> dict:
+    """Empty board, the agents on their start cells: an IncrRange right of agent 0, and a bomb of agent 2 with one
+    step of life beside agent 1, whose blast (strength 2) reaches agent 1 and no one else."""
+    board = [[PASSAGE] * 11 for _ in range(11)]
+    agents = []
+    for i, (r, c) in enumerate(START_POSITIONS):
+        board[r][c] = AGENT0 + i
+        agents.append({"agent_id": i, "position": [r, c], "is_alive": True, "ammo": 1, "blast_strength": 2,
+                       "can_kick": False})  # fmt: skip
+    board[1][2] = INCR_RANGE
+    board[8][1] = BOMB  # agent 1 stands at (9, 1)
+    bomb = {"position": [8, 1], "bomber_id": 2, "life": 1, "blast_strength": 2, "moving_direction": None}
+    return {"step_count": 0, "board": board, "agents": agents, "bombs": [bomb], "flames": [], "items": []}
+
+
+def test_one_real_step_earns_a_kill_a_power_up_and_a_new_cell():
+    """Agent 0 steps onto the IncrRange (a new cell), agent 2 stands still, agent 1 dies in agent 2's blast:
+    0.2 + 0.05 + 0.01 x 0.75 for agent 0 at episode 250 of 1000, 0.2 for agent 2."""
+    env = BatchedPommerman(1, auto_reset=False)
+    env.set_state(0, one_step_state())
+    seats, acting = np.array([[0, 2]]), np.ones((1, 2), bool)
+    shaping = Shaping(PPOConfig(shaping=True), 1)
+    shaping.stand(env.observations, seats, acting)
+    actions = np.array([[RIGHT, STOP, STOP, STOP]])
+    res = env.step(actions)
+    assert res.events[0, 1, EV_DIED_IN_BLAST] and res.events[0, 0, EV_PICKED_INCR_RANGE]  # the state does it
+    step, _ = learner_step(env, res, seats, np.ones(1, bool), acting, actions, np.zeros((1, 2), bool),
+                           np.array([250]))  # fmt: skip
+    np.testing.assert_allclose(shaping.reward(step), [[0.2 + 0.05 + 0.0075, 0.2]], rtol=1e-6)
+    # the next step: agent 0 walks back to its start cell, stood on before; nothing else happens
+    shaping.stand(env.observations, seats, acting)
+    actions = np.array([[LEFT, STOP, STOP, STOP]])
+    res = env.step(actions)
+    step, _ = learner_step(env, res, seats, np.ones(1, bool), acting, actions, np.zeros((1, 2), bool),
+                           np.array([250]))  # fmt: skip
+    assert env.observations.position[0, 0].tolist() == [1, 1]
+    assert shaping.reward(step).tolist() == [[0.0, 0.0]]
+
+
+class StepRecordingPPO(PPOLearner):
+    """PPO that keeps what the harness delivered at every step (completions, rewards, events, learner seats)."""
+
+    def observe(self, step) -> None:
+        kept = (step.complete.copy(), step.reward.copy(), step.events.copy(), step.seats.copy(), step.acted.copy())
+        self.seen = [*getattr(self, "seen", []), kept]
+        super().observe(step)
+
+
+register("test-ppo-shaping-steps", StepRecordingPPO)
+
+
+def played_round(overrides: dict) -> PPOLearner:
+    """One round of 8 standard games against the random team, no update: the round's rollout stays."""
+    return train("test-ppo-shaping-steps", episodes=8, batch_games=8, eval_every=8, eval_games=1, opponent="random",
+                 seed=1, learn=False, overrides=overrides).learner  # fmt: skip
+
+
+def test_rollout_rewards_are_the_games_without_shaping_and_the_game_plus_shaping_with_it():
+    off, on = played_round({}), played_round(SHAPED)
+    r = off.rollout
+    assert r.shaped is None and r.rewards() is r.reward
+    complete = np.stack([c for c, *_ in off.seen])
+    delivered = np.stack([rw for _, rw, *_ in off.seen])
+    T = r.steps
+    for g, j in np.argwhere(r.valid[:T].any(0)):
+        n = int(r.valid[:T, g, j].sum())
+        finished = np.flatnonzero(complete[:, g, j])[-1]
+        assert r.rewards()[: n - 1, g, j].tolist() == [0.0] * (n - 1)  # the game's reward, nothing added
+        assert r.rewards()[n - 1, g, j] == delivered[finished, g, j] != 0
+    # with shaping the same games are played (shaping draws nothing) and the game's part is the same
+    s = on.rollout
+    np.testing.assert_array_equal(s.reward, r.reward)
+    np.testing.assert_array_equal(s.valid, r.valid)
+    np.testing.assert_array_equal(s.rewards(), s.reward + s.shaped)
+    valid = s.valid[: s.steps]
+    shaped = s.shaped[: s.steps]
+    assert (shaped[~valid] == 0).all() and (shaped >= 0).all() and (shaped[valid] > 0).any()
+    # every step where an opponent died gives each learner seat that acted at it at least the kill term
+    kills = 0
+    for t, (_, _, events, seats, acted) in enumerate(on.seen):
+        dead = events[..., [EV_DIED_IN_BLAST, EV_DIED_IN_FLAMES]].any(-1)  # [B, 4]
+        died = [sum(dead[g, o] for o in range(4) if o not in seats[g]) for g in range(len(seats))]
+        for g, j in np.argwhere(acted):
+            assert shaped[t, g, j] >= 0.2 * died[g] - 1e-6
+            kills += died[g]
+    assert kills > 0
+    batch = on.rollout.batch(on.config.gamma, on.config.gae_lambda)
+    assert len(batch["shaped"]) == len(batch["action"])
+
+
+@pytest.fixture(scope="module")
+def shaped_runs(tmp_path_factory):
+    """The run unshaped, shaped with every coefficient 0, shaped, and shaped stopped at 8 and resumed."""
+    torch.set_num_threads(1)
+    plain, zero, shaped = (
+        train("ppo", **RUN),
+        train("ppo", overrides=ZERO, **RUN),
+        train("ppo", overrides=SHAPED, **RUN),
+    )
+    path = tmp_path_factory.mktemp("ppo-shaping") / "run"
+    train("ppo", out=path, stop_after=8, overrides=SHAPED, **RUN)
+    resumed = train("ppo", out=path, resume=True, overrides=SHAPED, **RUN)
+    return plain, zero, shaped, resumed, path
+
+
+def test_zero_coefficients_train_the_unshaped_run_bit_for_bit_and_shaping_changes_it(shaped_runs):
+    plain, zero, shaped, _, _ = shaped_runs
+    assert plain.learner.updates == zero.learner.updates == shaped.learner.updates == 2
+    assert same(weights(plain.learner), weights(zero.learner))
+    assert not same(weights(plain.learner), weights(shaped.learner))
+    assert all("shaped_reward" not in row for row in plain.learner.history)
+    assert [row["shaped_reward"] for row in zero.learner.history] == [0.0, 0.0]
+    assert all(row["shaped_reward"] > 0 for row in shaped.learner.history)
+    # evaluation reports the game's outcome: before any update, the shaped and unshaped runs score the same
+    columns = ["episodes", "win_rate", "tie_rate", "loss_rate"]
+    assert plain.curve[columns].iloc[0].equals(shaped.curve[columns].iloc[0])
+
+
+def test_shaped_resume_equals_the_uninterrupted_run_and_the_records_say_shaped(shaped_runs):
+    _, _, shaped, resumed, path = shaped_runs
+    assert same(weights(shaped.learner), weights(resumed.learner))
+    assert shaped.learner.history == resumed.learner.history
+    assert shaped.curve.drop(columns=TIMING_COLUMNS).equals(resumed.curve.drop(columns=TIMING_COLUMNS))
+    assert shaped.episodes.equals(resumed.episodes)
+    manifest = json.loads((path / "manifest.json").read_text())
+    assert manifest["config"]["shaping"] is True and manifest["settings"]["overrides"] == SHAPED
+    assert "reward shaping" in resumed.learner.description
+    assert "reward shaping" in resumed.learner.greedy_agent().description
+
+
+def test_shaping_is_off_by_default_and_its_settings_are_checked():
+    c = PPOLearner().config
+    assert c.shaping is False and (c.shape_kill, c.shape_powerup, c.shape_explore) == (0.2, 0.05, 0.01)
+    assert c.shape_anneal_episodes == 1000
+    assert "shaping" not in PPOLearner().description and "shaping" not in PPOLearner().greedy_agent().description
+    for bad, message in (({"shaping": "false"}, "shaping must be true or false"),
+                         ({"shape_anneal_episodes": 0}, "at least 1"), ({"shape_anneal_episodes": 2.5}, "whole"),
+                         ({"shape_kill": float("nan")}, "finite"), ({"shape_explore": "0.1"}, "finite")):  # fmt: skip
+        with pytest.raises(ValueError, match=message):
+            PPOLearner(**bad)
+
+
+def overrides_in(value) -> list[str]:
+    """Every key anywhere in a parsed suite file."""
+    if isinstance(value, dict):
+        return [k for k in value] + [k for v in value.values() for k in overrides_in(v)]
+    if isinstance(value, list):
+        return [k for v in value for k in overrides_in(v)]
+    return []
+
+
+def test_no_suite_turns_shaping_on():
+    """Shaping is an addition: the suites (the paper's and PPO's own) train on the game's reward alone."""
+    files = sorted((ROOT / "suites").glob("*.toml"))
+    assert files
+    for path in files:
+        keys = overrides_in(tomllib.loads(path.read_text()))
+        assert not [k for k in keys if k == "shaping" or k.startswith("shape_")], path.name
+
+
+def test_a_checkpoint_saved_before_the_shaping_fields_existed_still_loads_and_resumes(tmp_path):
+    """Fields added to a config keep the old behaviour at their defaults, so a checkpoint without them is the same
+    run: it resumes and plays. A field that truly differs is still refused, by name."""
+    from magnet.agents import make
+    from magnet.harness.checkpoint import CheckpointError, list_checkpoints
+
+    added = [k for k in PPOConfig.__dataclass_fields__ if k.startswith("shap")]
+    train("ppo", out=tmp_path, **{**RUN, "episodes": 8}, progress=False)
+    (path,) = list_checkpoints(tmp_path / "checkpoints")
+    payload = torch.load(path, weights_only=True)
+    for config in (payload["config"], payload["learner"]["config"]):
+        for key in added:
+            del config[key]
+    torch.save(payload, path)  # as a run of the code before shaping wrote it
+    make("checkpoint", path=str(path))
+    resumed = train("ppo", out=tmp_path, **RUN, resume=True, progress=False)
+    assert int(resumed.curve["episodes"].iloc[-1]) == 16
+    payload["config"]["gamma"] = 0.5
+    torch.save(payload, path)
+    with pytest.raises(CheckpointError, match=r"gamma: checkpoint has 0\.5, this run has 0\.99"):
+        make("checkpoint", path=str(path))
