@@ -7,10 +7,16 @@ timed phase by phase by the loop's own clock (the learner's act / observe /
 update, the heuristic's acts, the engine's step), with the learner's encoding
 and forward functions wrapped inside them (the rest of the loop is the
 harness's bookkeeping, `loop_rest`).
+For PPO: training against the heuristic team through the same loop, with
+and without the action filter, on 64 games a round (as PPO's suites) and on
+256, beside the target of 20,000 team steps per second on one core; its act
+is split into the encoding, the action filter and the networks' forwards, its
+update into the rollout's batch (GAE) and the epochs of minibatch steps.
 Untimed warm-up rounds come first, with the learner's warm-up lowered to what
 they stored, so the timed rounds learn at the profile's rate throughout (DQN:
 one gradient step per 4 trainee transitions; MADDPG: one update of 1024 per
-100 environment steps); the overrides are recorded. The harness figure is
+100 environment steps; PPO: one round, its update included, then one update
+per round); the overrides are recorded. The harness figure is
 `magnet.harness.training.train` end to end on the same settings. Torch runs
 on one thread, so every figure is for one core.
 """
@@ -41,6 +47,12 @@ SPEC = {
     "maddpg": {"actor_forward_ms_b1": 0.09, "actor_train_step_ms_b1024": 4.7, "critic_train_step_ms_b1024": 5.1},
 }
 CLOCKS = ("wall", "cpu")
+# The project's aim for PPO: team steps per second consumed by training against the heuristic team on one core
+# (acting, the heuristic, the engine and the updates together). Measured here, never asserted in a test.
+PPO_TARGET = 20_000
+# What a PPO act and update are split into: {label: function timed inside the phase}.
+PPO_ACT = {"encoding": "encode_flat", "action_filter": "acting_safe", "forward": "forward"}
+PPO_UPDATE = {"rollout_batch": "batch", "learn": "learn"}
 
 
 def best_ms(fn: Callable[[], object], repeats: int) -> dict:
@@ -92,21 +104,22 @@ def play_rounds(learner: Learner, opponent: Agent, env: BatchedPommerman, first:
     return {"steps": steps, "transitions": transitions, "next": first + rounds * n}
 
 
-def split(seconds: dict[str, float], total: float, encoding: str, forward: str, update: tuple[str, str]) -> dict:
-    """Seconds per part of the training loop: the learner's act split into its encoding, its networks' forwards
-    and the rest (exploration, bookkeeping), its update into `update` = (label, function) and the rest, and
-    `loop_rest` the harness's own work (transitions, records, slot masks)."""
+def split(seconds: dict[str, float], total: float, act: dict[str, str], update: dict[str, str]) -> dict:
+    """Seconds per part of the training loop: the learner's act split into `act` = {label: function timed inside
+    it} (its encoding, its networks' forwards) and `act_rest` (exploration, bookkeeping), its update likewise into
+    `update` and `update_rest`, and `loop_rest` the harness's own work (transitions, records, slot masks)."""
     s = seconds
-    label, inner = update
+
+    def inside(phase: str, functions: dict[str, str]) -> dict[str, float]:
+        timed = {label: s[f"{phase}.{fn}"] for label, fn in functions.items()}
+        return timed | {f"{phase}_rest": s[phase] - sum(timed.values())}
+
     parts = {
         "engine": s["engine"],
         "heuristic": s["agents"],  # the other team's acts: the heuristic's
-        "encoding": s[f"act.{encoding}"],
-        "forward": s[f"act.{forward}"],
-        "act_rest": s["act"] - s[f"act.{encoding}"] - s[f"act.{forward}"],
+        **inside("act", act),
         "observe": s["observe"],
-        label: s[f"update.{inner}"],
-        "update_rest": s["update"] - s[f"update.{inner}"],
+        **inside("update", update),
     }
     parts["loop_rest"] = total - sum(parts.values())
     return {k: round(v, 4) for k, v in parts.items()}
@@ -207,7 +220,8 @@ def dqn_figures(quick: bool) -> dict:
     figures["train_step_ms_b32"] = best_ms(lambda: learner.gradient_step(batch), repeats)
     figures["training"] = _training(
         trainer, env, first, rounds, [(dqn, ["encode_e4", "greedy_actions"])], overrides,
-        lambda: trainer.gradient_steps, ("encode_e4", "greedy_actions", ("update_encoding", "encode_e4")),
+        lambda: trainer.gradient_steps,
+        ({"encoding": "encode_e4", "forward": "greedy_actions"}, {"update_encoding": "encode_e4"}),
     )  # fmt: skip
     note = "includes the warm-up round before learning starts and the 1-game evaluations"
     figures["harness"] = _harness("dqn", batch_games, 2 * batch_games, {"learning_starts": 256}, note)
@@ -247,7 +261,7 @@ def maddpg_figures(quick: bool) -> dict:
     patches = [(maddpg, ["flat_numerators"]), (maddpg.EnsembleMLP, ["forward"]), (maddpg.MADDPGLearner, ["_batch"])]
     figures["training"] = _training(
         trainer, env, first, rounds, patches, overrides, lambda: trainer.updates,
-        ("flat_numerators", "forward", ("update_sampling", "_batch")),
+        ({"encoding": "flat_numerators", "forward": "forward"}, {"update_sampling": "_batch"}),
     )  # fmt: skip
     figures["harness"] = _harness("maddpg", batch_games, batch_games * (rounds + 1), overrides,
                                   "includes the first round (no update until warmup is reached) and the 1-game "
@@ -255,10 +269,46 @@ def maddpg_figures(quick: bool) -> dict:
     return figures
 
 
+def ppo_figures(quick: bool) -> dict:
+    """PPO's training throughput against the heuristic team, with and without the action filter, on the 64 games
+    a round PPO's suites play and on 256; call it inside `one_thread()`. A team step is one step of the learner's
+    team in one game (the loop's `game_steps`: one learner team per game)."""
+    figures: dict = {"profile": "cpu", "torch_threads": torch.get_num_threads(), "target_team_steps_per_s": PPO_TARGET}
+    plan = [(64, 1)] if quick else [(64, 4), (256, 1)]  # (games per round, timed rounds); in full, 256 episodes each
+    figures["training"] = [_ppo_training(games, rounds, on) for games, rounds in plan for on in (False, True)]
+    figures["harness"] = _harness("ppo", 64, 128, {}, "includes the first round and the 1-game evaluations")
+    return figures
+
+
+def _ppo_training(batch_games: int, rounds: int, action_filter: bool) -> dict:
+    """One untimed round (its update included), then `rounds` timed rounds of PPO against the heuristic team."""
+    from baselines import ppo
+
+    overrides = {"action_filter": True} if action_filter else {}
+    trainer = ppo.PPOLearner(profile="cpu", seed=0, **overrides)
+    env = BatchedPommerman(batch_games, auto_reset=False)
+    first = play_rounds(trainer, make("heuristic"), env, 0, 1)["next"]
+    patches = [(ppo, ["encode_flat", "acting_safe"]), (trainer.policy, ["forward"]), (trainer.critic, ["forward"]),
+               (ppo.Rollout, ["batch"]), (ppo.PPOLearner, ["learn"])]  # fmt: skip
+    t = _training(trainer, env, first, rounds, patches, overrides, lambda: trainer.updates, (PPO_ACT, PPO_UPDATE))
+    t["seconds_by_phase"] = {k: _phases(t["seconds_by_part"][k]) for k in CLOCKS}
+    t["target_met"] = {k: t["game_steps_per_s"][k] >= PPO_TARGET for k in CLOCKS}
+    return t
+
+
+def _phases(parts: dict) -> dict:
+    """A PPO split (`split`'s parts) as the loop's phases: PPO's act (encoding and action filter included), its
+    observe and update, the heuristic's acts, the engine's step and the rest of the loop."""
+    act = sum(parts[k] for k in [*PPO_ACT, "act_rest"])
+    update = sum(parts[k] for k in [*PPO_UPDATE, "update_rest"])
+    keep = ("heuristic", "engine", "loop_rest")
+    return {"act": round(act, 4), "observe": parts["observe"], "update": round(update, 4)} | {k: parts[k] for k in keep}
+
+
 def run(quick: bool = False) -> dict:
     load = os.getloadavg()[0]
     with one_thread():
-        figures = {"dqn": dqn_figures(quick), "maddpg": maddpg_figures(quick)}
+        figures = {"dqn": dqn_figures(quick), "maddpg": maddpg_figures(quick), "ppo": ppo_figures(quick)}
     return {**figures, "load_average_before": load, "load_average_after": os.getloadavg()[0]}
 
 
@@ -324,6 +374,29 @@ def maddpg_table(d: dict) -> str:
     return "\n".join([_header("MADDPG (cpu profile)"), *_rows(rows), *_loop(t, "updates")])
 
 
+def ppo_table(d: dict) -> str:
+    """The PPO section of the table: team steps per second beside the target, and the split of each run."""
+    target = d["target_team_steps_per_s"]
+
+    def name(t: dict) -> str:
+        return f"PPO{' + filter' if t['overrides'] else ''}, B={t['batch_games']}"
+
+    def verdict(met: dict) -> str:
+        return f"target {target:,}: " + ", ".join(f"{k} {'met' if met[k] else 'not met'}" for k in ("cpu", "wall"))
+
+    rows = [(f"training, {name(t)} (team-steps/s)", t["game_steps_per_s"], verdict(t["target_met"]))
+            for t in d["training"]]  # fmt: skip
+    h = d["harness"]
+    rows.append((f"harness train(), B={h['batch_games']} (team-steps/s)", h["game_steps_per_s"], ""))
+    lines = [_header("PPO (cpu profile)"), *_rows(rows)]
+    for t in d["training"]:
+        cpu, total = t["seconds_by_phase"]["cpu"], t["seconds"]["cpu"]
+        shares = ", ".join(f"{k} {100 * v / total:.0f}%" for k, v in cpu.items())
+        lines += [f"  {name(t)}: mean episode {t['mean_episode_length']:.0f} steps; cpu time by phase: {shares}",
+                  *_loop(t, "updates")]  # fmt: skip
+    return "\n".join(lines)
+
+
 def table(f: dict) -> str:
     return "\n".join([
         "Training speed, one process, torch on one thread "
@@ -333,4 +406,6 @@ def table(f: dict) -> str:
         dqn_table(f["dqn"]),
         "",
         maddpg_table(f["maddpg"]),
+        "",
+        ppo_table(f["ppo"]),
     ])  # fmt: skip
