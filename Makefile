@@ -16,6 +16,7 @@ help:
 	@echo "make bench   engine speed benchmarks -> results/bench/"
 	@echo "make lint    ruff check"
 	@echo "make table1 | figure-baselines | figure-modules | figure-graph-evaluation | figure-graph-loss | figure-graph-vis | paper  [SCALE=...] [WORKERS=N]"
+	@echo "make figure-ppo [SCALE=...]   PPO against the heuristic team (an addition to the paper's agents)"
 	@echo "make levels  reference levels: static, mover, random, dodger, heuristic vs the heuristic team [SCALE=...]"
 	@echo "make ladder  the learning ladder: which rung each learner reaches (escape, > always stop, > dodger, > 50%) [SCALE=cpu]"
 	@echo "make smoke   the CI regression suite against results/reference/smoke/ (smoke-update rewrites it)"
@@ -54,8 +55,9 @@ SCALE ?= cpu
 WORKERS ?=
 SUITE_ARGS = --scale $(SCALE) $(if $(WORKERS),--workers $(WORKERS))
 PAPER_SUITES := table1 figure-baselines figure-modules figure-graph-evaluation figure-graph-loss figure-graph-vis
-.PHONY: table1 figure-baselines figure-modules figure-graph-evaluation figure-graph-loss figure-graph-vis levels ladder paper smoke smoke-update
-table1 figure-baselines figure-modules figure-graph-evaluation figure-graph-loss figure-graph-vis levels ladder: $(STAMP)
+.PHONY: table1 figure-baselines figure-modules figure-graph-evaluation figure-graph-loss figure-graph-vis levels ladder figure-ppo paper smoke smoke-update
+# figure-ppo: PPO, an addition to the paper's agents (docs/PROTOCOL.md#ppo-suite)
+table1 figure-baselines figure-modules figure-graph-evaluation figure-graph-loss figure-graph-vis levels ladder figure-ppo: $(STAMP)
 	$(PY) -m magnet.cli suite $@ $(SUITE_ARGS)
 
 paper: $(STAMP)

@@ -3,6 +3,7 @@ untrained point, and the best run's final agent is kept and plays."""
 
 from __future__ import annotations
 
+import matplotlib.pyplot as plt
 import pandas as pd
 import pytest
 from conftest import run_suite_file
@@ -10,6 +11,7 @@ from conftest import run_suite_file
 from magnet.agents import make
 from magnet.harness.training import PPO_BEST, evaluate_agent
 from magnet.report import write_products
+from magnet.report.figures import ppo_lines
 from magnet.stats import wilson
 from magnet.suite import SuiteError, load_suite, train_units
 
@@ -63,6 +65,14 @@ def test_the_ppo_report_judges_each_run_against_its_untrained_self_and_keeps_the
     best = rows.sort_values(["final", "seed"], ascending=[False, True]).iloc[0]
     table = (out / "ppo.md").read_text()
     assert f'run seed {best["seed"]} of "{best["group"]}"' in table
+    # Fig. 2a draws each group's final win %, pooled over its runs, as a labelled line
+    fig, ax = plt.subplots()
+    assert "an addition" in ppo_lines(ax, "smoke", results, suite)
+    for group in ("PPO + action filter", "PPO"):
+        last = rows[rows["group"] == group]
+        rate = 100 * (last["final"] / 100 * last["games"]).sum() / last["games"].sum()
+        assert f"{group} (an addition), 8 episodes: {rate:.1f}%" in [line.get_label() for line in ax.get_lines()]
+    plt.close(fig)
     # the kept agent is a working player: the checkpoint registry entry plays it
     kept = make("checkpoint", path=str(out / PPO_BEST))
     summary = evaluate_agent(kept, make("mover"), games=4, batch=4)

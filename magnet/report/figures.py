@@ -13,7 +13,7 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from ..stats import RATE_INTERVAL_METHOD, rate_over_runs, t_interval, wilson  # noqa: E402
-from ..suite import Budget, load_suite  # noqa: E402
+from ..suite import Budget, Suite, load_suite  # noqa: E402
 from .gate import LEVEL_LABELS  # noqa: E402
 from .levels import level, read_levels  # noqa: E402
 from .runs import Runs, final_points, load_runs, paper_results  # noqa: E402
@@ -111,10 +111,10 @@ def levels_caption(levels: pd.DataFrame | None, scale: str) -> str:
             f"results/{scale}/levels.csv), shaded: their Wilson 95% intervals.")  # fmt: skip
 
 
-def ppo_lines(ax, scale: str, results: Path) -> str:
+def ppo_lines(ax, scale: str, results: Path, suite: Suite | str = "ppo") -> str:
     """PPO (an addition, trained by its own suite) as labelled lines: each group's final win %, pooled over its runs;
     the caption's sentence for them ("" when the PPO suite has no runs at this scale)."""
-    suite = load_suite("ppo")
+    suite = suite if isinstance(suite, Suite) else load_suite(suite)
     if scale not in suite.scales:
         return ""
     curves = load_runs(suite, scale, results).curves
