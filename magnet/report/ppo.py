@@ -22,7 +22,6 @@ import pandas as pd  # noqa: E402
 from ..stats import t_interval, wilson  # noqa: E402
 from ..suite import Budget, Suite, group_units  # noqa: E402
 from .figures import caption_title, default_line, figure_caption, level_lines, levels_caption, save_figure  # noqa: E402
-from .gate import LEVEL_LABELS  # noqa: E402
 from .levels import level, read_levels  # noqa: E402
 from .runs import Runs  # noqa: E402
 
@@ -64,13 +63,16 @@ def _panel(ax, curves: pd.DataFrame, title: str) -> None:
             ax.fill_between(curve["episodes"], [100 * b[0] for b in bands], [100 * b[1] for b in bands],
                             color=color, alpha=0.08, linewidth=0)  # fmt: skip
         points = []
+        runs = curves["seed"].nunique()
         for episodes, at in curves.groupby("episodes"):
+            if at["seed"].nunique() < runs:  # the mean over runs only where every run has reached
+                continue
             ti = t_interval(100 * at[count] / at["games"])
             lo, hi = ti["ci"] if ti["ci"] is not None else (ti["mean"], ti["mean"])
             points.append((episodes, ti["mean"], lo, hi))
         frame = pd.DataFrame(points, columns=["episodes", "mean", "lo", "hi"])
         ax.plot(frame["episodes"], frame["mean"], color=color, linewidth=2, marker="o", markersize=3,
-                label=f"{outcome} %, mean of {curves['seed'].nunique()} run(s)")  # fmt: skip
+                label=f"{outcome} %, mean of {runs} run(s)")  # fmt: skip
         ax.fill_between(frame["episodes"], frame["lo"], frame["hi"], color=color, alpha=0.2, linewidth=0)
     ax.axhline(PAPER_HEADLINE, color="tab:purple", linestyle=(0, (1, 3)), linewidth=1,
                label=f"paper's headline, MAGnet-SA-GS-MG {PAPER_HEADLINE}% wins")  # fmt: skip
@@ -89,19 +91,20 @@ def write_table(rows: pd.DataFrame, levels: pd.DataFrame | None, budget: Budget,
         f"{budget.episodes:,} training episodes per run in rounds of {budget.batch_games} games, sparse reward (the "
         f"game's own), greedy evaluations on the same {budget.eval_games:,} fixed games at every point. Win % with "
         "Wilson 95% intervals over games; a run learned when its final interval lies wholly above its untrained one"
-        + (f"; above the dodger level ({LEVEL_LABELS['dodger']}, {dodger['win']:.1f}% [{dodger['win_lo']:.1f}, "
+        + (f"; above the dodger level (the heuristic that never bombs: {dodger['win']:.1f}% [{dodger['win_lo']:.1f}, "
            f"{dodger['win_hi']:.1f}]) likewise." if dodger is not None else "; reference levels not measured.")
         + budget.note,
         "",
-        "| group | run seed | untrained win % | final win % | final tie % | bombs per agent | learned | above dodger "
-        "| team steps | training s |",
+        "| group | run seed | untrained win % | final win % (episodes) | final tie % | bombs per agent | learned | "
+        "above dodger | team steps | training s |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]  # fmt: skip
     for r in rows.to_dict("records"):
         above = "not measured" if r["above_dodger"] is None else ("yes" if r["above_dodger"] else "no")
         steps = "" if r["team_steps"] is None else f"{r['team_steps']:,}"
         lines.append(f"| {r['group']} | {r['seed']} | {r['untrained']:.1f} [{r['untrained_lo']:.1f}, "
-                     f"{r['untrained_hi']:.1f}] | {r['final']:.1f} [{r['final_lo']:.1f}, {r['final_hi']:.1f}] | "
+                     f"{r['untrained_hi']:.1f}] | {r['final']:.1f} [{r['final_lo']:.1f}, {r['final_hi']:.1f}] "
+                     f"({r['episodes']:,}) | "
                      f"{r['final_tie']:.1f} | {r['bombs_per_agent']:.2f} | {'yes' if r['learned'] else 'no'} | "
                      f"{above} | {steps} | {r['train_seconds']:,.0f} |")  # fmt: skip
     lines += ["", best]
@@ -145,7 +148,7 @@ def figure_ppo(suite: Suite, runs: Runs, budget: Budget, scale: str, out: Path, 
             _panel(ax, curves, group)
         default_line(ax, runs)
         level_lines(ax, levels)
-        ax.legend(fontsize=7, loc="upper left")
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2)
     what = "PPO (an addition) against the heuristic team: win, tie and loss %"
     caption = figure_caption(budget, scale, what, bands="Wilson per run (thin), Student-t over runs (thick)")
     caption += " Sparse reward; the action filter only where the panel says so." + levels_caption(levels, scale)
