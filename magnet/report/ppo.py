@@ -148,7 +148,8 @@ def figure_ppo(suite: Suite, runs: Runs, budget: Budget, scale: str, out: Path, 
             _panel(ax, curves, group)
         default_line(ax, runs)
         level_lines(ax, levels)
-        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2)
+    handles, labels = max((ax.get_legend_handles_labels() for ax in axes[0]), key=lambda hl: len(hl[1]))
+    fig.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=4, fontsize=7)  # one for both
     what = "PPO (an addition) against the heuristic team: win, tie and loss %"
     caption = figure_caption(budget, scale, what, bands="Wilson per run (thin), Student-t over runs (thick)")
     caption += " Sparse reward; the action filter only where the panel says so." + levels_caption(levels, scale)
