@@ -60,6 +60,10 @@ def save_checkpoint(folder: Path, episodes: int, payload: dict) -> Path:
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     path = checkpoint_path(folder, episodes)
+    # Half-written by a killed run (a run has one writer at a time). Removed before this write, not after it: a
+    # kill between the rename below and the pruning would otherwise leave them beside a finished run for good.
+    for stale in folder.glob(".episode-*.tmp"):
+        stale.unlink(missing_ok=True)
     buffer = io.BytesIO()
     torch.save(to_plain({"format": FORMAT, **payload}), buffer)
     tmp = write_temporary(path, buffer.getbuffer(), "checkpoint")
@@ -68,8 +72,6 @@ def save_checkpoint(folder: Path, episodes: int, payload: dict) -> Path:
     fault_point("checkpoint-renamed")
     for old in list_checkpoints(folder)[:-KEEP]:
         old.unlink(missing_ok=True)
-    for stale in folder.glob(".episode-*.tmp"):  # half-written by a killed run (a run has one writer at a time)
-        stale.unlink(missing_ok=True)
     return path
 
 
