@@ -419,11 +419,17 @@ def run_training_unit(**unit: Any) -> dict:
 
 
 def unit_done(unit: dict) -> bool:
-    """A training unit is done when its newest checkpoint is at its budget."""
+    """A training unit is done when its newest checkpoint is at its budget and its tables show that checkpoint
+    (a kill between the last checkpoint and its tables leaves the unit to a resume, which rewrites them)."""
     from .harness.checkpoint import list_checkpoints
+    from .harness.training import tables_episodes
 
-    found = list_checkpoints(Path(unit["out"]) / "checkpoints")
-    return bool(found) and int(found[-1].stem.split("-")[1]) >= unit["episodes"]
+    out = Path(unit["out"])
+    found = list_checkpoints(out / "checkpoints")
+    if not found:
+        return False
+    at = int(found[-1].stem.split("-")[1])
+    return at >= unit["episodes"] and tables_episodes(out) == at
 
 
 def tournament_units(suite: Suite, scale: str, results: Path = RESULTS_DIR) -> list[dict]:

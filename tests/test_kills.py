@@ -34,6 +34,7 @@ import torch
 from magnet.harness.checkpoint import list_checkpoints, load_checkpoint
 from magnet.harness.store import FAULT_ENV, TournamentStore, WriteError, atomic_write_bytes, atomic_write_json
 from magnet.harness.training import TIMING_COLUMNS
+from magnet.suite import unit_done
 
 ROOT = Path(__file__).resolve().parent.parent
 KILLS = int(os.environ.get("MAGNET_KILLS", "3"))
@@ -310,10 +311,18 @@ def test_a_checkpoint_that_cannot_be_written_leaves_the_last_good_one(references
 
 
 def test_killed_after_the_last_checkpoint_before_its_tables(references, tmp_path):
-    """Killed half way through curve.parquet after the final checkpoint (write 22: the manifest, then four tables
-    per checkpoint): the resumed run is already at its budget and must still leave the final tables."""
+    """Killed just after the final checkpoint took its name (the sixth: every 4 of 24 episodes), before its
+    tables: the run is at its budget, yet a suite must not count it done, and the resume must leave the tables."""
     ref = references("train")[0]
-    killed, what, _ = _attempt(JOBS["train"], tmp_path, None, 0.0, fault="write:22")
+    unit = {"out": str(tmp_path / "r"), "episodes": 24}
+    killed, what, _ = _attempt(JOBS["train"], tmp_path, None, 0.0, fault="checkpoint-renamed:6")
     assert killed == 1, what
+    assert (
+        list_checkpoints(tmp_path / "r" / "checkpoints")[-1].name
+        == list_checkpoints(ref / "r" / "checkpoints")[-1].name
+    )
+    assert len(pd.read_parquet(tmp_path / "r" / "curve.parquet")) < len(pd.read_parquet(ref / "r" / "curve.parquet"))
+    assert not unit_done(unit), "a run whose tables lag its final checkpoint counted as done"
     assert _attempt(JOBS["train"], tmp_path, None, 0.0)[2]
     _assert_same_run(tmp_path / "r", ref / "r")
+    assert unit_done(unit)

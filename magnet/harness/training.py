@@ -246,6 +246,7 @@ def evaluate_agent(
     return summarize(records)
 
 
+TABLES_MARK = "tables.json"  # written after a run's tables, naming the checkpoint they show
 TIMING_COLUMNS = ["train_seconds", "eval_seconds"]  # a curve's wall-clock columns; the rest is reproducible
 
 
@@ -549,7 +550,7 @@ def train(
         }  # fmt: skip
         atomic_write_json(path / "manifest.json", manifest)
         if resume:  # a kill between a checkpoint and its tables left them one point behind: the checkpoint is right
-            _write_tables(path, curve, episode_records, learner)
+            _write_tables(path, done_episodes, curve, episode_records, learner)
 
     B = settings.batch_games
     env = BatchedPommerman(B, auto_reset=False)
@@ -599,7 +600,7 @@ def train(
         if rival is not None:
             payload["opponent_learner"] = rival.state_dict()
         save_checkpoint(checkpoints, at, payload)
-        _write_tables(path, curve, episode_records, learner)
+        _write_tables(path, at, curve, episode_records, learner)
 
     try:
         learner.train()
@@ -658,8 +659,9 @@ def _fmt(rate: float | None) -> str:
     return "-" if rate is None else f"{100 * rate:.1f}%"
 
 
-def _write_tables(path: Path | None, curve: list[dict], episodes: list[dict], learner: Learner) -> None:
-    """curve.parquet / curve.csv, episodes.parquet and the learner's own curves, each written atomically."""
+def _write_tables(path: Path | None, at: int, curve: list[dict], episodes: list[dict], learner: Learner) -> None:
+    """curve.parquet / curve.csv, episodes.parquet and the learner's own curves, each written atomically, then
+    TABLES_MARK saying which checkpoint they show: a kill among these writes leaves the mark one point behind."""
     if path is None:
         return
     frame = pd.DataFrame(curve)
@@ -669,6 +671,15 @@ def _write_tables(path: Path | None, curve: list[dict], episodes: list[dict], le
     curves = learner.curves()
     for name, rows in curves.items():
         atomic_write_bytes(path / f"curve_{name}.parquet", pd.DataFrame(rows).to_parquet(index=False))
+    atomic_write_json(path / TABLES_MARK, {"episodes_done": at})
+
+
+def tables_episodes(path: Path) -> int | None:
+    """The episode of the checkpoint a run folder's tables show (None: never written, or unreadable)."""
+    try:
+        return int(json.loads((path / TABLES_MARK).read_text())["episodes_done"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
 
 
 def _progress_bar(total: int, initial: int, enabled: bool, desc: str):
