@@ -30,10 +30,12 @@ entropy are those of the same masked distribution the actions were drawn from.
 `shaping` (off by default, and never on in the paper's suites; on, the run's config and the learner's
 description say so) adds a small shaped reward to the game's in the rollout, so GAE and the returns see it,
 while evaluation still scores the game's win, tie or loss (docs/PROTOCOL.md#ppo-shaping). A seat's transition
-from step t earns, for what happened in step t: `shape_kill` per opponent that died in it, `shape_powerup` per
-power-up the seat picked up, and, alive after it on a cell it had not stood on before in its game,
-`shape_explore` times a weight that falls linearly from 1 at episode 0 to 0 at `shape_anneal_episodes`. Deaths
-and pick-ups are the engine's step events (`TrainStep.events`), the cell is the seat's own observed position.
+from step t earns, for what happened in step t: `shape_kill` per opponent the team's bombs killed in it,
+`shape_powerup` per power-up the seat picked up, and, alive after it on a cell it had not stood on before in its
+game, `shape_explore` times a weight that falls linearly from 1 at episode 0 to 0 at `shape_anneal_episodes`. A
+kill is credited to the team whose bomb's blast killed the opponent, as the game records' kill counts are
+(`TrainStep.kills`): an opponent dead by its own or its teammate's bomb, or on flames of an earlier step, earns
+nothing. Pick-ups are the engine's step events (`TrainStep.events`), the cell is the seat's own observed position.
 The cells stood on are kept for the round's games only and the weight follows from the episode index, so the
 shaping has no state in a checkpoint and a resumed run is the uninterrupted one.
 """
@@ -52,6 +54,7 @@ from magnet.agents import Agent, GameStreams, Learner, TrainStep
 from magnet.agents.action_filter import safe_actions
 from magnet.agents.encodings import FLAT_SIZE, encode_flat
 from magnet.agents.learning import (
+    check_switch,
     checkpoint_parts,
     make_config,
     resolve_device,
@@ -62,8 +65,6 @@ from magnet.agents.learning import (
 from magnet.pommerman import Observations
 from magnet.pommerman.constants import (
     BOARD_SIZE,
-    EV_DIED_IN_BLAST,
-    EV_DIED_IN_FLAMES,
     EV_PICKED_EXTRA_BOMB,
     EV_PICKED_INCR_RANGE,
     EV_PICKED_KICK,
@@ -92,7 +93,7 @@ class PPOConfig:
     action_filter: bool = False  # mask the actions of certain death (see the module docstring)
     # Reward shaping, an addition (module docstring): off, the reward is the game's alone, as for every other agent.
     shaping: bool = False
-    shape_kill: float = 0.2  # per opponent that dies: a step towards the win the game rewards only at the end
+    shape_kill: float = 0.2  # per opponent the team's bombs kill: a step towards the win the game rewards at the end
     shape_powerup: float = 0.05  # per power-up picked: more bombs, range or kick make kills possible
     shape_explore: float = 0.01  # per new cell: leaving the start corner, where the sparse reward gives no signal
     shape_anneal_episodes: int = 1000  # the exploration bonus falls to 0 by this episode, leaving the game's goal
@@ -149,7 +150,6 @@ def gae(
 
 
 SHAPING_TERMS = ("kill", "powerup", "explore")  # the shaped reward's terms, in `shaping_counts`'s order
-DEATHS = [EV_DIED_IN_BLAST, EV_DIED_IN_FLAMES]
 PICK_UPS = [EV_PICKED_EXTRA_BOMB, EV_PICKED_INCR_RANGE, EV_PICKED_KICK]
 
 
@@ -166,6 +166,7 @@ def explore_weight(episode: np.ndarray, anneal_episodes: int) -> np.ndarray:
 
 def shaping_counts(
     events: np.ndarray,
+    kills: np.ndarray,
     seats: np.ndarray,
     acted: np.ndarray,
     alive_after: np.ndarray,
@@ -173,18 +174,17 @@ def shaping_counts(
     visited: np.ndarray,
 ) -> np.ndarray:
     """float64[B, 2, 3]: what each learner seat that acted at a step is shaped for, in `SHAPING_TERMS` order: the
-    opponents that died in the step (each counts for both teammates), the power-ups the seat picked up, and 1
-    when the seat is alive after the step on a cell it had not stood on before in its game; 0 for seats that
-    did not act. `events` int8[B, 4, NUM_EVENTS] are the step's engine events, `seats` int[B, 2] the learners'
-    seats, `acted` and `alive_after` bool[B, 2], `cell_after` int[B, 2] the seats' cells after the step
-    (`cell_index`) and `visited` bool[B, 2, 121] the cells each seat stood on before it."""
+    opponents the team's bombs killed in the step (each counts once, for both teammates, whichever teammate's
+    bomb it was), the power-ups the seat picked up, and 1 when the seat is alive after the step on a cell it had
+    not stood on before in its game; 0 for seats that did not act. `events` int8[B, 4, NUM_EVENTS] are the
+    step's engine events, `kills` bool[B, 4, 4] its kill credit (`TrainStep.kills`), `seats` int[B, 2] the
+    learners' seats, `acted` and `alive_after` bool[B, 2], `cell_after` int[B, 2] the seats' cells after the
+    step (`cell_index`) and `visited` bool[B, 2, 121] the cells each seat stood on before it."""
     rows, cols = np.arange(len(seats))[:, None], np.arange(2)[None, :]
-    own = np.zeros(events.shape[:2], np.bool_)
-    own[rows, seats] = True
-    kills = (events[..., DEATHS].any(-1) & ~own).sum(1)  # [B]
+    team_kills = kills[rows, seats].any(1).sum(1)  # [B]: opponents killed by a bomb of either teammate
     picks = events[rows, seats][..., PICK_UPS].sum(-1)  # [B, 2]
     new_cell = alive_after & ~visited[rows, cols, cell_after]
-    counts = np.stack([np.broadcast_to(kills[:, None], picks.shape), picks, new_cell], axis=-1)
+    counts = np.stack([np.broadcast_to(team_kills[:, None], picks.shape), picks, new_cell], axis=-1)
     return np.where(acted[..., None], counts, 0).astype(np.float64)
 
 
@@ -218,8 +218,8 @@ class Shaping:
     def reward(self, step: TrainStep) -> np.ndarray:
         """float32[B, 2]: the shaped reward of the transitions that start at the step `step` shows."""
         alive = step.obs.alive[np.arange(len(step.seats))[:, None], step.seats] == 1
-        counts = shaping_counts(step.events, step.seats, step.acted, alive, self.cells(step.obs, step.seats),
-                                self.visited)  # fmt: skip
+        counts = shaping_counts(step.events, step.kills, step.seats, step.acted, alive,
+                                self.cells(step.obs, step.seats), self.visited)  # fmt: skip
         return shaped_reward(counts, step.episode, self.config)
 
 
@@ -314,8 +314,7 @@ class Rollout:
 def check_shaping(config: PPOConfig) -> None:
     """Refuse shaping settings that cannot mean what they say (a string for the switch, an annealing length
     under one episode, a coefficient that is not a finite number)."""
-    if not isinstance(config.shaping, bool):  # "false" from a command line would be a true string
-        raise ValueError(f"shaping must be true or false, got {config.shaping!r}")
+    check_switch("shaping", config.shaping)
     anneal = config.shape_anneal_episodes
     if isinstance(anneal, bool) or not isinstance(anneal, int) or anneal < 1:
         raise ValueError(f"shape_anneal_episodes must be a whole number of episodes, at least 1, got {anneal!r}")
@@ -360,8 +359,7 @@ class PPOLearner(Learner):
         for name in ("epochs", "minibatches"):
             if int(getattr(cfg, name)) < 1:
                 raise ValueError(f"{name} must be at least 1, got {getattr(cfg, name)}")
-        if not isinstance(cfg.action_filter, bool):  # "false" from a command line would be a true string
-            raise ValueError(f"action_filter must be true or false, got {cfg.action_filter!r}")
+        check_switch("action_filter", cfg.action_filter)
         if cfg.action_filter:
             self.description = f"{self.description}; with the action filter"
         check_shaping(cfg)

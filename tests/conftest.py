@@ -14,6 +14,7 @@ import pytest
 import torch
 
 from magnet.agents import TrainStep
+from magnet.harness.play import step_kills
 
 
 @pytest.fixture
@@ -102,8 +103,11 @@ def learner_step(env, res, seats, running, acted, actions, pending, episode) -> 
     pending = (pending | died) & ~done[:, None]
     terminal = complete & done[:, None]
     reward = np.where(terminal, np.take_along_axis(res.rewards, seats[:, :1], axis=1), 0).astype(np.float32)
+    owner = np.ones((len(seats), 4), np.int64)  # the learners' team 0, the other team 1
+    np.put_along_axis(owner, seats, 0, axis=1)
     step = TrainStep(
         obs=env.observations, seats=seats, running=running, acted=acted, actions=actions, complete=complete,
         reward=reward, terminal=terminal, game_done=done, episode=episode, events=res.events,
+        kills=step_kills(res.events, res.killed_by, owner),
     )  # fmt: skip
     return step, pending

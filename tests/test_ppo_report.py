@@ -3,17 +3,22 @@ untrained point, and the best run's final agent is kept and plays."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import matplotlib.pyplot as plt
 import pandas as pd
 import pytest
 from conftest import run_suite_file
 
 from magnet.agents import make
-from magnet.harness.training import PPO_BEST, evaluate_agent
+from magnet.harness.checkpoint import KEPT_AGENTS, kept_path
+from magnet.harness.training import evaluate_agent
 from magnet.report import write_products
 from magnet.report.figures import ppo_lines
 from magnet.stats import wilson
 from magnet.suite import SuiteError, load_suite, train_units
+
+PPO_BEST = Path(KEPT_AGENTS["ppo-best"].path).name  # the file the report writes and the registry reads
 
 TWO_GROUPS = """
 [suite]
@@ -87,9 +92,18 @@ def test_twin_groups_need_distinct_labels(tmp_path):
 
 
 def test_ppo_best_names_the_missing_file(tmp_path, monkeypatch):
-    from magnet.harness import training
+    from magnet.harness import checkpoint
     from magnet.harness.checkpoint import CheckpointError
 
-    monkeypatch.setattr(training, "KEPT", tmp_path)
+    monkeypatch.setattr(checkpoint, "REPOSITORY", tmp_path)
     with pytest.raises(CheckpointError, match=r"ppo-best: .*ppo-best\.pt is missing; `make figure-ppo SCALE=cpu`"):
         make("ppo-best")
+
+
+def test_ppo_best_is_the_kept_file_and_plays_from_any_folder(tmp_path, monkeypatch):
+    """The registry reads the kept file where the table says, relative to the repository, not the working folder."""
+    root = Path(__file__).resolve().parent.parent
+    assert kept_path("ppo-best") == root / "results" / "cpu" / PPO_BEST
+    monkeypatch.chdir(tmp_path)
+    summary = evaluate_agent(make("ppo-best"), make("static"), games=2, batch=2)
+    assert summary["games"] == 2

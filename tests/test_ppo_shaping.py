@@ -1,9 +1,10 @@
 """PPO's optional reward shaping (docs/PROTOCOL.md#ppo-shaping): the terms on hand-built steps, one real step of
-the engine that earns all three, annealing, the rollout's rewards with shaping off and on, bit-for-bit
-equality with the unshaped run when every coefficient is 0, resume, labels, and no suite turning it on.
+the engine that earns all three, real positions where an opponent dies by its own side's bombs (no kill) or by
+the learners' (a kill), annealing, the rollout's rewards with shaping off and on, bit-for-bit equality with the
+unshaped run when every coefficient is 0, resume, labels, and no suite turning it on.
 
-Training runs are short real runs through the harness against the random team (kills happen: random agents
-die on their own bombs), a few seconds each.
+Training runs are short real runs through the harness against the random team (deaths happen: random agents
+die on their own bombs, which earns the learners nothing), a few seconds each.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from conftest import learner_step
 
 from baselines.ppo import PPOConfig, PPOLearner, Shaping, cell_index, explore_weight, shaped_reward, shaping_counts
 from magnet.agents import register
+from magnet.harness.play import tally_events
 from magnet.harness.training import TIMING_COLUMNS, train
 from magnet.pommerman import BatchedPommerman
 from magnet.pommerman.constants import (
@@ -31,6 +33,7 @@ from magnet.pommerman.constants import (
     EV_PICKED_KICK,
     INCR_RANGE,
     LEFT,
+    NUM_ACTIONS,
     NUM_CELLS,
     NUM_EVENTS,
     PASSAGE,
@@ -55,20 +58,23 @@ def same(a: list[torch.Tensor], b: list[torch.Tensor]) -> bool:
     return all(torch.equal(x, y) for x, y in zip(a, b, strict=True))
 
 
-def counts_of(events, seats, acted, alive=None, cells=None, visited=None) -> np.ndarray:
+def counts_of(events, seats, acted, alive=None, cells=None, visited=None, kills=None) -> np.ndarray:
     B = len(seats)
     alive = np.ones((B, 2), bool) if alive is None else alive
     cells = np.zeros((B, 2), np.int64) if cells is None else cells
     visited = np.ones((B, 2, NUM_CELLS), bool) if visited is None else visited  # every cell seen: no new cell
-    return shaping_counts(events, np.asarray(seats), np.asarray(acted), alive, cells, visited)
+    kills = np.zeros((B, 4, 4), bool) if kills is None else kills
+    return shaping_counts(events, kills, np.asarray(seats), np.asarray(acted), alive, cells, visited)
 
 
-def test_an_opponents_death_counts_for_both_teammates_that_acted_and_a_teammates_for_nobody():
+def test_an_opponent_the_team_killed_counts_once_for_both_teammates_that_acted():
+    kills = np.zeros((3, 4, 4), bool)  # kills[g, k, v]: seat k's bomb killed opponent v
+    kills[0, 0, 1] = kills[0, 2, 3] = True  # learners 0, 2: both opponents die, one by each learner's bomb
+    kills[1, 1, 0] = kills[1, 3, 0] = True  # learners 1, 3: opponent 0 dies in a chain of both their bombs
+    kills[2, 1, 0] = True  # learners 0, 2: their seat 0 killed by opponent 1, not a kill of theirs
     events = np.zeros((3, 4, NUM_EVENTS), np.int8)
-    events[0, 1, EV_DIED_IN_BLAST] = events[0, 3, EV_DIED_IN_FLAMES] = 1  # learners 0, 2: both opponents die
-    events[1, 0, EV_DIED_IN_BLAST] = 1  # learners 1, 3: opponent 0 dies
-    events[2, 2, EV_DIED_IN_BLAST] = 1  # learners 0, 2: their own seat 2 dies, not a kill
-    counts = counts_of(events, [[0, 2], [1, 3], [0, 2]], [[True, False], [True, True], [True, True]])
+    events[[0, 0, 1, 2], [1, 3, 0, 0], EV_DIED_IN_BLAST] = 1
+    counts = counts_of(events, [[0, 2], [1, 3], [0, 2]], [[True, False], [True, True], [True, True]], kills=kills)
     assert counts[..., 0].tolist() == [[2, 0], [1, 1], [0, 0]]  # seat 2 of game 0 did not act: nothing
     assert (counts[..., 1:] == 0).all()
     reward = shaped_reward(counts, np.zeros(3, np.int64), PPOConfig())
@@ -147,11 +153,68 @@ def test_one_real_step_earns_a_kill_a_power_up_and_a_new_cell():
     assert shaping.reward(step).tolist() == [[0.0, 0.0]]
 
 
+def position(agents: dict[int, tuple[int, int]], bombs: list[tuple[int, int, int]]) -> dict:
+    """An empty board with the agents on the given cells (the others on their start cells) and bombs (row, col,
+    bomber) of blast strength 2, each exploding at the next step."""
+    state = one_step_state()
+    state["board"][1][2] = state["board"][8][1] = PASSAGE
+    state["bombs"] = []
+    for a, (r, c) in agents.items():
+        old = state["agents"][a]["position"]
+        state["board"][old[0]][old[1]] = PASSAGE
+        state["agents"][a]["position"] = [r, c]
+        state["board"][r][c] = AGENT0 + a
+    for r, c, bomber in bombs:
+        state["bombs"].append({"position": [r, c], "bomber_id": bomber, "life": 1, "blast_strength": 2,
+                               "moving_direction": None})  # fmt: skip
+        state["board"][r][c] = BOMB
+        state["agents"][bomber]["ammo"] = 0
+    return state
+
+
+@pytest.mark.parametrize(
+    ("bombers", "credited", "reward"),
+    [
+        ((1,), [0, 0, 0, 0], 0.0),  # the opponent's own bomb: no kill
+        ((3,), [0, 0, 0, 0], 0.0),  # its teammate's bomb: no kill
+        ((0,), [1, 0, 0, 0], 0.2),  # a learner's bomb: a kill, for both learners
+        ((2,), [0, 0, 1, 0], 0.2),
+        ((0, 2), [1, 0, 1, 0], 0.2),  # both learners' bombs: each is credited, the team gets one kill
+    ],
+)
+def test_a_kill_is_the_teams_whose_bomb_killed_the_opponent_as_the_game_records_count_it(bombers, credited, reward):
+    """Opponent 1 at (5, 5) dies in the blast of the bombs beside it, laid by `bombers`; the learners (0 and 2,
+    far away) stand still on cells they stood on. The harness's kill count of the game's record (`tally_events`)
+    credits the same seats as the learner's step shows."""
+    cells = [(5, 4), (4, 5)]  # beside (5, 5): a blast of strength 2 reaches it
+    env = BatchedPommerman(1, auto_reset=False)
+    env.set_state(0, position({1: (5, 5)}, [(*cells[i], b) for i, b in enumerate(bombers)]))
+    seats, acting = np.array([[0, 2]]), np.ones((1, 2), bool)
+    shaping = Shaping(PPOConfig(shaping=True), 1)
+    shaping.stand(env.observations, seats, acting)
+    may_act = env.observations.alive == 1
+    actions = np.zeros((1, 4), np.int64)
+    res = env.step(actions)
+    assert res.events[0, 1, EV_DIED_IN_BLAST] and not res.done[0]
+    assert [s for s in range(4) if res.killed_by[0, 1] >> s & 1] == sorted(bombers)
+    assert res.events[0, [0, 2, 3], EV_DIED_IN_BLAST].tolist() == [0, 0, 0]  # nobody else is hit
+    step, _ = learner_step(env, res, seats, np.ones(1, bool), acting, actions, np.zeros((1, 2), bool),
+                           np.array([0]))  # fmt: skip
+    assert step.kills[0].sum(1).tolist() == credited
+    np.testing.assert_allclose(shaping.reward(step), [[reward, reward]], rtol=1e-6)
+    bombs, kicks, powerups, cause, kills = (np.zeros((1, 4), np.int64) for _ in range(5))  # as the game loop keeps
+    tally_events(res.events, res.killed_by, np.ones(1, bool), may_act, actions, np.array([[0, 1, 0, 1]]),
+                 env.step_count, bombs, kicks, powerups, np.full((1, 4), -1), cause,
+                 np.zeros((1, 4, NUM_ACTIONS), np.int64), np.zeros((1, 4), bool), kills)  # fmt: skip
+    assert kills[0].tolist() == credited
+
+
 class StepRecordingPPO(PPOLearner):
     """PPO that keeps what the harness delivered at every step (completions, rewards, events, learner seats)."""
 
     def observe(self, step) -> None:
-        kept = (step.complete.copy(), step.reward.copy(), step.events.copy(), step.seats.copy(), step.acted.copy())
+        kept = (step.complete.copy(), step.reward.copy(), step.events.copy(), step.seats.copy(), step.acted.copy(),
+                step.kills.copy())  # fmt: skip
         self.seen = [*getattr(self, "seen", []), kept]
         super().observe(step)
 
@@ -185,15 +248,17 @@ def test_rollout_rewards_are_the_games_without_shaping_and_the_game_plus_shaping
     valid = s.valid[: s.steps]
     shaped = s.shaped[: s.steps]
     assert (shaped[~valid] == 0).all() and (shaped >= 0).all() and (shaped[valid] > 0).any()
-    # every step where an opponent died gives each learner seat that acted at it at least the kill term
-    kills = 0
-    for t, (_, _, events, seats, acted) in enumerate(on.seen):
+    # each learner seat that acted at a step gets the kill term per opponent its team's bombs killed in it, and
+    # nothing for an opponent dead by its own side's bombs (the rest is at most a power-up and a new cell)
+    uncredited = 0  # random opponents die on their own bombs: deaths that earn nothing
+    for t, (_, _, events, seats, acted, credit) in enumerate(on.seen):
         dead = events[..., [EV_DIED_IN_BLAST, EV_DIED_IN_FLAMES]].any(-1)  # [B, 4]
-        died = [sum(dead[g, o] for o in range(4) if o not in seats[g]) for g in range(len(seats))]
         for g, j in np.argwhere(acted):
-            assert shaped[t, g, j] >= 0.2 * died[g] - 1e-6
-            kills += died[g]
-    assert kills > 0
+            killed = int(credit[g, seats[g]].any(0).sum())
+            died = sum(int(dead[g, o]) for o in range(4) if o not in seats[g])
+            assert 0.2 * killed - 1e-6 <= shaped[t, g, j] <= 0.2 * killed + 0.05 + 0.01 + 1e-6
+            uncredited += died - killed
+    assert uncredited > 0
     batch = on.rollout.batch(on.config.gamma, on.config.gae_lambda)
     assert len(batch["shaped"]) == len(batch["action"])
 
@@ -243,7 +308,9 @@ def test_shaping_is_off_by_default_and_its_settings_are_checked():
     assert c.shaping is False and (c.shape_kill, c.shape_powerup, c.shape_explore) == (0.2, 0.05, 0.01)
     assert c.shape_anneal_episodes == 1000
     assert "shaping" not in PPOLearner().description and "shaping" not in PPOLearner().greedy_agent().description
-    for bad, message in (({"shaping": "false"}, "shaping must be true or false"),
+    for bad, message in (({"shaping": "false"}, "shaping must be true or false, got 'false'"),
+                         ({"shaping": 1}, "shaping must be true or false, got 1"),
+                         ({"action_filter": 0}, "action_filter must be true or false, got 0"),
                          ({"shape_anneal_episodes": 0}, "at least 1"), ({"shape_anneal_episodes": 2.5}, "whole"),
                          ({"shape_kill": float("nan")}, "finite"), ({"shape_explore": "0.1"}, "finite")):  # fmt: skip
         with pytest.raises(ValueError, match=message):

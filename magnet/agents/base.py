@@ -75,6 +75,9 @@ class TrainStep:
     game_done: np.ndarray  # bool[B]: the game ended at this step
     episode: np.ndarray  # int64[B]: the training episode index of each slot's game
     events: np.ndarray  # int8[B, 4, NUM_EVENTS]: what each seat did at this step (pommerman.constants.EV_*)
+    # bool[B, 4, 4]: kills[g, k, v] when seat k's bomb killed its opponent v at this step, credited as the game
+    # records' kill counts are (magnet.harness.play.step_kills); a death by its own or a teammate's bomb is no kill
+    kills: np.ndarray
 
 
 class Learner(Agent):

@@ -40,6 +40,13 @@ def make_config(profiles: Mapping[str, Any], profile: str, overrides: Mapping[st
     return dataclasses.replace(base, **dict(overrides))
 
 
+def check_switch(name: str, value: Any) -> None:
+    """Refuse a config switch that is not a real bool: "false" from a command line is a true string, and 0 or 1
+    would pass as the switch's value while the run's records said a number."""
+    if not isinstance(value, bool):
+        raise ValueError(f"{name} must be true or false, got {value!r}")
+
+
 def seed_sequence(seed: int, *key: int) -> np.random.SeedSequence:
     """The learner's SeedSequence child `key` of the run's root seed."""
     return np.random.SeedSequence(int(seed), spawn_key=(LEARNER_STREAM, *map(int, key)))

@@ -13,7 +13,7 @@ from .seeding import EVALUATION, TOURNAMENT, TRAINING, game_seeds
 from .tournament import TeamSpec, parse_team, tournament
 
 register("checkpoint", "magnet.harness.training:checkpoint_agent")  # loaded on first use, like the built-in agents
-register("ppo-best", "magnet.harness.training:ppo_best")  # a kept checkpoint: results/cpu/ppo-best.pt
+register("ppo-best", "magnet.harness.training:ppo_best")  # a kept checkpoint (checkpoint.KEPT_AGENTS)
 
 __all__ = [
     "EVALUATION",

@@ -202,6 +202,39 @@ def scatter_actions(actions, out, acting, seats) -> None:
 
 
 @njit(cache=True)
+def died(e) -> bool:
+    """A seat's step events (int8[NUM_EVENTS]) say it died in this step, in a blast or on older flames."""
+    return e[EV_DIED_IN_BLAST] > 0 or e[EV_DIED_IN_FLAMES] > 0
+
+
+@njit(cache=True)
+def kill_credit(killed_by, owner, g, s) -> int:
+    """The seats credited with the death of seat s in game g at this step, as bits (bit k: seat k): every opponent
+    of s whose bomb's flames covered its cell (`StepResult.killed_by`; a chain credits every bomb in it). Its own
+    bomb, a teammate's and flames of an earlier step credit nobody."""
+    by = killed_by[g, s]
+    credit = 0
+    for k in range(4):
+        if (by >> k) & 1 and owner[g, k] != owner[g, s]:
+            credit |= 1 << k
+    return credit
+
+
+@njit(cache=True)
+def step_kills(events, killed_by, owner) -> np.ndarray:
+    """bool[B, 4, 4]: kills[g, k, v] when seat k's bomb killed its opponent v in this step of game g (`kill_credit`;
+    `owner[g, seat]` is the seat's team). A finished game has no events, so no kills."""
+    kills = np.zeros((events.shape[0], 4, 4), dtype=np.bool_)
+    for g in range(events.shape[0]):
+        for v in range(4):
+            if died(events[g, v]):
+                credit = kill_credit(killed_by, owner, g, v)
+                for k in range(4):
+                    kills[g, k, v] = (credit >> k) & 1 == 1
+    return kills
+
+
+@njit(cache=True)
 def tally_events(
     events, killed_by, running, may_act, actions, owner, step_count, bombs, kicks, powerups, death_step, death_cause,
     acts, own_bomb_death, kills,
@@ -209,7 +242,7 @@ def tally_events(
     """Add one step of the running games to the per-slot counts: the action of each seat that acted (alive
     before the step), its events; note each first death and its cause, and credit a blast death to the bombs
     whose flames covered the cell (`StepResult.killed_by`): to the dead seat itself when its own bomb is among
-    them, as a kill to every opponent whose bomb is (a chain credits every bomb in it; teammates score none)."""
+    them, as a kill to every opponent whose bomb is (`kill_credit`)."""
     for g in range(events.shape[0]):
         if not running[g]:
             continue
@@ -220,14 +253,13 @@ def tally_events(
             bombs[g, s] += e[EV_LAID_BOMB]
             kicks[g, s] += e[EV_KICKED_BOMB]
             powerups[g, s] += e[EV_PICKED_EXTRA_BOMB] + e[EV_PICKED_INCR_RANGE] + e[EV_PICKED_KICK]
-            if death_step[g, s] < 0 and (e[EV_DIED_IN_BLAST] > 0 or e[EV_DIED_IN_FLAMES] > 0):
+            if death_step[g, s] < 0 and died(e):
                 death_step[g, s] = step_count[g]
                 death_cause[g, s] = 1 if e[EV_DIED_IN_BLAST] > 0 else 2
-                by = killed_by[g, s]
-                own_bomb_death[g, s] = (by >> s) & 1 == 1
+                own_bomb_death[g, s] = (killed_by[g, s] >> s) & 1 == 1
+                credit = kill_credit(killed_by, owner, g, s)
                 for k in range(4):
-                    if (by >> k) & 1 and owner[g, k] != owner[g, s]:
-                        kills[g, k] += 1
+                    kills[g, k] += (credit >> k) & 1
 
 
 def warm_up() -> None:
@@ -247,6 +279,7 @@ def warm_up() -> None:
     acts, own_bomb_death = np.zeros((B, 4, NUM_ACTIONS), dtype=np.int64), np.zeros((B, 4), dtype=np.bool_)
     tally_events(res.events, res.killed_by, ~env.finished, may_act, actions, owner, env.step_count, *counts, acts,
                  own_bomb_death, counts[0].copy())  # fmt: skip
+    step_kills(res.events, res.killed_by, owner)
 
 
 def play_games(

@@ -55,8 +55,16 @@ from ..pommerman import BatchedPommerman
 from ..pommerman.constants import ACTION_NAMES
 from ..provenance import provenance
 from ..stats import summarize
-from .checkpoint import CheckpointError, compare, list_checkpoints, load_checkpoint, save_checkpoint
-from .play import GameSpec, play_games, scatter_actions, seat_acting
+from .checkpoint import (
+    KEPT_AGENTS,
+    CheckpointError,
+    compare,
+    kept_path,
+    list_checkpoints,
+    load_checkpoint,
+    save_checkpoint,
+)
+from .play import GameSpec, play_games, scatter_actions, seat_acting, step_kills
 from .seeding import EVALUATION_ROOT, evaluation_seeds, rival_seed, training_seed_text, training_seeds
 from .store import atomic_write_bytes, atomic_write_json
 from .tasks import OWN_OUTCOME, check_task, seat_rewards, start_games
@@ -200,16 +208,13 @@ def checkpoint_agent(path: str, device: str = "cpu") -> Agent:
     return learner.greedy_agent()
 
 
-KEPT = Path(__file__).resolve().parents[2] / "results" / "cpu"  # agents kept by the cpu-scale reports
-PPO_BEST = "ppo-best.pt"  # the best run of `make figure-ppo SCALE=cpu`, kept there by magnet.report.ppo
-
-
 def ppo_best(device: str = "cpu") -> Agent:
-    """The greedy player of the best cpu-scale PPO run of `make figure-ppo` (an addition; registry `ppo-best`)."""
-    path = KEPT / PPO_BEST
+    """The greedy player of the best cpu-scale PPO run of `make figure-ppo` (an addition; registry `ppo-best`),
+    kept by magnet.report.ppo where `KEPT_AGENTS` says."""
+    path = kept_path("ppo-best")
     if not path.is_file():
-        raise CheckpointError(f"ppo-best: {path} is missing; `make figure-ppo SCALE=cpu` keeps the best run's final "
-                              "checkpoint there")  # fmt: skip
+        raise CheckpointError(f"ppo-best: {path} is missing; `{KEPT_AGENTS['ppo-best'].make}` keeps the best run's "
+                              "final checkpoint there")  # fmt: skip
     return checkpoint_agent(str(path), device)
 
 
@@ -282,11 +287,12 @@ class TrainingTeam:
 
 
 def _transitions(
-    team: TrainingTeam, seats, acted, running, actions, res, alive_after, episode, obs, task: str = "standard"
+    team: TrainingTeam, seats, acted, running, actions, res, alive_after, episode, obs, kills, task: str = "standard"
 ) -> TrainStep:
     """The step as the team's learner sees it, with the dead-agent rule applied: a seat that died before the end
     completes at game end with the final reward times gamma^(T - t_death) (`obs`: after the step); the task
-    says whether that final reward is the team's or the seat's own (`tasks.seat_rewards`)."""
+    says whether that final reward is the team's or the seat's own (`tasks.seat_rewards`). `kills` is the
+    step's kill credit (`play.step_kills`), the same for both teams."""
     done = res.done
     t = obs.step_count.astype(np.int64) - 1  # [B]: the step at which these actions were taken
     died = acted & ~alive_after & ~done[:, None]  # dead before the end: completes at game end
@@ -301,7 +307,7 @@ def _transitions(
     reward = np.where(terminal, seat_rewards(task, team_reward, dead) * discount, 0.0).astype(np.float32)
     return TrainStep(
         obs=obs, seats=seats, running=running, acted=acted, actions=actions, complete=complete, reward=reward,
-        terminal=terminal, game_done=done, episode=episode, events=res.events,
+        terminal=terminal, game_done=done, episode=episode, events=res.events, kills=kills,
     )  # fmt: skip
 
 
@@ -415,10 +421,11 @@ class TrainingRound:
                 res = env.step(actions)
             steps += int(running.sum())
             after = env.observations
+            kills = step_kills(res.events, res.killed_by, owner)
             for t, team in learners:
                 alive_after = np.take_along_axis(after.alive, team_seats[t], axis=1) == 1
                 step = _transitions(
-                    team, team_seats[t], acted[t], running, actions, res, alive_after, episode, after, self.task
+                    team, team_seats[t], acted[t], running, actions, res, alive_after, episode, after, kills, self.task
                 )
                 with phase("observe"):
                     team.learner.observe(step)

@@ -114,10 +114,12 @@ def write_table(rows: pd.DataFrame, levels: pd.DataFrame | None, budget: Budget,
 
 
 def keep_best(suite: Suite, rows: pd.DataFrame, scale: str, results: Path, out: Path) -> tuple[str, Path | None]:
-    """Copy the newest checkpoint of the run with the highest final win % to out/ppo-best.pt: what was kept, in
-    words, and the copy's path (None when none was)."""
-    from ..harness.checkpoint import list_checkpoints
-    from ..harness.training import PPO_BEST
+    """Copy the newest checkpoint of the run with the highest final win % into `out` under its name in the table
+    of kept agents (ppo-best.pt): what was kept, in words, and the copy's path (None when none was)."""
+    from ..harness.checkpoint import KEPT_AGENTS, list_checkpoints
+
+    kept = KEPT_AGENTS["ppo-best"]
+    name = Path(kept.path).name
 
     if rows.empty:
         return "No finished run: `ppo-best` not written.", None
@@ -129,11 +131,11 @@ def keep_best(suite: Suite, rows: pd.DataFrame, scale: str, results: Path, out: 
             if unit["seed"] == best["seed"] and unit.get("learn", True):
                 found = list_checkpoints(Path(unit["out"]) / "checkpoints")
                 if found:
-                    shutil.copyfile(found[-1], out / PPO_BEST)
-                    text = (f"`ppo-best` (`results/{scale}/{PPO_BEST}`, e.g. `magnet-bench tournament ppo-best "
+                    shutil.copyfile(found[-1], out / name)
+                    text = (f"`ppo-best` (`results/{scale}/{name}`, e.g. `magnet-bench tournament ppo-best "
                             f"heuristic`): the final checkpoint of run seed {best['seed']} of \"{best['group']}\", "
                             f"{best['final']:.1f}% wins in its last evaluation.")  # fmt: skip
-                    return text, out / PPO_BEST
+                    return text, out / name
     return "The best run's checkpoint was not found: `ppo-best` not written.", None
 
 
