@@ -104,6 +104,60 @@ def welch(a: Iterable[float], b: Iterable[float]) -> dict:
     return {"test": "Welch t over runs", "difference": diff, "p": float(res.pvalue), "n": [int(x.size), int(y.size)]}
 
 
+def contrast(groups: Sequence[Iterable[float]], weights: Sequence[float], confidence: float = CONFIDENCE) -> dict:
+    """A linear contrast sum_g w_g mean_g over independent groups of runs, with a Welch-Satterthwaite t interval.
+
+    A 2 x 2 design's main effect (the difference a module makes, averaged over the other switch) is the contrast
+    (+1/2, +1/2, -1/2, -1/2) of the four cells: each cell keeps its own variance, and the other switch's effect
+    stays out of the noise, which pooling the two cells of a side into one Welch test would put in. With two
+    groups and weights (1, -1) it is Welch's t. `se` and `df` are returned for power calculations."""
+    cells = [np.asarray(list(g), np.float64) for g in groups]
+    w = np.asarray(weights, np.float64)
+    if len(cells) != w.size or any(c.size == 0 for c in cells):
+        raise ValueError("a contrast needs one weight per group and at least one run in every group")
+    n = [int(c.size) for c in cells]
+    estimate = float(sum(wi * c.mean() for wi, c in zip(w, cells, strict=True)))
+    out = {"test": "Welch-Satterthwaite contrast over runs", "difference": estimate, "p": None, "ci": None,
+           "se": None, "df": None, "n": n}  # fmt: skip
+    if min(n) < 2:
+        return out
+    parts = np.array([wi**2 * c.var(ddof=1) / c.size for wi, c in zip(w, cells, strict=True)])
+    se2 = float(parts.sum())
+    if se2 == 0:
+        return out
+    df = se2**2 / float(sum(q**2 / (k - 1) for q, k in zip(parts, n, strict=True) if q > 0))
+    se = math.sqrt(se2)
+    half = float(_stats.t.ppf(0.5 + confidence / 2, df)) * se
+    p = float(2 * _stats.t.sf(abs(estimate) / se, df))
+    return out | {"p": p, "ci": [estimate - half, estimate + half], "se": se, "df": df}
+
+
+def contrast_power(sd: float, runs: int, weights: Sequence[float], delta: float, alpha: float = 0.05) -> float:
+    """The power of the two-sided contrast test (`contrast`) to detect a true contrast `delta`, with `runs` runs
+    per group of standard deviation `sd` (equal in every group), from the noncentral t distribution."""
+    if runs < 2:
+        return float("nan")
+    w2 = float(np.sum(np.square(weights)))
+    if sd <= 0:
+        return 1.0
+    se = sd * math.sqrt(w2 / runs)
+    df = len(weights) * (runs - 1)
+    crit = float(_stats.t.ppf(1 - alpha / 2, df))
+    shift = abs(delta) / se
+    upper = float(_stats.nct.sf(crit, df, shift))
+    lower = float(_stats.nct.cdf(-crit, df, shift))  # the wrong tail: NaN in scipy far out, where it is ~0
+    return min(1.0, upper + (0.0 if math.isnan(lower) else lower))
+
+
+def runs_for_power(sd: float, weights: Sequence[float], delta: float, power: float = 0.8, alpha: float = 0.05,
+                   most: int = 1000) -> int | None:  # fmt: skip
+    """The fewest runs per group for which `contrast_power` reaches `power` (None: more than `most`)."""
+    for runs in range(2, most + 1):
+        if contrast_power(sd, runs, weights, delta, alpha) >= power:
+            return runs
+    return None
+
+
 def two_proportions(k1: int, n1: int, k2: int, n2: int) -> dict:
     """Two-sided z-test of k1/n1 - k2/n2 with the pooled proportion (games as trials)."""
     p1, p2 = k1 / n1, k2 / n2

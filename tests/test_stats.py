@@ -7,7 +7,17 @@ import math
 import numpy as np
 import pytest
 
-from magnet.stats import proportion, stratified_bootstrap, summarize, t_interval, wilson
+from magnet.stats import (
+    contrast,
+    contrast_power,
+    proportion,
+    runs_for_power,
+    stratified_bootstrap,
+    summarize,
+    t_interval,
+    welch,
+    wilson,
+)
 
 Z95 = 1.959963984540054
 
@@ -97,3 +107,35 @@ def test_summarize_counts_for_team_a_overall_and_by_seats():
     assert a["mean_length"] == pytest.approx(830 / 3)
     empty = summarize([])
     assert empty["games"] == 0 and empty["win_rate"] is None and empty["by_seats"]["13"]["mean_length"] is None
+
+
+def test_a_two_group_contrast_is_welchs_t_and_a_main_effect_keeps_the_other_switch_out_of_the_noise():
+    rng = np.random.default_rng(5)
+    a, b = rng.normal(1.0, 1.0, 5), rng.normal(0.0, 2.0, 7)
+    two = contrast([a, b], [1, -1])
+    assert two["difference"] == pytest.approx(a.mean() - b.mean())
+    assert two["p"] == pytest.approx(welch(a, b)["p"], rel=1e-9)
+    assert two["ci"][0] < two["difference"] < two["ci"][1]
+    # 2 x 2: the module lowers the loss by 1 in both strata; the other switch shifts it by 10. Pooling each side's
+    # two cells into one Welch test buries the effect under the other switch's 10; the contrast finds it.
+    on_x, off_x = rng.normal(0.0, 0.3, 6), rng.normal(1.0, 0.3, 6)
+    on_y, off_y = rng.normal(10.0, 0.3, 6), rng.normal(11.0, 0.3, 6)
+    main = contrast([off_x, off_y, on_x, on_y], [0.5, 0.5, -0.5, -0.5])
+    assert main["difference"] == pytest.approx(1.0, abs=0.3) and main["p"] < 1e-4
+    assert welch(np.r_[off_x, off_y], np.r_[on_x, on_y])["p"] > 0.05
+    with pytest.raises(ValueError, match="one weight per group"):
+        contrast([a], [1, -1])
+
+
+def test_power_of_a_contrast_agrees_with_simulation_and_the_textbook_sample_size():
+    # two groups, effect one standard deviation, 80% power at alpha 0.05: 17 runs a group (noncentral t)
+    assert runs_for_power(1.0, [1, -1], 1.0) == 17
+    assert runs_for_power(1.0, [0.5, 0.5, -0.5, -0.5], 1.0) == 9  # the four cells' main effect needs fewer
+    rng = np.random.default_rng(11)
+    weights, runs, delta = [0.5, 0.5, -0.5, -0.5], 6, 0.8
+    hits = 0
+    for _ in range(2000):
+        cells = [rng.normal(delta if w > 0 else 0.0, 1.0, runs) for w in weights]
+        hits += contrast(cells, weights)["p"] < 0.05
+    want = contrast_power(1.0, runs, weights, delta)
+    assert abs(hits / 2000 - want) < 0.04, (hits / 2000, want)  # 2,000 draws: binomial sd about 0.011

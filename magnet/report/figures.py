@@ -14,9 +14,10 @@ import pandas as pd  # noqa: E402
 
 from ..stats import RATE_INTERVAL_METHOD, rate_over_runs, t_interval, wilson  # noqa: E402
 from ..suite import Budget, Suite, load_suite  # noqa: E402
-from .gate import LEVEL_LABELS  # noqa: E402
+from .gate import LEVEL_LABELS, learning_gate  # noqa: E402
+from .graphloss import graph_loss_effects, power_sentence  # noqa: E402
 from .levels import level, read_levels  # noqa: E402
-from .runs import Runs, final_points, load_runs, paper_results  # noqa: E402
+from .runs import Runs, load_runs, paper_results  # noqa: E402
 
 LABELS = {
     "magnet-sa-gs-mg": "MAGNet-SA-GS-MG", "magnet-sa-gs": "MAGNet-SA-GS", "magnet-sa-mg": "MAGNet-SA-MG",
@@ -121,9 +122,9 @@ def ppo_lines(ax, scale: str, results: Path, suite: Suite | str = "ppo") -> str:
     if curves.empty:
         return ""
     for (group, runs), style in zip(curves.groupby("group", sort=False), ("-", "--"), strict=False):
-        last = final_points(runs, "ppo")
-        rate = 100 * last["wins"].sum() / last["games"].sum()
-        episodes = int(last["episodes"].max())
+        ppo = runs[runs["agent"] == "ppo"]
+        (pooled,) = learning_gate(ppo, None).itertuples()  # a group trains one agent against one team
+        rate, episodes = pooled.win, int(ppo["episodes"].max())  # the runs' last points, pooled as the gate does
         ax.axhline(rate, color="tab:olive", linestyle=style, linewidth=1.2,
                    label=f"{group} (an addition), {episodes:,} episodes: {rate:.1f}%")  # fmt: skip
     return (" Olive lines: PPO, an addition to the paper's agents (suites/ppo.toml), its final win % pooled over its "
@@ -215,7 +216,8 @@ def figure_graph_loss(runs: Runs, budget: Budget, scale: str, out: Path) -> list
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     bands = "Student-t over runs of the loss (none with one run)"
-    caption_title(fig, figure_caption(budget, scale, "Graph loss during graph pre-training", bands=bands))
+    caption = figure_caption(budget, scale, "Graph loss during graph pre-training", bands=bands)
+    caption_title(fig, caption + power_sentence(graph_loss_effects(runs)))
     return save_figure(fig, out, "figure-graph-loss")
 
 

@@ -21,6 +21,7 @@ from ..provenance import provenance
 from ..stats import binomial_vs_half, two_proportions, verdict, welch
 from ..suite import RESULTS_DIR, SUITES_DIR, Suite, load_suite
 from .gate import NO_LEARNING, gate_row, heuristic_curves, learning_gate, levels_not_measured, runs_text
+from .graphloss import MEASURES, MODULES, RELATIVE_EFFECT, effect_lines, graph_loss_effects, rules_out
 from .levels import level, read_levels
 from .runs import Runs, final_points, load_runs
 from .tables import SWITCHES, switches
@@ -98,14 +99,13 @@ def _claims(loaded: dict[str, tuple[Suite, Runs]], scale: str, levels: pd.DataFr
         claims.append({"claim": f"MAGnet-SA-GS-MG beats {other} (final win rate, Fig. 2a)", "test": test,
                        "compares": compares})  # fmt: skip
     loss = loaded.get("figure-graph-loss")
-    for key, label in (("sa", "self-attention"), ("gs", "graph sharing")):
+    effects = graph_loss_effects(loss[1]) if loss is not None else pd.DataFrame()
+    for key, label in MODULES:
         test = None
-        frame = loss[1].extra.get("graph_loss") if loss is not None else None
-        if frame is not None and not frame.empty:
-            last = frame.loc[frame.groupby(["agent", "seed"])["episodes"].idxmax()]
-            with_it = last[[switches(a)[key] for a in last["agent"]]]["graph_loss_per_row"]
-            without = last[[not switches(a)[key] for a in last["agent"]]]["graph_loss_per_row"]
-            test = welch(without, with_it)  # positive difference: the module lowers the loss
+        for measure in MEASURES:  # the fixed-games loss where it was measured, else the online one
+            found = effects[(effects["key"] == key) & (effects["measure"] == measure)] if len(effects) else effects
+            if test is None and len(found):
+                test = found.iloc[0].to_dict() | {"test": f"main effect over runs, {measure} loss"}
         claims.append({"claim": f"{label} lowers the final graph loss (Fig. 3b)", "test": test})
     h2h = loaded.get("figure-graph-evaluation")
     test, compares = None, []
@@ -168,8 +168,11 @@ def _claim_line(c: dict) -> str:
         return f"| {c['claim']} | {c['shown']} | - | - | {c['blocked']} |"
     p = "-" if t["p"] is None else f"{t['p']:.3g}"
     v = verdict(t)
-    return (f"| {c['claim']} | {t['test']} (n = {t['n']}) | {t['difference']:+.3f} | {p} | "
-            f"{v if v != 'undecided' else 'undecided at this budget'} |")  # fmt: skip
+    ci = "" if t.get("ci") is None else f" [{t['ci'][0]:+.3f}, {t['ci'][1]:+.3f}]"
+    decided = v if v != "undecided" else "undecided at this budget"
+    if rules_out(t):
+        decided += f" (a difference of {RELATIVE_EFFECT:.0%} either way is excluded)"
+    return f"| {c['claim']} | {t['test']} (n = {t['n']}) | {t['difference']:+.3f}{ci} | {p} | {decided} |"
 
 
 def write_report(scale: str, results: Path = RESULTS_DIR, suites: list[Suite] | None = None) -> Path:
@@ -208,6 +211,8 @@ def write_report(scale: str, results: Path = RESULTS_DIR, suites: list[Suite] | 
             lines += [f"### {path.stem}", "", path.read_text(), ""]
     for path in sorted(out.glob("*.png")):
         lines += [f"![{path.stem}]({path.name})", ""]
+    if "figure-graph-loss" in loaded:
+        lines += effect_lines(graph_loss_effects(loaded["figure-graph-loss"][1]))
     lines += ["## The paper's claims", "", "| claim | test | difference | p | verdict |", "|---|---|---|---|---|"]
     lines += [_claim_line(_gate_claim(c, gates, levels, scale)) for c in _claims(loaded, scale, levels)]
     path = out / "REPORT.md"
