@@ -130,6 +130,31 @@ def test_head_to_head_both_teams_learn_with_opposite_rewards():
     assert result.learner.rng.bit_generator.state != result.rival.rng.bit_generator.state
 
 
+class StillLearner(AuditLearner):
+    """An audit learner whose greedy policy always stops: the other team's evaluation must be its own."""
+
+    def greedy_agent(self):
+        return make("static")
+
+
+register("test-still", StillLearner)
+
+
+def test_head_to_head_evaluates_the_other_team_too_on_the_same_games():
+    result = train("test-audit", episodes=8, batch_games=4, eval_games=40, opponent="test-still",
+                   opponent_learns=True)  # fmt: skip
+    heuristic = make("heuristic")
+    mine = evaluate_agent(RandomAgent(), heuristic, 40)
+    theirs = evaluate_agent(make("static"), heuristic, 40)
+    assert mine["wins"] != theirs["wins"], "pick games that tell the two policies apart"
+    for row in result.curve.to_dict("records"):
+        assert (row["wins"], row["games"]) == (mine["wins"], 40)
+        assert (row["rival_wins"], row["rival_games"]) == (theirs["wins"], 40)
+        assert (row["rival_win_lo"], row["rival_win_hi"]) == pytest.approx(theirs["win_ci"])
+    alone = train("test-audit", episodes=8, batch_games=4, eval_games=6)
+    assert "rival_wins" not in alone.curve  # a fixed opponent has nothing to evaluate
+
+
 def test_evaluation_seeds_are_fixed_and_alternate_seats():
     games = evaluation_games(7, 6)
     assert [g.seats_a for g in games] == ["02", "13"] * 3

@@ -18,7 +18,9 @@ Every `eval_every` episodes (and before the first and after the last) the
 learner's greedy agent plays `eval_games` games against the fixed team on a
 fixed list of evaluation seeds, `SeedSequence(eval_seed, spawn_key=
 (EVALUATION, 0, i))`, the same for every agent and checkpoint (common random
-numbers); the curve stores win / tie / loss % with Wilson 95% intervals.
+numbers); the curve stores win / tie / loss % with Wilson 95% intervals. In
+head-to-head training (both teams learning) both teams' greedy policies play
+those games against the heuristic team, the other team's in `rival_*` columns.
 
 A curriculum (`curriculum`, e.g. static -> mover -> random -> heuristic)
 replaces the fixed team by a list of them: training starts against the first,
@@ -591,6 +593,14 @@ def train(
             row |= {"stage": stage, "stage_opponent": name, "stage_win_rate": summary_stage["win_rate"],
                     "stage_win_lo": lo, "stage_win_hi": hi, "promoted": promoted}  # fmt: skip
             stage += int(promoted)
+        if rival is not None:  # head to head: the other team's greedy policy on the same games shows if it learned
+            rival.eval()
+            theirs = evaluate_agent(rival.greedy_agent(), eval_opponent, settings.eval_games, settings.eval_seed,
+                                    settings.eval_batch, settings.task)  # fmt: skip
+            rival.train()
+            lo, hi = theirs["win_ci"]
+            row |= {"rival_wins": theirs["wins"], "rival_games": theirs["games"],
+                    "rival_win_rate": theirs["win_rate"], "rival_win_lo": lo, "rival_win_hi": hi}  # fmt: skip
         learner.train()
         curve.append(row | {"eval_seconds": round(time.perf_counter() - begun, 3)})
         last_win = summary["win_rate"]

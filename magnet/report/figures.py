@@ -14,7 +14,7 @@ import pandas as pd  # noqa: E402
 
 from ..stats import RATE_INTERVAL_METHOD, rate_over_runs, t_interval, wilson  # noqa: E402
 from ..suite import Budget, Suite, load_suite  # noqa: E402
-from .gate import LEVEL_LABELS, learning_gate  # noqa: E402
+from .gate import LEVEL_LABELS, learning_gate, rival_curves  # noqa: E402
 from .graphloss import graph_loss_effects, power_sentence  # noqa: E402
 from .levels import level, read_levels  # noqa: E402
 from .runs import Runs, load_runs, paper_results  # noqa: E402
@@ -236,8 +236,27 @@ def head_to_head_blocks(episodes: pd.DataFrame, block: int) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def team_levels(curves: pd.DataFrame) -> pd.DataFrame:
+    """Each team of the head-to-head runs against the heuristic team at the first and the last evaluation point:
+    wins / games pooled over runs with the Wilson 95% interval (team, agent, point, episodes, wins, games, win,
+    lo, hi); the other team's rows come from `gate.rival_curves`, empty for runs that predate them."""
+    rows = []
+    if curves.empty:
+        return pd.DataFrame(rows)
+    for team, frame in (("shared", curves), ("individual", rival_curves(curves))):
+        for agent, group in frame.groupby("agent"):
+            for point, pick in (("start", "idxmin"), ("end", "idxmax")):
+                at = group.loc[getattr(group.groupby("seed")["episodes"], pick)()]
+                wins, games = int(at["wins"].sum()), int(at["games"].sum())
+                lo, hi = wilson(wins, games)
+                rows.append({"team": team, "agent": agent, "point": point, "episodes": int(at["episodes"].max()),
+                             "wins": wins, "games": games, "win": 100 * wins / games, "lo": 100 * lo,
+                             "hi": 100 * hi})  # fmt: skip
+    return pd.DataFrame(rows)
+
+
 def figure_graph_evaluation(runs: Runs, budget: Budget, scale: str, out: Path) -> list[Path]:
-    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    fig, (ax, own) = plt.subplots(1, 2, figsize=(12, 4.5), gridspec_kw={"width_ratios": [3, 2]})
     if not runs.episodes.empty:
         blocks = head_to_head_blocks(runs.episodes, budget.block_episodes)
         for (agent, opponent), group in blocks.groupby(["agent", "opponent"]):
@@ -253,6 +272,24 @@ def figure_graph_evaluation(runs: Runs, budget: Budget, scale: str, out: Path) -
     ax.set_ylim(0, 100)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
+    levels = read_levels(Path(out).parent, scale)
+    teams = team_levels(runs.curves)
+    for k, (agent, group) in enumerate(teams.groupby("agent", sort=False) if len(teams) else []):
+        group = group.set_index("point").loc[["start", "end"]]
+        x = np.arange(2) + (k - 0.5) * 0.2
+        err = [group["win"] - group["lo"], group["hi"] - group["win"]]
+        own.errorbar(x, group["win"], yerr=err, fmt="o", capsize=4, label=LABELS.get(agent, agent))
+    level_lines(own, levels)
+    own.set_xticks([0, 1], ["first evaluation", "last evaluation"])
+    own.set_xlim(-0.6, 1.6)
+    own.set_ylim(0, 100)
+    own.set_ylabel("Win % against the heuristic team")
+    own.set_title("Each team against the heuristic team (pooled over runs)")
+    own.grid(alpha=0.3)
+    own.legend(fontsize=8)
     what = f"Shared vs individual graphs, blocks of {budget.block_episodes}"
-    caption_title(fig, figure_caption(budget, scale, what), 8)
+    own_caption = (" Right: each team's greedy policy against the heuristic team on the same evaluation games, "
+                   "Wilson 95% over the pooled games; a head to head between teams that did not learn is not a "
+                   "verdict (docs/PROTOCOL.md#learning-gate).")  # fmt: skip
+    caption_title(fig, figure_caption(budget, scale, what) + own_caption + levels_caption(levels, scale), 8)
     return save_figure(fig, out, "figure-graph-evaluation")

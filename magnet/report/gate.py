@@ -44,13 +44,30 @@ def runs_text(values) -> str:
 def heuristic_curves(suite: Suite, runs: Runs) -> pd.DataFrame:
     """The curve points of the suite's runs whose greedy evaluations were standard games against the heuristic
     team: runs trained against it, and head-to-head runs (both teams learning), which the harness evaluates
-    against it."""
+    against it, both teams (the other team's rows from `rival_curves`)."""
     if runs.curves.empty:
         return runs.curves
     pairs = {(a, g.opponent) for g in suite.train for a in g.agents
              if g.task == "standard" and (g.opponent == "heuristic" or g.opponent_learns)}  # fmt: skip
     keep = [(a, o) in pairs for a, o in zip(runs.curves["agent"], runs.curves["opponent"], strict=True)]
-    return runs.curves[keep]
+    head_to_head = {(a, g.opponent) for g in suite.train for a in g.agents
+                    if g.task == "standard" and g.opponent_learns}  # fmt: skip
+    rivals = [(a, o) in head_to_head for a, o in zip(runs.curves["agent"], runs.curves["opponent"], strict=True)]
+    return pd.concat([runs.curves[keep], rival_curves(runs.curves[rivals])], ignore_index=True)
+
+
+def rival_curves(curves: pd.DataFrame) -> pd.DataFrame:
+    """Head-to-head runs' curve points seen from the other team: its greedy evaluations against the heuristic team
+    on the same games (the harness's rival_* columns), with agent and opponent swapped; none for runs that
+    predate them."""
+    if curves.empty or "rival_games" not in curves:
+        return curves.iloc[0:0]
+    found = curves.dropna(subset=["rival_games"])
+    return pd.DataFrame({
+        "agent": found["opponent"], "opponent": found["agent"], "seed": found["seed"], "episodes": found["episodes"],
+        "wins": found["rival_wins"].astype(int), "games": found["rival_games"].astype(int),
+        "win_rate": found["rival_win_rate"], "win_lo": found["rival_win_lo"], "win_hi": found["rival_win_hi"],
+    })  # fmt: skip
 
 
 def learning_gate(curves: pd.DataFrame, levels: pd.DataFrame | None, at: int | None = None) -> pd.DataFrame:

@@ -114,11 +114,13 @@ def _claims(loaded: dict[str, tuple[Suite, Runs]], scale: str, levels: pd.DataFr
         block = h2h[0].budget(scale).block_episodes
         last = ep[ep["episode"] >= max(0, int(ep["episode"].max()) + 1 - block)]
         test = binomial_vs_half(int((last["result"] == "win").sum()), len(last))
-        # the shared-graph team is evaluated against the heuristic team in its own head-to-head runs; the
-        # individual-graph team is not, so its gate is that of its runs trained against the heuristic team
+        # both teams are evaluated against the heuristic team in the head-to-head runs (the other team's rows:
+        # gate.rival_curves); runs that predate that gate the individual-graph team on Table 1's runs
+        rivals = "rival_games" in h2h[1].curves and h2h[1].curves["rival_games"].notna().any()
         for group in (g for g in h2h[0].train if g.opponent_learns):
             compares += [("figure-graph-evaluation", a, group.opponent) for a in group.agents]
-            compares.append(("table1", group.opponent, "heuristic"))
+            compares += ([("figure-graph-evaluation", group.opponent, a) for a in group.agents] if rivals
+                         else [("table1", group.opponent, "heuristic")])  # fmt: skip
     claims.append({"claim": "the shared graph beats individual graphs head to head (Fig. 3a, last block)",
                    "test": test, "compares": compares})  # fmt: skip
     return claims
