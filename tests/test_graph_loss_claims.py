@@ -6,13 +6,12 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
+from conftest import run_suite_file
 
 from magnet.report.graphloss import GRAPH_NETWORKS, graph_loss_effects
 from magnet.report.paper import write_report
 from magnet.report.runs import load_runs
-from magnet.runner import run_suite
 from magnet.stats import contrast
-from magnet.suite import load_suite
 
 SUITE = """
 [suite]
@@ -36,13 +35,7 @@ batch_games = 2
 
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("tinyloss")
-    (folder / "tinyloss.toml").write_text(SUITE)
-    suite = load_suite(folder / "tinyloss.toml")
-    results = folder / "results"
-    out = run_suite(suite, "smoke", results=results, workers=1, progress=False)
-    assert out["missing"] == []
-    return suite, results
+    return run_suite_file(tmp_path_factory.mktemp("tinyloss"), "figure-graph-loss", SUITE)
 
 
 def _final_fixed_losses(results) -> dict[str, list[float]]:

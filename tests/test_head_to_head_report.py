@@ -5,13 +5,12 @@ from __future__ import annotations
 
 import pandas as pd
 import pytest
+from conftest import run_suite_file
 
 from magnet.report.figures import team_levels
 from magnet.report.gate import heuristic_curves, learning_gate
 from magnet.report.paper import write_report
 from magnet.report.runs import load_runs
-from magnet.runner import run_suite
-from magnet.suite import load_suite
 
 SUITE = """
 [suite]
@@ -42,18 +41,12 @@ block_episodes = 2
 
 @pytest.fixture(scope="module")
 def head_to_head(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("h2h")
-    (folder / "h2h.toml").write_text(SUITE)
-    suite = load_suite(folder / "h2h.toml")
-    results = folder / "results"
-    out = run_suite(suite, "smoke", results=results, workers=1, progress=False)
-    assert out["missing"] == []
-    return suite, results, out
+    return run_suite_file(tmp_path_factory.mktemp("h2h"), "figure-graph-evaluation", SUITE)
 
 
 def test_both_teams_are_evaluated_stored_and_drawn(head_to_head):
-    suite, results, out = head_to_head
-    png, pdf = out["written"]["figure-graph-evaluation"]
+    suite, results = head_to_head
+    pdf = results / "smoke" / "figure-graph-evaluation.pdf"
     assert open(pdf, "rb").read(5) == b"%PDF-"
     for run in (results / "smoke" / "runs").iterdir():
         curve = pd.read_parquet(run / "curve.parquet")
@@ -67,7 +60,7 @@ def test_both_teams_are_evaluated_stored_and_drawn(head_to_head):
 
 
 def test_the_individual_graph_team_is_gated_on_its_own_head_to_head_evaluations(head_to_head):
-    suite, results, _ = head_to_head
+    suite, results = head_to_head
     runs = load_runs(suite, "smoke", results)
     gate = learning_gate(heuristic_curves(suite, runs), None)
     pairs = set(zip(gate["agent"], gate["opponent"], strict=True))
