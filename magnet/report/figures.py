@@ -196,6 +196,8 @@ def figure_graph_loss(runs: Runs, budget: Budget, scale: str, out: Path) -> list
             (line,) = fixed.plot(group["episodes"], group["mean"], marker="o", markersize=3,
                                  label=LABELS.get(agent, agent))  # fmt: skip
             fixed.fill_between(group["episodes"], group["lo"], group["hi"], color=line.get_color(), alpha=0.2)
+    if frame is not None and "stage" in frame:
+        frame = frame[frame["stage"] == 1]  # stage 2's blocks score graphs of the learners' own play, not Fig. 3b's
     if frame is not None and not frame.empty:
         blocks = graph_loss_blocks(frame)
         for agent, group in blocks.groupby("agent"):
@@ -209,7 +211,7 @@ def figure_graph_loss(runs: Runs, budget: Budget, scale: str, out: Path) -> list
     for ax, title in (
         (raw, "Graph loss per graph row (Eq. 5), training games"),
         (norm, "Normalised by the first block"),
-        (fixed, "On fixed games (same steps every point)"),
+        (fixed, "On fixed games (same steps every point; primary)"),
     ):
         ax.set_xlabel("Stage-1 episodes")
         ax.set_title(title)
