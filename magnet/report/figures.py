@@ -266,14 +266,19 @@ def figure_graph_evaluation(runs: Runs, budget: Budget, scale: str, out: Path) -
             (line,) = ax.plot(group["episodes"], group["mean"], marker="o", markersize=3, label=label)
             ax.fill_between(group["episodes"], group["lo"], group["hi"], color=line.get_color(), alpha=0.2)
     paper = paper_results()["figure3a"]
-    ax.plot(paper["episodes"], paper["shared_vs_separated"], color="grey", linestyle=":",
-            label="paper, Fig. 3a (digitised; x as drawn)")  # fmt: skip
+    # The paper's curve on its own (top) axis: its 500,000 episodes would squeeze a smaller budget's curve onto x = 0.
+    top = ax.twiny()
+    top.plot(paper["episodes"], paper["shared_vs_separated"], color="grey", linestyle=":",
+             label="paper, Fig. 3a (digitised; top axis, x as drawn)")  # fmt: skip
+    top.set_xlabel("Paper's stage-2 episodes", fontsize=8, color="grey")
+    top.tick_params(axis="x", labelsize=7, colors="grey")
     ax.axhline(50, color="black", linewidth=0.8)
     ax.set_xlabel("Stage-2 episodes (both teams learning)")
     ax.set_ylabel("Win % of the shared-graph team")
     ax.set_ylim(0, 100)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    handles = ax.get_legend_handles_labels()[0] + top.get_legend_handles_labels()[0]
+    ax.legend(handles=handles, fontsize=8, loc="upper left")
     levels = read_levels(Path(out).parent, scale)
     teams = team_levels(runs.curves)
     for k, (agent, group) in enumerate(teams.groupby("agent", sort=False) if len(teams) else []):
