@@ -11,7 +11,7 @@ import pytest
 from magnet.harness.checkpoint import list_checkpoints
 from magnet.harness.seeding import EVALUATION_ROOT, evaluation_seeds
 from magnet.replay import load
-from magnet.report.regression import compare, update_reference
+from magnet.report.regression import compare, snapshot, update_reference
 from magnet.runner import run_suite
 from magnet.suite import (
     SUITES_DIR,
@@ -191,6 +191,20 @@ def test_suite_runs_skips_finished_units_and_checks_against_its_reference(tmp_pa
     ref_path.write_text(json.dumps(ref))
     bad, _ = compare(suite, "smoke", results, reference)
     assert len(bad) == 1 and bad[0].startswith("stage-1 graph loss falls (fixed games), magnet: missing (reference at")
+    # a learned rate far outside the new run's interval: a regression against a reference of this CPU model, only
+    # printed against another model's (float rounding differs there from the first update on)
+    ref["holds"] = {}
+    now = snapshot(suite, "smoke", results)["statistical"]
+    trained = next(k for k in now if k.startswith("trained "))
+    far = 0 if now[trained]["wins"] / now[trained]["games"] >= 0.5 else now[trained]["games"]
+    ref["statistical"][trained] = {"wins": far, "games": now[trained]["games"]}
+    ref_path.write_text(json.dumps(ref))
+    bad, _ = compare(suite, "smoke", results, reference)
+    assert len(bad) == 1 and bad[0].startswith(trained)
+    ref["cpu"] = "another CPU model"
+    ref_path.write_text(json.dumps(ref))
+    bad, good = compare(suite, "smoke", results, reference)
+    assert bad == [] and any(g.startswith(trained) and "not compared" in g for g in good)
 
 
 COSTS = """

@@ -5,8 +5,12 @@ run's first round of training games (played before any learning changed the
 policy). Learned outcomes must agree statistically: each reference win rate
 (greedy before and after training, and the training games' own in the first
 and last quarter) lies inside the new run's 99% Wilson interval. Checks that held must still hold (the
-stage-1 graph loss falls, as the learning check judges it). `update_reference` rewrites
-the reference deliberately (`make smoke-update`), stamped with its commit.
+stage-1 graph loss falls, as the learning check judges it). A learned outcome (the trained rate, the last
+quarter's) is compared only against a reference made on the same CPU model: another CPU's float kernels round
+differently, a run's updates drift apart from the first one on, and a learner that has not converged ends at
+another rate (the DQN check read 359 and 44 of 400 on two CPU models, same code and seed); there the checks
+that held (the learning check passes, its control fails) are the test, and the rate is printed beside them.
+`update_reference` rewrites the reference deliberately (`make smoke-update`), stamped with its commit and CPU.
 """
 
 from __future__ import annotations
@@ -17,7 +21,7 @@ from pathlib import Path
 import pandas as pd
 
 from ..harness.tasks import MEASURES
-from ..provenance import git_commit
+from ..provenance import cpu_model, git_commit
 from ..stats import wilson
 from ..suite import RESULTS_DIR, Suite, train_units
 from .checks import learning_check_frame, verdicts
@@ -61,7 +65,11 @@ def snapshot(suite: Suite, scale: str, results: Path = RESULTS_DIR) -> dict:
         for v in verdicts(checked).to_dict("records"):
             holds[f"learning check passes ({v['task']}), {v['agent']}"] = v["passes"]
             holds[f"negative control fails ({v['task']}), {v['agent']}"] = v["control_fails"]
-    return {"suite": suite.name, "scale": scale, "exact": exact, "statistical": statistical, "holds": holds}
+    return {"suite": suite.name, "scale": scale, "cpu": cpu_model(), "exact": exact, "statistical": statistical,
+            "holds": holds}  # fmt: skip
+
+
+LEARNED = ("trained ", "training games, last quarter")  # outcomes that depend on every update's float rounding
 
 
 def _reference_path(suite: Suite, scale: str, reference: Path) -> Path:
@@ -102,7 +110,12 @@ def compare(
         rate, ref_rate = got["wins"] / got["games"], want["wins"] / want["games"]
         line = (f"{key}: reference {100 * ref_rate:.1f}% (at {commit}), now {100 * rate:.1f}% "
                 f"[99% CI {100 * lo:.1f}, {100 * hi:.1f}], moved {100 * (rate - ref_rate):+.1f} points")  # fmt: skip
-        (good if lo <= ref_rate <= hi else bad).append(line)
+        if lo <= ref_rate <= hi:
+            good.append(line)
+        elif key.startswith(LEARNED) and ref.get("cpu") != new["cpu"]:
+            good.append(f"{line}; not compared: reference made on {ref.get('cpu') or 'another CPU'}")
+        else:
+            bad.append(line)
     for key, want in ref.get("holds", {}).items():
         got = new["holds"].get(key)
         line = f"{key}: {'yes' if got else 'no' if got is not None else 'missing'} (reference at {commit}: "
