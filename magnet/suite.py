@@ -421,14 +421,14 @@ def run_training_unit(**unit: Any) -> dict:
 def unit_done(unit: dict) -> bool:
     """A training unit is done when its newest checkpoint is at its budget and its tables show that checkpoint
     (a kill between the last checkpoint and its tables leaves the unit to a resume, which rewrites them)."""
-    from .harness.checkpoint import list_checkpoints
+    from .harness.checkpoint import checkpoint_episodes, list_checkpoints
     from .harness.training import tables_episodes
 
     out = Path(unit["out"])
     found = list_checkpoints(out / "checkpoints")
     if not found:
         return False
-    at = int(found[-1].stem.split("-")[1])
+    at = checkpoint_episodes(found[-1])
     return at >= unit["episodes"] and tables_episodes(out) == at
 
 

@@ -64,6 +64,14 @@ def checkpoint_path(folder: Path, episodes: int) -> Path:
     return Path(folder) / f"episode-{int(episodes):09d}.pt"
 
 
+def checkpoint_episodes(path: Path) -> int:
+    """The episodes done at checkpoint `path` (its name, `checkpoint_path`)."""
+    found = _NAME.match(Path(path).name)
+    if found is None:
+        raise CheckpointError(f"{path}: not a checkpoint's name (episode-<9 digits>.pt)")
+    return int(found.group(1))
+
+
 def list_checkpoints(folder: Path) -> list[Path]:
     """The run's checkpoints, oldest first."""
     folder = Path(folder)

@@ -47,12 +47,14 @@ def heuristic_curves(suite: Suite, runs: Runs) -> pd.DataFrame:
     against it, both teams (the other team's rows from `rival_curves`)."""
     if runs.curves.empty:
         return runs.curves
-    pairs = {(a, g.opponent) for g in suite.train for a in g.agents
-             if g.task == "standard" and (g.opponent == "heuristic" or g.opponent_learns)}  # fmt: skip
-    keep = [(a, o) in pairs for a, o in zip(runs.curves["agent"], runs.curves["opponent"], strict=True)]
-    head_to_head = {(a, g.opponent) for g in suite.train for a in g.agents
-                    if g.task == "standard" and g.opponent_learns}  # fmt: skip
-    rivals = [(a, o) in head_to_head for a, o in zip(runs.curves["agent"], runs.curves["opponent"], strict=True)]
+    standard = [g for g in suite.train if g.task == "standard"]
+
+    def rows_of(groups) -> list[bool]:
+        pairs = {(a, g.opponent) for g in groups for a in g.agents}
+        return [(a, o) in pairs for a, o in zip(runs.curves["agent"], runs.curves["opponent"], strict=True)]
+
+    keep = rows_of(g for g in standard if g.opponent == "heuristic" or g.opponent_learns)
+    rivals = rows_of(g for g in standard if g.opponent_learns)
     return pd.concat([runs.curves[keep], rival_curves(runs.curves[rivals])], ignore_index=True)
 
 
