@@ -14,9 +14,11 @@ help:
 	@echo "make demo    heuristic vs random and vs heuristic, 1,000 games each"
 	@echo "make test    run the test suite (pytest -n auto)"
 	@echo "make bench   engine speed benchmarks -> results/bench/"
+	@echo "make bench-gpu  the learners' ms per team step on a CUDA device, Table 1's GPU-hours"
 	@echo "make lint    ruff check"
 	@echo "make table1 | figure-baselines | figure-modules | figure-graph-evaluation | figure-graph-loss | figure-graph-vis | paper  [SCALE=...] [WORKERS=N]"
 	@echo "make figure-ppo [SCALE=...]   PPO against the heuristic team (an addition to the paper's agents)"
+	@echo "make update-ratio [SCALE=...] DQN's learning per core-second at four update-to-data ratios"
 	@echo "make levels  reference levels: static, mover, random, dodger, heuristic vs the heuristic team [SCALE=...]"
 	@echo "make ladder  the learning ladder: which rung each learner reaches (escape, > always stop, > dodger, > 50%) [SCALE=cpu]"
 	@echo "make smoke   the CI regression suite against results/reference/smoke/ (smoke-update rewrites it)"
@@ -40,6 +42,11 @@ lint: $(STAMP)
 bench: $(STAMP)
 	$(PY) -m magnet.bench
 
+# ms per team step of every learner on a CUDA device and Table 1's paper-scale GPU-hours (nothing without one)
+.PHONY: bench-gpu
+bench-gpu: $(STAMP)
+	$(PY) -m magnet.bench gpu
+
 # The README's main command: two 1,000-game tournaments on every core, each printing its table.
 # Each run starts afresh in its own folder under results/tournaments/demo-*.
 DEMO := results/tournaments/demo
@@ -55,9 +62,9 @@ SCALE ?= cpu
 WORKERS ?=
 SUITE_ARGS = --scale $(SCALE) $(if $(WORKERS),--workers $(WORKERS))
 PAPER_SUITES := table1 figure-baselines figure-modules figure-graph-evaluation figure-graph-loss figure-graph-vis
-.PHONY: table1 figure-baselines figure-modules figure-graph-evaluation figure-graph-loss figure-graph-vis levels ladder figure-ppo paper smoke smoke-update
+.PHONY: table1 figure-baselines figure-modules figure-graph-evaluation figure-graph-loss figure-graph-vis levels ladder figure-ppo update-ratio paper smoke smoke-update
 # figure-ppo: PPO, an addition to the paper's agents (docs/PROTOCOL.md#ppo-suite)
-table1 figure-baselines figure-modules figure-graph-evaluation figure-graph-loss figure-graph-vis levels ladder figure-ppo: $(STAMP)
+table1 figure-baselines figure-modules figure-graph-evaluation figure-graph-loss figure-graph-vis levels ladder figure-ppo update-ratio: $(STAMP)
 	$(PY) -m magnet.cli suite $@ $(SUITE_ARGS)
 
 paper: $(STAMP)

@@ -29,7 +29,7 @@ import torch
 from torch import nn
 
 from magnet.agents import Agent, GameStreams, Learner, TrainStep
-from magnet.agents.encodings import FLAT_SIZE, encode_flat
+from magnet.agents.encodings import FLAT_DIVISOR, FLAT_SIZE, encode_flat, flat_numerators
 from magnet.agents.learning import (
     ReplayBuffer,
     checkpoint_parts,
@@ -79,21 +79,10 @@ PROFILES = {
 }
 CRITIC_SCOPES = ("all", "team", "paper")
 
-# E_flat = numerator / divisor, every numerator a small integer (board codes, map values, scalars and agent codes):
-# the replay keeps the int8 numerators and decodes them with the same float32 division encode_flat does.
-# Layout (encodings.encode_flat): board / 12, blast strength and bomb life maps / 10, position, ammo and blast
-# strength / 10, can_kick / 1, teammate and enemy codes / 13.
-_FLAT_DIVISOR = np.concatenate([np.full(121, 12), np.full(242, 10), [10, 10, 10, 10, 1, 13, 13, 13, 13]]).astype(
-    np.float32
-)
+# The replay keeps E_flat's int8 numerators (magnet.agents.encodings.flat_numerators) and decodes them with the
+# same float32 division encode_flat does, so a stored observation is bit for bit what acting saw.
 _ALL_SEATS = np.arange(4, dtype=np.int64)
 _SLOT_FIELDS = ("last_obs", "x", "y", "alive", "prev_pos", "prev_serial", "awaiting", "last_pos", "last_serial")
-
-
-def flat_numerators(obs: Observations, num_games: int) -> tuple[np.ndarray, np.ndarray]:
-    """(E_flat float32[B, 4, 372] of all four seats in seat order, its exact int8 numerators)."""
-    flat = encode_flat(obs, np.broadcast_to(_ALL_SEATS, (num_games, 4)))
-    return flat, (flat * _FLAT_DIVISOR + np.float32(0.5)).astype(np.int8)  # numerators are >= 0: rounds them
 
 
 class EnsembleMLP(nn.Module):
@@ -227,8 +216,8 @@ class MADDPGLearner(Learner):
         self.sample_rng = numpy_generator(self.seed, 3)
         self.act_gen = torch_generator(self.seed, 4, device=self.device)
         self.update_gen = torch_generator(self.seed, 5, device=self.device)
-        self.divisor = torch.from_numpy(_FLAT_DIVISOR).to(self.device)
-        self.critic_divisor = torch.from_numpy(np.tile(_FLAT_DIVISOR, views)).to(self.device)
+        self.divisor = torch.from_numpy(FLAT_DIVISOR).to(self.device)
+        self.critic_divisor = torch.from_numpy(np.tile(FLAT_DIVISOR, views)).to(self.device)
         self.replay = ReplayBuffer(
             cfg.replay_capacity,
             {
@@ -296,8 +285,8 @@ class MADDPGLearner(Learner):
     def act(self, obs: Observations, seats: np.ndarray, acting: np.ndarray, streams: GameStreams) -> np.ndarray:
         """Training: argmax of a Gumbel-softmax sample per acting seat (noise drawn only for those); eval: argmax."""
         B = seats.shape[0]
-        flat, num = flat_numerators(obs, B)
-        own = torch.from_numpy(flat[np.arange(B)[:, None], seats]).to(self.device).transpose(0, 1)  # [2, B, 372]
+        num = flat_numerators(obs, np.broadcast_to(_ALL_SEATS, (B, 4)))  # all four seats, for the critics
+        own = self._decode(num[np.arange(B)[:, None], seats]).transpose(0, 1)  # [2, B, 372]
         logits = self.actor(own)  # [2, B, 6]
         if not self.training:
             return np.where(acting, logits.argmax(-1).T.cpu().numpy(), 0).astype(np.int64)

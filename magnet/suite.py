@@ -44,6 +44,7 @@ PRODUCTS = (
     "levels",
     "ladder",
     "figure-ppo",
+    "update-ratio",
 )
 _KEYS = {
     "suite": {"name", "title", "description", "produces", "seed", "gated"},

@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 import torch
 
-from baselines.maddpg import PROFILES, MADDPGLearner, flat_numerators
+from baselines.maddpg import PROFILES, MADDPGLearner
 from magnet.agents import make
-from magnet.agents.encodings import encode_flat
+from magnet.agents.encodings import FLAT_DIVISOR, encode_flat, flat_numerators
 from magnet.agents.learning import generator_state
 from magnet.harness.checkpoint import from_plain, to_plain
 from magnet.harness.training import TIMING_COLUMNS, evaluate_agent, train
@@ -112,9 +112,10 @@ def test_acting_is_batched_and_stops_seats_that_do_not_act():
 
 def test_replay_numerators_decode_to_exactly_encode_flat():
     env = _game_obs(steps=40)
-    flat, num = flat_numerators(env.observations, 4)
+    seats = np.tile(np.arange(4), (4, 1))
+    num, flat = flat_numerators(env.observations, seats), encode_flat(env.observations, seats)
     assert num.dtype == np.int8 and flat.shape == (4, 4, 372)
-    assert np.array_equal(flat, encode_flat(env.observations, np.tile(np.arange(4), (4, 1))))
+    assert np.array_equal(num, np.round(flat * FLAT_DIVISOR))
     decoded = MADDPGLearner()._decode(num).numpy()
     assert np.array_equal(decoded, flat)  # bit for bit: the critic sees what the actor saw
 

@@ -9,7 +9,7 @@ import torch
 
 from magnet.agents.encodings import encode_magnet
 from magnet.model.decision import Critic, GraphBatch, MessagePassingActor, MLPActor, graph_input
-from magnet.model.encoder import ConvEnc, encode_frames, frames_from_obs
+from magnet.model.encoder import CeilMaxPool2x2, ConvEnc, encode_frames, frames_from_obs
 from magnet.model.events import EVENT_KILL, EVENT_POWERUP, graph_loss, hand_built_state
 from magnet.model.graph import (
     CELL0,
@@ -188,6 +188,72 @@ def test_message_passing_with_zero_graph_weights_reduces_to_the_init_mlps(rows):
         other.features[:, :rows], other.planes, other.types[:, :rows] = graphs.features[:, :rows], graphs.planes, T_ALLY
         other.w = torch.zeros_like(other.w)
         assert torch.allclose(actor(other), actor(graphs), atol=1e-6)
+
+
+def _dense_per_type_reference(actor: MessagePassingActor, graphs: GraphBatch) -> torch.Tensor:
+    """The message-passing actor written the direct way: dense [G, 125, H] states, every sender's messages,
+    each typed network writing its vertices into a fresh copy of the states."""
+    types, feats, w = graphs.types, graphs.features, graphs.w
+    G, R = w.shape[:2]
+    act = (types >= 0).to(w.dtype)
+    groups = [(t, torch.nonzero(types == t, as_tuple=True)) for t in range(7)]
+    groups = [(t, idx) for t, idx in groups if idx[0].numel()]
+    attached = torch.zeros(G, NUM_COLS, 576)
+    attached[:, :R] = actor.conv(graphs.planes)
+    mu = torch.zeros(G, NUM_COLS, actor.hidden)
+    for t, (g, v) in groups:
+        x = torch.cat([feats[g, v], attached[g, v]], dim=1) if t == T_ALLY else feats[g, v]
+        mu = mu.index_put((g, v), actor.init[t](x))
+    cell = torch.zeros_like(mu)
+    scaled = w / 100
+    to_rows = scaled * act[:, None, :]
+    to_rows[:, torch.arange(R), torch.arange(R)] = 0
+    to_rows = to_rows * act[:, :R, None]
+    from_rows = scaled * act[:, :R, None] * act[:, None, :]
+    for _ in range(actor.steps):
+        m_agent, m_object = actor.message[0](mu[:, :4]), actor.message[1](mu)
+        inbox = torch.cat(
+            [torch.einsum("grv,grh->gvh", from_rows[:, :, :4], m_agent[:, :R]),
+             torch.einsum("grv,grh->gvh", from_rows[:, :, 4:], m_object[:, :R])], dim=1)  # fmt: skip
+        inbox[:, :R] = torch.bmm(to_rows, torch.cat([m_agent, m_object[:, 4:]], dim=1))
+        new_mu, new_cell = mu.clone(), torch.zeros_like(cell)
+        for t, (g, v) in groups:
+            h, c = actor.update[t](inbox[g, v], (mu[g, v], cell[g, v]))
+            new_mu = new_mu.index_put((g, v), h, accumulate=True)
+            new_cell = new_cell.index_put((g, v), c)
+        mu, cell = new_mu, new_cell
+    return actor.choice(mu[:, :R])
+
+
+@pytest.mark.parametrize("rows", [1, 2])
+@pytest.mark.parametrize("inactive", [0.0, 0.75])
+def test_message_passing_computes_what_the_dense_per_type_form_computes(rows, inactive):
+    """The packed states give the dense form's logits bit for bit; the gradients agree to float rounding
+    (their sums are taken in another order)."""
+    torch.manual_seed(3)
+    actor = MessagePassingActor()
+    graphs = _random_graphs(48, rows, seed=4)
+    drop = torch.rand(graphs.types.shape, generator=torch.Generator().manual_seed(5)) < inactive
+    drop[:, :4] = False
+    graphs.types[drop], graphs.features[drop] = INACTIVE, 0
+    logits, reference = actor(graphs), _dense_per_type_reference(actor, graphs)
+    assert torch.equal(logits, reference)
+    weights = torch.randn(logits.shape, generator=torch.Generator().manual_seed(6))
+    grads = torch.autograd.grad((logits * weights).sum(), list(actor.parameters()))
+    expected = torch.autograd.grad((reference * weights).sum(), list(actor.parameters()))
+    for got, want in zip(grads, expected, strict=True):
+        assert torch.allclose(got, want, rtol=1e-4, atol=1e-5)
+
+
+def test_the_channels_last_pooling_is_the_channels_first_one_bit_for_bit():
+    """Values and gradients, on activations full of ties (a ReLU's zeros, constant planes)."""
+    torch.manual_seed(7)
+    x = (torch.randint(0, 3, (64, 32, 11, 11)).float() * torch.rand(64, 32, 1, 1)).requires_grad_()
+    y = CeilMaxPool2x2()(x)
+    expected = torch.nn.functional.max_pool2d(x, 2, 2, ceil_mode=True)
+    assert torch.equal(y, expected) and y.is_contiguous()
+    g = torch.randn(y.shape)
+    assert torch.equal(*(torch.autograd.grad((out * g).sum(), x)[0] for out in (y, expected)))
 
 
 def test_messages_follow_the_graph_weights():

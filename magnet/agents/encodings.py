@@ -103,6 +103,35 @@ def encode_e4(obs: Observations, seats: np.ndarray, prev_actions: np.ndarray) ->
     return out, _action_one_hot(prev_actions)
 
 
+# E_flat = numerator / divisor with every numerator a small integer: board codes / 12, the blast strength and bomb
+# life maps / 10, position, ammo and blast strength / 10, can_kick / 1, teammate and enemy codes / 13.
+FLAT_DIVISOR = np.concatenate([np.full(121, 12), np.full(242, 10), [10, 10, 10, 10, 1, 13, 13, 13, 13]]).astype(_F)
+
+
+def flat_numerators(obs: Observations, seats: np.ndarray) -> np.ndarray:
+    """int8[B, k, 372]: E_flat's numerators, so that E_flat = numerators / FLAT_DIVISOR in float32 exactly.
+
+    A learner that stores observations (MADDPG's replay) keeps these bytes and divides when it reads them."""
+    seats = _check(seats)
+    B, k = seats.shape
+    out = np.empty((B, k, FLAT_SIZE), np.int8)
+    n = 121
+    out[:, :, 0:n] = _relative_board(_gather(obs.board, seats), seats).reshape(B, k, n)
+    out[:, :, n : 2 * n] = _gather(obs.bomb_blast_strength, seats).reshape(B, k, n)
+    out[:, :, 2 * n : 3 * n] = _gather(obs.bomb_life, seats).reshape(B, k, n)
+    i = 3 * n
+    out[:, :, i : i + 2] = _gather(obs.position, seats)
+    out[:, :, i + 2] = _gather(obs.ammo, seats)
+    out[:, :, i + 3] = _gather(obs.blast_strength, seats)
+    out[:, :, i + 4] = _gather(obs.can_kick, seats)
+    out[:, :, i + 5] = AGENT0 + (seats + 2) % 4
+    odd = seats % 2  # even seats face agents 1, 3 (codes 11, 13); odd seats agents 0, 2
+    out[:, :, i + 6] = AGENT0 + 1 - odd
+    out[:, :, i + 7] = AGENT0 + 3 - odd
+    out[:, :, i + 8] = AGENT_DUMMY
+    return out
+
+
 def encode_flat(obs: Observations, seats: np.ndarray) -> np.ndarray:
     """E_flat: float32[B, k, 372], the playground's featurisation with relative agent codes.
 
@@ -110,21 +139,4 @@ def encode_flat(obs: Observations, seats: np.ndarray) -> np.ndarray:
     bomb_life (121, / 10), position (2, / 10), ammo / 10, blast_strength / 10,
     can_kick, teammate code / 13, enemies (two real codes ascending, then 9) / 13.
     """
-    seats = _check(seats)
-    B, k = seats.shape
-    out = np.empty((B, k, FLAT_SIZE), _F)
-    n = 121
-    out[:, :, 0:n] = _relative_board(_gather(obs.board, seats), seats).reshape(B, k, n).astype(_F) / _F(12)
-    out[:, :, n : 2 * n] = _gather(obs.bomb_blast_strength, seats).reshape(B, k, n).astype(_F) / _F(10)
-    out[:, :, 2 * n : 3 * n] = _gather(obs.bomb_life, seats).reshape(B, k, n).astype(_F) / _F(10)
-    i = 3 * n
-    out[:, :, i : i + 2] = _gather(obs.position, seats).astype(_F) / _F(10)
-    out[:, :, i + 2] = _gather(obs.ammo, seats).astype(_F) / _F(10)
-    out[:, :, i + 3] = _gather(obs.blast_strength, seats).astype(_F) / _F(10)
-    out[:, :, i + 4] = _gather(obs.can_kick, seats).astype(_F)
-    out[:, :, i + 5] = (AGENT0 + (seats + 2) % 4).astype(_F) / _F(13)
-    odd = (seats % 2).astype(_F)  # even seats face agents 1, 3 (codes 11, 13); odd seats agents 0, 2
-    out[:, :, i + 6] = (_F(AGENT0) + _F(1) - odd) / _F(13)
-    out[:, :, i + 7] = (_F(AGENT0 + 3) - odd) / _F(13)
-    out[:, :, i + 8] = _F(AGENT_DUMMY) / _F(13)
-    return out
+    return flat_numerators(obs, seats).astype(_F) / FLAT_DIVISOR

@@ -10,7 +10,9 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
-BENCHMARKS = ("engine", "heuristic", "tournament", "training", "mctsnet", "magnet")
+BENCHMARKS = ("engine", "heuristic", "tournament", "training", "mctsnet", "magnet", "profile")
+# Run only when named (`make bench-gpu`): measures nothing without a CUDA device.
+ON_REQUEST = ("gpu",)
 
 # Where the reference implementations' figures come from. They are printed beside this machine's figures and
 # never divided by them: a ratio means something only between figures of one machine.

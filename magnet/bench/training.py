@@ -243,8 +243,8 @@ def maddpg_figures(quick: bool) -> dict:
             figures[f"actor_forward_ms_b{2 * per_learner}"] = best_ms(lambda x=x: learner.actor(x), repeats)
 
     # acting: E_flat of all four seats, both actors, Gumbel samples, replay bookkeeping
-    figures |= _acting(learner, repeats, figures["actor_forward_ms_b128"],
-                       lambda obs, seats: maddpg.flat_numerators(obs, len(seats)))  # fmt: skip
+    every_seat = lambda obs, seats: maddpg.flat_numerators(obs, np.broadcast_to(np.arange(4), (len(seats), 4)))  # noqa: E731
+    figures |= _acting(learner, repeats, figures["actor_forward_ms_b128"], every_seat)
 
     # the training loop: a warm-up round fills the replay (no update yet), then timed rounds
     batch_games, rounds = (8, 1) if quick else (16, 4)

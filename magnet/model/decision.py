@@ -112,23 +112,33 @@ class MessagePassingActor(nn.Module):
         """Logits [G, R, 6] of the row agents."""
         types, feats, w = graphs.types, graphs.features, graphs.w
         G, R = w.shape[:2]
-        H = self.hidden
         active = types >= 0
         act = active.to(w.dtype)
-        # Which (graph, vertex) pairs each typed network serves: fixed for the whole propagation.
-        groups = [(t, torch.nonzero(types == t, as_tuple=True)) for t in range(NUM_TYPES)]
-        groups = [(t, idx) for t, idx in groups if idx[0].numel()]
+        # The active vertices, grouped by type (each typed network's rows are one contiguous slice): the
+        # states live packed as [A, H] and are scattered into the dense [G, 125, H] layout once per step for
+        # the messages. Each vertex has one type, so this is the per-type computation without a copy of the
+        # dense states per type.
+        order = [torch.nonzero(types == t, as_tuple=True) for t in range(NUM_TYPES)]
+        groups = [(t, len(idx[0])) for t, idx in enumerate(order) if idx[0].numel()]
+        at = (torch.cat([idx[0] for idx in order]), torch.cat([idx[1] for idx in order]))
+        sizes = [n for _, n in groups]
 
-        # 1. Initialisation; row agents carry their own ConvEnc_pi features.
-        attached = torch.zeros(G, NUM_COLS, TOKEN_FEATURES, dtype=w.dtype, device=w.device)
-        attached[:, :R] = self.conv(graphs.planes)
-        mu = torch.zeros(G, NUM_COLS, H, dtype=w.dtype, device=w.device)
-        for t, (g, v) in groups:
+        def dense(packed: torch.Tensor) -> torch.Tensor:
+            return packed.new_zeros(G, NUM_COLS, packed.shape[1]).index_put(at, packed)
+
+        # 1. Initialisation; row agents carry their own ConvEnc_pi features (a teammate without a row, zeros).
+        conv = self.conv(graphs.planes)  # [G, R, 576]
+        attached = torch.cat([conv, conv.new_zeros(G, 1, TOKEN_FEATURES)], dim=1)
+        inits = []
+        for t, _ in groups:
+            g, v = order[t]
             x = feats[g, v]
             if t == T_ALLY:
-                x = torch.cat([x, attached[g, v]], dim=1)
-            mu = mu.index_put((g, v), self.init[t](x))
-        cell = torch.zeros_like(mu)
+                x = torch.cat([x, attached[g, v.clamp(max=R)]], dim=1)
+            inits.append(self.init[t](x))
+        mu_p = torch.cat(inits)
+        cell_p = torch.zeros_like(mu_p)
+        mu = dense(mu_p)
 
         # Edge weights, fixed over the steps.
         scaled = w / EVENT_SCALE
@@ -141,7 +151,7 @@ class MessagePassingActor(nn.Module):
         for _ in range(self.steps):
             # 2. Messages, once per sender and edge type.
             m_agent = self.message[0](mu[:, :NUM_AGENT_COLS])  # senders that are agents, to agents
-            m_object = self.message[1](mu)  # any sender on an agent-object edge
+            m_object = dense(self.message[1](mu_p))  # any active sender on an agent-object edge
             # 3. Aggregation. Row receivers hear every vertex; the edge type is set by the sender's kind.
             sent_to_agent = torch.cat([m_agent, m_object[:, NUM_AGENT_COLS:]], dim=1)
             inbox = torch.empty_like(mu)
@@ -149,11 +159,10 @@ class MessagePassingActor(nn.Module):
             inbox[:, :NUM_AGENT_COLS] = torch.einsum("grv,grh->gvh", from_rows[:, :, :NUM_AGENT_COLS], m_agent[:, :R])
             inbox[:, :R] = torch.bmm(to_rows, sent_to_agent)
             # A residual update (docs/PROTOCOL.md#departure-residual-update): h <- h + LSTM(m, (h, c)).
-            new_mu, new_cell = mu.clone(), torch.zeros_like(cell)
-            for t, (g, v) in groups:
-                h, c = self.update[t](inbox[g, v], (mu[g, v], cell[g, v]))
-                new_mu = new_mu.index_put((g, v), h, accumulate=True)
-                new_cell = new_cell.index_put((g, v), c)
-            mu, cell = new_mu, new_cell
+            parts = zip(inbox[at].split(sizes), mu_p.split(sizes), cell_p.split(sizes), strict=True)
+            hc = [self.update[t](m, (h, c)) for (t, _), (m, h, c) in zip(groups, parts, strict=True)]
+            mu_p = mu_p + torch.cat([h for h, _ in hc])
+            cell_p = torch.cat([c for _, c in hc])
+            mu = dense(mu_p)
         # 4. Choice for each row agent.
         return self.choice(mu[:, :R])

@@ -14,6 +14,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from ..agents.encodings import NUM_MAGNET_PLANES, encode_magnet
@@ -73,6 +74,15 @@ def encode_frames(maps: np.ndarray, scalars: np.ndarray, seats: np.ndarray, prev
     return planes.reshape(*lead, NUM_MAGNET_PLANES, 11, 11)
 
 
+class CeilMaxPool2x2(nn.Module):
+    """nn.MaxPool2d(2, 2, ceil_mode=True) run on a channels-last copy: the same values and the same gradients
+    (a max is exact and both kernels send a tie's gradient to the window's first element), and on a CPU several
+    times faster at these sizes (channels-first pooling of [192, 32, 11, 11] took 2.7 ms, channels-last 0.4)."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return F.max_pool2d(x.contiguous(memory_format=torch.channels_last), 2, 2, ceil_mode=True).contiguous()
+
+
 class ConvEnc(nn.Module):
     """Conv 5x5 (25 -> 32), max-pool 2x2, conv 5x5 (32 -> 64), max-pool 2x2, flatten: 576 features per token.
 
@@ -83,10 +93,10 @@ class ConvEnc(nn.Module):
         self.net = nn.Sequential(
             nn.Conv2d(planes, 32, 5, padding=2),
             nn.ReLU(),
-            nn.MaxPool2d(2, 2, ceil_mode=True),
+            CeilMaxPool2x2(),
             nn.Conv2d(32, 64, 5, padding=2),
             nn.ReLU(),
-            nn.MaxPool2d(2, 2, ceil_mode=True),
+            CeilMaxPool2x2(),
             nn.Flatten(),
         )
 
