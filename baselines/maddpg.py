@@ -216,8 +216,6 @@ class MADDPGLearner(Learner):
         self.sample_rng = numpy_generator(self.seed, 3)
         self.act_gen = torch_generator(self.seed, 4, device=self.device)
         self.update_gen = torch_generator(self.seed, 5, device=self.device)
-        self.divisor = torch.from_numpy(FLAT_DIVISOR).to(self.device)
-        self.critic_divisor = torch.from_numpy(np.tile(FLAT_DIVISOR, views)).to(self.device)
         self.replay = ReplayBuffer(
             cfg.replay_capacity,
             {
@@ -358,9 +356,15 @@ class MADDPGLearner(Learner):
             stats = self._update_once(ready)
         return stats
 
-    def _decode(self, num: np.ndarray, divisor: torch.Tensor | None = None) -> torch.Tensor:
-        """E_flat from stored numerators: the float32 division encode_flat does, so bit for bit what acting saw."""
-        return torch.from_numpy(num).to(self.device).float() / (self.divisor if divisor is None else divisor)
+    def _decode(self, num: np.ndarray) -> torch.Tensor:
+        """E_flat [..., k * 372] from stored numerators: the float32 division encode_flat does, so bit for bit what
+        acting saw (on the CPU numpy's conversion and division, about 3x torch's at a minibatch's size)."""
+        divisor = np.tile(FLAT_DIVISOR, num.shape[-1] // FLAT_SIZE)
+        if self.device.type == "cpu":
+            flat = num.astype(np.float32)
+            return torch.from_numpy(np.divide(flat, divisor, out=flat))
+        x = torch.from_numpy(np.ascontiguousarray(num)).to(self.device).float()
+        return x / torch.from_numpy(divisor).to(self.device)
 
     def _critic_views(self, obs: np.ndarray, seats: np.ndarray) -> np.ndarray:
         """The numerators the critics read [2, N, views * 372] from obs [2, N, 4, 372] per `critic_scope`."""
@@ -392,8 +396,8 @@ class MADDPGLearner(Learner):
         opponent_seat = 1 - seat_mask.sum(2)[..., None]  # [2, N, 4, 1]
         next_actions = t(nxt["actions"], torch.int64)
         return {
-            "critic_obs": self._decode(self._critic_views(now["obs"], seats_np), self.critic_divisor),
-            "critic_obs_next": self._decode(self._critic_views(nxt["obs"], seats_np), self.critic_divisor),
+            "critic_obs": self._decode(self._critic_views(now["obs"], seats_np)),
+            "critic_obs_next": self._decode(self._critic_views(nxt["obs"], seats_np)),
             "own": self._decode(own),
             "own_next": self._decode(own_next.reshape(2, 2 * n, FLAT_SIZE)),
             "seats": seats,

@@ -14,7 +14,7 @@ from .runs import load_runs
 
 def write_products(suite: Suite | str, scale: str, results: Path = RESULTS_DIR) -> dict:
     """Write what the suite produces under results/<scale>/ (tables, figures, checks); the paths written."""
-    from . import checks, costs, figures, graphvis, ladder, levels, ppo, tables
+    from . import checks, costs, figures, graphvis, ladder, levels, ppo, sweep, tables
 
     suite = suite if isinstance(suite, Suite) else load_suite(suite)
     budget = suite.budget_with_note(scale)
@@ -36,6 +36,7 @@ def write_products(suite: Suite | str, scale: str, results: Path = RESULTS_DIR) 
         "levels": lambda: levels.write_levels(suite, runs, budget, scale, out),
         "ladder": lambda: ladder.write_ladder(suite, runs, budget, scale, out),
         "figure-ppo": lambda: ppo.figure_ppo(suite, runs, budget, scale, out, Path(results)),
+        "update-ratio": lambda: sweep.write_update_ratio(suite, runs, budget, scale, out),
     }
     for product in suite.produces:
         if product in makers:
