@@ -15,20 +15,16 @@ Without a CUDA device nothing is measured and the benchmark says so.
 from __future__ import annotations
 
 import os
-import time
 
 import pandas as pd
 import torch
 
-from ..agents import make
 from ..harness.seeding import training_seeds
-from ..harness.training import TrainingRound, round_teams
 from ..model.config import VARIANTS
-from ..pommerman import BatchedPommerman
+from .timing import timed_steps
+from .training import learner_round
 
 BATCH, STEPS, WARM_STEPS = 64, 8, 2
-# The config key that holds each learner's warm-up (team steps or transitions before the first update).
-WARMUP_KEY = {"dqn": "learning_starts", "maddpg": "warmup", **{name: "warmup_steps" for name in VARIANTS}}
 BASELINES = ("dqn", "maddpg", "mctsnet", "ppo")
 CPU_BESIDE = ("magnet", "magnet-sa-gs-mg")
 
@@ -37,29 +33,9 @@ def team_step_ms(agent: str, device: str, stage: int | None = None, profile: str
                  steps: int = STEPS, warm_steps: int = WARM_STEPS) -> dict:  # fmt: skip
     """Wall ms per learner team step of `steps` harness steps (after `warm_steps`) of `batch` games on `device`;
     `stage` 1 or 2 for a MAGnet variant."""
-    overrides = {WARMUP_KEY[agent]: 0} if agent in WARMUP_KEY else {}
-    if agent in VARIANTS:
-        overrides["stage1_episodes"] = 10**9 if stage == 1 else 0
-    torch.manual_seed(0)
-    learner = make(agent, profile=profile, seed=0, device=device, **overrides)
-    env = BatchedPommerman(batch, auto_reset=False)
-    rnd = TrainingRound(env, round_teams((learner, make("heuristic")), 0, batch, {}))
-    played, team_steps, start = 0, 0, 0.0
-
-    def on_step(k: int) -> None:
-        nonlocal played, team_steps, start
-        played += 1
-        if played == warm_steps:
-            if device.startswith("cuda"):
-                torch.cuda.synchronize()
-            start = time.perf_counter()
-        elif played > warm_steps:
-            team_steps += k
-
-    rnd.play(0, batch, training_seeds(0, range(batch)), on_step, batch_steps=warm_steps + steps)
-    if device.startswith("cuda"):
-        torch.cuda.synchronize()
-    seconds = time.perf_counter() - start
+    _, rnd = learner_round(agent, batch, stage, profile, device)
+    sync = torch.cuda.synchronize if device.startswith("cuda") else None
+    team_steps, seconds = timed_steps(rnd, 0, training_seeds(0, range(batch)), steps, warm_steps, sync=sync)
     return {"agent": agent, "stage": stage, "device": device, "profile": profile, "team_steps": team_steps,
             "seconds": seconds, "ms_per_team_step": 1e3 * seconds / max(team_steps, 1)}  # fmt: skip
 

@@ -17,18 +17,15 @@ machine kind: stage 1 acting 1-2 ms and learning 27 ms (MLP graph) to 41 ms
 from __future__ import annotations
 
 import os
-import time
 from contextlib import ExitStack, contextmanager
 
 import torch
 
-from ..agents import make
 from ..harness.seeding import training_seeds
-from ..harness.training import TrainingRound, round_teams
 from ..model import acting as magnet_acting
 from ..model import learner as magnet_learner
-from ..pommerman import BatchedPommerman
-from .timing import Timers, patched
+from .timing import Timers, patched, timed_steps
+from .training import learner_round
 
 SPEC_MS_PER_TEAM_STEP = {  # docs/PROTOCOL.md#cost-estimates: (acting, learning)
     ("magnet", 1): (1.5, 27.0),
@@ -56,29 +53,11 @@ def _instrumented(learner, timers: Timers):
 
 def measure(name: str, stage: int, steps: int, batch: int = 64, warm_steps: int = 2, seed: int = 0) -> dict:
     """Team steps/s and the split of time of `steps` harness steps of `batch` fresh games (after `warm_steps`)."""
-    if warm_steps < 1:
-        raise ValueError(f"warm_steps must be at least 1 (the clock starts after them), got {warm_steps}")
-    torch.manual_seed(seed)
-    overrides = {"stage1_episodes": 10**9 if stage == 1 else 0, "warmup_steps": 0}
-    learner = make(name, profile="cpu", seed=seed, **overrides)
-    env = BatchedPommerman(batch, auto_reset=False)
-    rnd = TrainingRound(env, round_teams((learner, make("heuristic")), 0, batch, {}))
+    learner, rnd = learner_round(name, batch, stage, seed=seed)
     timers = Timers()
-    played, team_steps, start = 0, 0, 0.0
-
-    def on_step(k: int) -> None:
-        nonlocal played, team_steps, start
-        played += 1
-        if played == warm_steps:
-            timers.clear()
-            start = time.perf_counter()
-        elif played > warm_steps:
-            team_steps += k
-
     with _instrumented(learner, timers):
-        rnd.play(0, batch, training_seeds(seed, range(batch)), on_step, clock=timers.part,
-                 batch_steps=warm_steps + steps)  # fmt: skip
-        elapsed = time.perf_counter() - start
+        team_steps, elapsed = timed_steps(rnd, 0, training_seeds(seed, range(batch)), steps, warm_steps,
+                                          clock=timers.part, on_start=timers.clear)  # fmt: skip
     s = timers.wall
     sec = {
         "engine": s["engine"],

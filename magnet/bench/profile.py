@@ -23,10 +23,9 @@ from torch.profiler import ProfilerActivity, profile
 
 from ..agents import make
 from ..harness.seeding import training_seeds
-from ..harness.training import TrainingRound, round_teams
 from ..pommerman import BatchedPommerman
 from .heuristic import mid_game
-from .training import one_thread, play_rounds
+from .training import learner_round, one_thread, play_rounds
 
 # Op kinds, by the first pattern of an op's name that matches (the order matters: backward before forward).
 KINDS = (
@@ -84,9 +83,7 @@ def profiled(update: Callable[[], object], calls: int) -> dict:
 
 def _magnet_updates(name: str, stage: int, steps: int = 8, batch: int = 64) -> dict[str, Callable[[], object]]:
     """A MAGnet learner after `steps` team steps of `batch` games in `stage`: its graph and DDPG updates."""
-    learner = make(name, profile="cpu", seed=0, stage1_episodes=10**9 if stage == 1 else 0, warmup_steps=0)
-    env = BatchedPommerman(batch, auto_reset=False)
-    rnd = TrainingRound(env, round_teams((learner, make("heuristic")), 0, batch, {}))
+    learner, rnd = learner_round(name, batch, stage)
     rnd.play(0, batch, training_seeds(0, range(batch)), batch_steps=steps)
     updates = {"graph update": lambda: learner._graph_update(learner._graph_candidates())}
     if stage == 2:

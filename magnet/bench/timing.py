@@ -54,6 +54,32 @@ class Timers:
         return timed
 
 
+def timed_steps(rnd, first: int, seeds, steps: int, warm_steps: int, clock=None, on_start=None, sync=None
+                ) -> tuple[int, float]:  # fmt: skip
+    """Play a training round's first `warm_steps + steps` harness steps (`TrainingRound.play`, `clock` its phase
+    clock); the learner team steps and wall seconds of the last `steps`. `on_start` runs when the clock starts;
+    `sync`, before each reading of the clock, waits for an asynchronous device."""
+    if warm_steps < 1:
+        raise ValueError(f"warm_steps must be at least 1 (the clock starts after them), got {warm_steps}")
+    played, team_steps, start = 0, 0, 0.0
+    sync = sync or (lambda: None)
+
+    def on_step(k: int) -> None:
+        nonlocal played, team_steps, start
+        played += 1
+        if played == warm_steps:
+            sync()
+            if on_start is not None:
+                on_start()
+            start = time.perf_counter()
+        elif played > warm_steps:
+            team_steps += k
+
+    rnd.play(first, len(seeds), seeds, on_step, clock=clock, batch_steps=warm_steps + steps)
+    sync()
+    return team_steps, time.perf_counter() - start
+
+
 _MISSING = object()
 
 

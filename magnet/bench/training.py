@@ -35,6 +35,7 @@ import torch
 from ..agents import Agent, Learner, make
 from ..harness.seeding import training_seeds
 from ..harness.training import LEARNER_SEATS, TrainingRound, round_teams, train
+from ..model.config import VARIANTS
 from ..pommerman import BatchedPommerman
 from .heuristic import mid_game
 from .timing import Timers, patched
@@ -75,6 +76,23 @@ def one_thread() -> Iterator[None]:
         yield
     finally:
         torch.set_num_threads(threads)
+
+
+# The config key that holds each learner's warm-up (team steps or transitions before the first update).
+WARMUP_KEY = {"dqn": "learning_starts", "maddpg": "warmup", **{name: "warmup_steps" for name in VARIANTS}}
+
+
+def learner_round(agent: str, batch: int, stage: int | None = None, profile: str = "cpu", device: str = "cpu",
+                  seed: int = 0) -> tuple[Learner, TrainingRound]:  # fmt: skip
+    """A fresh learner with its warm-up set to 0 (its first steps learn at the profile's rates) and the harness's
+    training round of `batch` games against the heuristic team; `stage` 1 or 2 for a MAGnet variant."""
+    overrides = {WARMUP_KEY[agent]: 0} if agent in WARMUP_KEY else {}
+    if agent in VARIANTS:
+        overrides["stage1_episodes"] = 10**9 if stage == 1 else 0
+    torch.manual_seed(seed)
+    learner = make(agent, profile=profile, seed=seed, device=device, **overrides)
+    env = BatchedPommerman(batch, auto_reset=False)
+    return learner, TrainingRound(env, round_teams((learner, make("heuristic")), 0, batch, {}))
 
 
 def play_rounds(learner: Learner, opponent: Agent, env: BatchedPommerman, first: int, rounds: int,
