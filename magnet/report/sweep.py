@@ -82,7 +82,8 @@ def summary(frame: pd.DataFrame) -> tuple[pd.DataFrame, float]:
 def write_update_ratio(suite: Suite, runs: Runs, budget: Budget, scale: str, out: Path) -> list[Path]:
     frame = sweep_frame(suite, runs)
     name = suite.name
-    md, csv, png = out / f"{name}.md", out / f"{name}.csv", out / f"{name}.png"
+    md, csv = out / f"{name}.md", out / f"{name}.csv"
+    figures = [out / f"{name}.png", out / f"{name}.pdf"]
     measure = MEASURES[suite.train[0].task] if suite.train else "win"
     lines = [
         f"{suite.title} at scale `{scale}` ({budget.note or 'budgets in the suite file'}). Measure: '{measure}' on "
@@ -115,8 +116,9 @@ def write_update_ratio(suite: Suite, runs: Runs, budget: Budget, scale: str, out
         ax.set_title(suite.title, fontsize=9)
         ax.legend(fontsize=8)
         fig.tight_layout()
-        fig.savefig(png, dpi=120)
+        for path in figures:
+            fig.savefig(path, dpi=120)
         plt.close(fig)
     md.write_text("\n".join(lines) + "\n")
     csv.write_text(frame.to_csv(index=False))
-    return [md, csv] + ([png] if png.exists() and not frame.empty else [])
+    return [md, csv] + (figures if not frame.empty else [])
