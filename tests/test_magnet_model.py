@@ -324,3 +324,12 @@ def test_an_individual_graph_never_reads_the_teammate(name, shared):
     else:
         assert np.array_equal(graphs[0][0], graphs[1][0]) and not np.allclose(graphs[0][1], graphs[1][1])
         assert np.array_equal(played[0][0], played[1][0]) and actions[0][0] == actions[1][0]
+
+
+def test_message_passing_on_graphs_without_an_active_vertex_reads_zero_states():
+    actor = MessagePassingActor()
+    graphs = _random_graphs(3, 2)
+    graphs.types[:] = INACTIVE
+    graphs.features[:] = 0
+    with torch.no_grad():
+        assert torch.equal(actor(graphs), _dense_per_type_reference(actor, graphs))

@@ -126,6 +126,9 @@ class MessagePassingActor(nn.Module):
         def dense(packed: torch.Tensor) -> torch.Tensor:
             return packed.new_zeros(G, NUM_COLS, packed.shape[1]).index_put(at, packed)
 
+        if not groups:  # no active vertex anywhere: every state stays 0
+            return self.choice(w.new_zeros(G, R, self.hidden))
+
         # 1. Initialisation; row agents carry their own ConvEnc_pi features (a teammate without a row, zeros).
         conv = self.conv(graphs.planes)  # [G, R, 576]
         attached = torch.cat([conv, conv.new_zeros(G, 1, TOKEN_FEATURES)], dim=1)
