@@ -30,7 +30,7 @@ TARGETS = {"simulated_step_us": 20.0}
 MID_GAME_STEPS = 30  # the searches start from games this many heuristic steps in
 
 
-def _searchers(env: BatchedPommerman) -> tuple[np.ndarray, np.ndarray]:
+def learner_searchers(env: BatchedPommerman) -> tuple[np.ndarray, np.ndarray]:
     """Every living (game, seat) of team {0, 2}: the trees of one learners' call."""
     games = np.repeat(np.arange(env.num_games), 2)
     seats = np.tile(np.array([0, 2]), env.num_games)
@@ -42,7 +42,7 @@ def decision_rate(simulations: int, num_games: int, seconds: float) -> dict:
     """Decisions/s of searches over all living learner seats of num_games games, and the time split."""
     learner = MCTSNetLearner(seed=0, simulations=simulations)
     env = mid_game(num_games, MID_GAME_STEPS)
-    games, seats = _searchers(env)
+    games, seats = learner_searchers(env)
     if num_games == 1:
         games, seats = games[:1], seats[:1]
     search = Search(learner.net, simulations, learner.device)
@@ -81,7 +81,7 @@ def training_rate(simulations: int, trees: int, seconds: float) -> float:
     """Stored decisions per second through the recomputation with gradients (forward, backward, no step)."""
     learner = MCTSNetLearner(seed=0, simulations=simulations)
     env = mid_game(max(trees // 2, 1), MID_GAME_STEPS)
-    games, seats = _searchers(env)
+    games, seats = learner_searchers(env)
     keys = np.column_stack([np.ones(len(games), np.int64), games, np.zeros(len(games), np.int64), seats])
     search = Search(learner.net, simulations, learner.device)
     res = search.run(env, games, seats, np.full(len(games), -1), search_draws(0, keys, simulations)[:2])

@@ -107,11 +107,11 @@ def _maddpg_update() -> Callable[[], object]:
 def _mctsnet_recomputation(trees: int = 32, simulations: int = 4) -> Callable[[], object]:
     from baselines.mctsnet import MCTSNetLearner, Search, search_draws
 
-    from .mctsnet import MID_GAME_STEPS, _searchers
+    from .mctsnet import MID_GAME_STEPS, learner_searchers
 
     learner = MCTSNetLearner(seed=0, simulations=simulations)
     env = mid_game(trees // 2, MID_GAME_STEPS)
-    games, seats = _searchers(env)
+    games, seats = learner_searchers(env)
     keys = np.column_stack([np.ones(len(games), np.int64), games, np.zeros(len(games), np.int64), seats])
     search = Search(learner.net, simulations, learner.device)
     res = search.run(env, games, seats, np.full(len(games), -1), search_draws(0, keys, simulations)[:2])

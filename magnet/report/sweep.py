@@ -46,7 +46,7 @@ def sweep_frame(suite: Suite, runs: Runs) -> pd.DataFrame:
         for seed, curve in mine.groupby("seed"):
             curve = curve.sort_values("episodes")
             evals = curve["eval_seconds"].fillna(0).cumsum() if "eval_seconds" in curve else 0.0
-            core = curve["train_seconds"] - evals
+            core = (curve["train_seconds"] - evals).clip(lower=0)  # the clocks are stored rounded to 1 ms
             for (_, r), seconds in zip(curve.iterrows(), core, strict=True):
                 k, n = int(r[count]), int(r["games"])
                 lo, hi = wilson(k, n)
