@@ -284,13 +284,16 @@ class MADDPGLearner(Learner):
         """Training: argmax of a Gumbel-softmax sample per acting seat (noise drawn only for those); eval: argmax."""
         B = seats.shape[0]
         num = flat_numerators(obs, np.broadcast_to(_ALL_SEATS, (B, 4)))  # all four seats, for the critics
-        own = self._decode(num[np.arange(B)[:, None], seats]).transpose(0, 1)  # [2, B, 372]
+        own = self._decode(num[np.arange(B)[None, :], seats.T])  # [2, B, 372], member k's rows in one block
         logits = self.actor(own)  # [2, B, 6]
         if not self.training:
             return np.where(acting, logits.argmax(-1).T.cpu().numpy(), 0).astype(np.int64)
-        mask = torch.from_numpy(np.ascontiguousarray(acting.T)).to(self.device)
-        y = torch.zeros_like(logits)
-        y[mask] = gumbel_softmax(logits[mask], self.act_gen, self.config.gumbel_tau)
+        if acting.all():  # the same draws in the same order as the masked form below, without its copies
+            y = gumbel_softmax(logits, self.act_gen, self.config.gumbel_tau)
+        else:
+            mask = torch.from_numpy(np.ascontiguousarray(acting.T)).to(self.device)
+            y = torch.zeros_like(logits)
+            y[mask] = gumbel_softmax(logits[mask], self.act_gen, self.config.gumbel_tau)
         y = y.transpose(0, 1).cpu().numpy()  # [B, 2, 6]
         self._ensure(B)
         alive = obs.alive[:B] == 1

@@ -25,6 +25,31 @@ def cpu_model() -> str:
     return platform.processor() or "unknown"
 
 
+def cpu_kind() -> str:
+    """The CPU as its float kernels see it: model name, vendor family / model / stepping, and the instruction set
+    torch dispatches to. Cloud VMs report one model name ("AMD EPYC") for several generations whose kernels
+    round differently (AVX2 on one, AVX-512 on the next), so the name alone does not tell two kinds apart."""
+    fields: dict[str, str] = {}
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            key, _, value = line.partition(":")
+            key = key.strip()
+            if key in ("cpu family", "model", "stepping") and key not in fields:
+                fields[key] = value.strip()
+            if not line.strip() and fields:
+                break
+    except OSError:
+        pass
+    try:
+        import torch
+
+        isa = torch.backends.cpu.get_cpu_capability()
+    except (ImportError, AttributeError):
+        isa = "unknown"
+    where = ", ".join(f"{k.split()[-1]} {fields[k]}" for k in ("cpu family", "model", "stepping") if k in fields)
+    return f"{cpu_model()} ({where}{', ' if where else ''}torch {isa})"
+
+
 def machine_info() -> dict:
     """The machine: CPU model and count, memory, OS and Python."""
     mem_gib = None
@@ -35,6 +60,7 @@ def machine_info() -> dict:
         pass
     return {
         "cpu": cpu_model(),
+        "cpu_kind": cpu_kind(),
         "cpu_count": os.cpu_count(),
         "memory_gib": mem_gib,
         "system": f"{platform.system()} {platform.release()}",

@@ -155,7 +155,7 @@ def test_epsilon_and_warm_up():
     assert len(y) and np.all(y.max(axis=-1) == 1)  # every warm-up action is a uniformly random one-hot
 
 
-@pytest.mark.parametrize("name", ["magnet", "magnet-gs-mg"])
+@pytest.mark.parametrize("name", ["magnet", "magnet-gs-mg", "magnet-sa-gs-mg"])
 def test_ddpg_turns_the_greedy_actor_to_the_rewarded_action(name):
     """A one-step bandit on real stored states (every transition terminal, +1 for laying a bomb, -1 for any
     other action): DDPG's critic learns it and the greedy actor turns to the bomb, so its updates climb Q."""

@@ -7,9 +7,11 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+import torch
 
 from magnet.harness.checkpoint import list_checkpoints
 from magnet.harness.seeding import EVALUATION_ROOT, evaluation_seeds
+from magnet.provenance import cpu_kind, cpu_model
 from magnet.replay import load
 from magnet.report.regression import compare, snapshot, update_reference
 from magnet.runner import run_suite
@@ -311,3 +313,9 @@ def test_a_tournament_only_suite_needs_no_training_budget(tmp_path):
     assert load_suite("levels").budget("cpu").eval_games == 1000
     with pytest.raises(SuiteError, match=r"\[scale\.smoke\] needs episodes \(the suite has \[\[train\]\] groups\)"):
         load_suite(write(tmp_path, TINY.replace("episodes = 8\n", ""), "tiny.toml"))
+
+
+def test_the_cpu_kind_names_what_the_float_kernels_depend_on():
+    """Two VMs can both say "AMD EPYC" and round differently: the kind adds the vendor's numbers and torch's ISA."""
+    kind = cpu_kind()
+    assert kind.startswith(cpu_model()) and f"torch {torch.backends.cpu.get_cpu_capability()}" in kind

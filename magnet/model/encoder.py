@@ -77,9 +77,12 @@ def encode_frames(maps: np.ndarray, scalars: np.ndarray, seats: np.ndarray, prev
 class CeilMaxPool2x2(nn.Module):
     """nn.MaxPool2d(2, 2, ceil_mode=True) run on a channels-last copy: the same values and the same gradients
     (a max is exact and both kernels send a tie's gradient to the window's first element), and on a CPU several
-    times faster at these sizes (channels-first pooling of [192, 32, 11, 11] took 2.7 ms, channels-last 0.4)."""
+    times faster at these sizes (channels-first pooling of [192, 32, 11, 11] took 2.7 ms, channels-last 0.4).
+    Inside `torch.func` transforms (vmap has no channels-last copy) it pools as it is: the same values again."""
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if torch._C._functorch.is_functorch_wrapped_tensor(x):  # inside torch.func transforms
+            return F.max_pool2d(x, 2, 2, ceil_mode=True)
         return F.max_pool2d(x.contiguous(memory_format=torch.channels_last), 2, 2, ceil_mode=True).contiguous()
 
 

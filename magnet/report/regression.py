@@ -5,12 +5,14 @@ run's first round of training games (played before any learning changed the
 policy). Learned outcomes must agree statistically: each reference win rate
 (greedy before and after training, and the training games' own in the first
 and last quarter) lies inside the new run's 99% Wilson interval. Checks that held must still hold (the
-stage-1 graph loss falls, as the learning check judges it). A learned outcome (the trained rate, the last
-quarter's) is compared only against a reference made on the same CPU model: another CPU's float kernels round
-differently, a run's updates drift apart from the first one on, and a learner that has not converged ends at
-another rate (the DQN check read 359 and 44 of 400 on two CPU models, same code and seed); there the checks
-that held (the learning check passes, its control fails) are the test, and the rate is printed beside them.
-`update_reference` rewrites the reference deliberately (`make smoke-update`), stamped with its commit and CPU.
+stage-1 graph loss falls, as the learning check judges it). A learned outcome (the trained rate, the training
+games' first and last quarter: a learner's gradient steps start inside the first quarter) is compared only
+against a reference made on the same CPU kind (`provenance.cpu_kind`: the model name, the vendor's family /
+model / stepping and the instruction set torch dispatches to): another CPU's float kernels round differently,
+a run's updates drift apart from the first one on, and a learner that has not converged ends at another rate
+(the DQN check read 359 and 44 of 400 on two CPU kinds, same code and seed); there the checks that held (the
+learning check passes, its control fails) are the test, and the rate is printed beside them.
+`update_reference` rewrites the reference deliberately (`make smoke-update`), stamped with its commit and CPU kind.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from pathlib import Path
 import pandas as pd
 
 from ..harness.tasks import MEASURES
-from ..provenance import cpu_model, git_commit
+from ..provenance import cpu_kind, git_commit
 from ..stats import wilson
 from ..suite import RESULTS_DIR, Suite, train_units
 from .checks import learning_check_frame, verdicts
@@ -65,11 +67,12 @@ def snapshot(suite: Suite, scale: str, results: Path = RESULTS_DIR) -> dict:
         for v in verdicts(checked).to_dict("records"):
             holds[f"learning check passes ({v['task']}), {v['agent']}"] = v["passes"]
             holds[f"negative control fails ({v['task']}), {v['agent']}"] = v["control_fails"]
-    return {"suite": suite.name, "scale": scale, "cpu": cpu_model(), "exact": exact, "statistical": statistical,
+    return {"suite": suite.name, "scale": scale, "cpu": cpu_kind(), "exact": exact, "statistical": statistical,
             "holds": holds}  # fmt: skip
 
 
-LEARNED = ("trained ", "training games, last quarter")  # outcomes that depend on every update's float rounding
+# Outcomes that depend on the updates' float rounding (DQN's first gradient step comes inside its first quarter).
+LEARNED = ("trained ", "training games, first quarter", "training games, last quarter")
 
 
 def _reference_path(suite: Suite, scale: str, reference: Path) -> Path:
