@@ -22,6 +22,7 @@ import copy
 import os
 import time
 from collections.abc import Callable
+from typing import NamedTuple
 
 import torch
 import torch.nn.functional as F
@@ -34,56 +35,64 @@ RUNS = 3
 LEARNING_RATE = 1e-4
 
 
-def _q_network() -> tuple[nn.Module, Callable[[int, torch.Generator], tuple[torch.Tensor, ...]]]:
+class Network(NamedTuple):
+    """One learner's network as the benchmark steps it: how to build it, a minibatch of its inputs, the value its
+    loss reads (given the network's forward) and the loss."""
+
+    build: Callable[[], nn.Module]
+    batch: Callable[[int, torch.Generator], tuple[torch.Tensor, ...]]  # rows, generator -> (*inputs, target)
+    rows: int
+    value: Callable[[Callable[..., torch.Tensor], tuple[torch.Tensor, ...]], torch.Tensor]
+    loss: Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+
+
+def _q_network() -> nn.Module:
     from baselines.dqn import QNetwork
 
-    def batch(rows: int, g: torch.Generator) -> tuple[torch.Tensor, ...]:
-        planes = torch.rand(rows, 4, 11, 11, generator=g)
-        prev = F.one_hot(torch.randint(0, 6, (rows,), generator=g), 6).float()
-        action = torch.randint(0, 6, (rows,), generator=g)
-        return planes, prev, action, torch.randn(rows, generator=g)
-
-    return QNetwork(), batch
+    return QNetwork()
 
 
-def _critic() -> tuple[nn.Module, Callable[[int, torch.Generator], tuple[torch.Tensor, ...]]]:
+def _q_batch(rows: int, g: torch.Generator) -> tuple[torch.Tensor, ...]:
+    planes = torch.rand(rows, 4, 11, 11, generator=g)
+    prev = F.one_hot(torch.randint(0, 6, (rows,), generator=g), 6).float()
+    action = torch.randint(0, 6, (rows,), generator=g)
+    return planes, prev, action, torch.randn(rows, generator=g)
+
+
+def _q_of_taken_action(forward: Callable[..., torch.Tensor], inputs: tuple[torch.Tensor, ...]) -> torch.Tensor:
+    planes, prev, action = inputs
+    return forward(planes, prev).gather(1, action[:, None]).squeeze(1)
+
+
+def _critic() -> nn.Module:
     from magnet.model.decision import Critic
 
-    def batch(rows: int, g: torch.Generator) -> tuple[torch.Tensor, ...]:
-        planes = torch.rand(rows, 25, 11, 11, generator=g)
-        graph = torch.rand(rows, 250, generator=g)
-        y = torch.softmax(torch.randn(rows, 6, generator=g), dim=1)
-        return planes, graph, y, torch.randn(rows, generator=g)
-
-    return Critic(dropout=0.0), batch
+    return Critic(dropout=0.0)
 
 
-# name -> (network and minibatch maker, minibatch rows, the loss of one run's network on one minibatch)
+def _critic_batch(rows: int, g: torch.Generator) -> tuple[torch.Tensor, ...]:
+    planes = torch.rand(rows, 25, 11, 11, generator=g)
+    graph = torch.rand(rows, 250, generator=g)
+    y = torch.softmax(torch.randn(rows, 6, generator=g), dim=1)
+    return planes, graph, y, torch.randn(rows, generator=g)
+
+
 NETWORKS = {
-    "dqn Q-network": (_q_network, 32, lambda out, target: F.smooth_l1_loss(out, target)),
-    "magnet critic": (_critic, 64, lambda out, target: F.mse_loss(out, target)),
+    "dqn Q-network": Network(_q_network, _q_batch, 32, _q_of_taken_action, F.smooth_l1_loss),
+    "magnet critic": Network(_critic, _critic_batch, 64, lambda forward, inputs: forward(*inputs), F.mse_loss),
 }
-
-
-def _output(forward: Callable[..., torch.Tensor], name: str, inputs: tuple[torch.Tensor, ...]) -> torch.Tensor:
-    """The value the loss reads: Q of the taken action for DQN, the critic's Q for MAGnet."""
-    if name == "dqn Q-network":
-        planes, prev, action = inputs
-        return forward(planes, prev).gather(1, action[:, None]).squeeze(1)
-    return forward(*inputs)
 
 
 class SeparateRuns:
     """S networks with S Adams: what S processes do today, one after another."""
 
     def __init__(self, nets: list[nn.Module], name: str) -> None:
-        self.nets, self.name = nets, name
+        self.nets, self.network = nets, NETWORKS[name]
         self.optimizers = [torch.optim.Adam(n.parameters(), lr=LEARNING_RATE) for n in nets]
-        self.loss = NETWORKS[name][2]
 
     def step(self, batches: list[tuple[torch.Tensor, ...]]) -> None:
         for net, opt, b in zip(self.nets, self.optimizers, batches, strict=True):
-            loss = self.loss(_output(net, self.name, b[:-1]), b[-1])
+            loss = self.network.loss(self.network.value(net, b[:-1]), b[-1])
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -97,10 +106,11 @@ class StackedRuns:
         self.params = {k: v.detach().clone() for k, v in params.items()}
         self.optimizer = torch.optim.Adam(list(self.params.values()), lr=LEARNING_RATE)
         base = copy.deepcopy(nets[0]).to("meta")
-        loss_of = NETWORKS[name][2]
+        network = NETWORKS[name]
 
         def loss(p: dict, b: dict, inputs: tuple[torch.Tensor, ...], target: torch.Tensor) -> torch.Tensor:
-            return loss_of(_output(lambda *x: functional_call(base, (p, b), x, strict=True), name, inputs), target)
+            forward = lambda *x: functional_call(base, (p, b), x, strict=True)  # noqa: E731
+            return network.loss(network.value(forward, inputs), target)
 
         self.gradients = vmap(grad(loss), in_dims=(0, 0, 0, 0))
 
@@ -114,20 +124,18 @@ class StackedRuns:
 
 def twin_runs(name: str, runs: int = RUNS, device: str = "cpu", seed: int = 0) -> tuple[SeparateRuns, StackedRuns]:
     """S networks of `name` from seeds seed..seed+S-1, as separate runs and as their stacked twin."""
-    build = NETWORKS[name][0]
     nets = []
     for r in range(runs):
         torch.manual_seed(seed + r)
-        nets.append(build()[0].to(device).train())
+        nets.append(NETWORKS[name].build().to(device).train())
     return SeparateRuns(nets, name), StackedRuns([copy.deepcopy(n) for n in nets], name)
 
 
 def minibatches(name: str, runs: int, steps: int, device: str = "cpu", seed: int = 0) -> list[list[tuple]]:
     """`steps` lists of S minibatches (one per run) of `name`'s rows, drawn from `seed`."""
-    build, rows, _ = NETWORKS[name]
-    make = build()[1]
+    network = NETWORKS[name]
     g = torch.Generator().manual_seed(seed)
-    return [[tuple(t.to(device) for t in make(rows, g)) for _ in range(runs)] for _ in range(steps)]
+    return [[tuple(t.to(device) for t in network.batch(network.rows, g)) for _ in range(runs)] for _ in range(steps)]
 
 
 def largest_difference(separate: SeparateRuns, stacked: StackedRuns) -> dict[str, float]:
@@ -179,7 +187,7 @@ def run(quick: bool = False) -> dict:
                 batches = minibatches(name, RUNS, steps, device=device, seed=2)
                 ms_separate = _ms_per_step(separate.step, batches, sync)
                 ms_stacked = _ms_per_step(stacked.step, batches, sync)
-                rows.append({"network": name, "device": device, "runs": RUNS, "rows": NETWORKS[name][1],
+                rows.append({"network": name, "device": device, "runs": RUNS, "rows": NETWORKS[name].rows,
                              "ms_separate": ms_separate, "ms_stacked": ms_stacked,
                              "speedup": ms_separate / ms_stacked, "gradient_difference": difference["gradient"],
                              "statistic_difference": difference["statistic"]})  # fmt: skip
