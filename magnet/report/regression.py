@@ -60,8 +60,11 @@ def snapshot(suite: Suite, scale: str, results: Path = RESULTS_DIR) -> dict:
                           ("trained", curve.loc[curve["episodes"].idxmax()])):  # fmt: skip
             statistical[f"{name} {measure} rate {unit['key']}"] = {"wins": int(row[count]), "games": int(row["games"])}
     holds = {}
-    for r in graph_loss_check_frame(runs).to_dict("records"):
-        holds[f"stage-1 graph loss falls ({r['measure']}), {r['agent']}"] = r["falls"]
+    graph = graph_loss_check_frame(runs)
+    for r in graph.to_dict("records"):
+        twins = ((graph["measure"] == r["measure"]) & (graph["agent"] == r["agent"])).sum()
+        which = f" ({r['group']})" if twins > 1 else ""  # an agent with stage 1 in two groups: name the group
+        holds[f"stage-1 graph loss falls ({r['measure']}), {r['agent']}{which}"] = r["falls"]
     checked = learning_check_frame(suite, runs)
     if not checked.empty:
         for v in verdicts(checked).to_dict("records"):

@@ -22,7 +22,8 @@ class Runs:
     """Every evaluation point of every finished run: one row per (agent, seed, point)."""
 
     curves: pd.DataFrame  # agent, opponent, seed, group (its [[train]] label), episodes (from the curve's start), ...
-    extra: dict[str, pd.DataFrame]  # the learners' own curves (e.g. graph_loss), with agent and seed columns
+    extra: dict[str, pd.DataFrame]  # the learners' own curves (e.g. graph_loss), with agent, opponent, seed, group
+    # and run (the unit's key: two groups of one agent share seeds, so only the key tells their runs apart)
     matches: dict[str, dict]  # fixed match-ups: label -> tournament summary
     missing: list[str]  # units with no results yet
     seconds: float  # training wall time summed over runs
@@ -57,7 +58,9 @@ def load_runs(suite: Suite, scale: str, results: Path) -> Runs:
                                     episode=ep["episode"] - unit["eval_start"]))  # fmt: skip
         for path in sorted(out.glob("curve_*.parquet")):
             name = path.stem.removeprefix("curve_")
-            extra.setdefault(name, []).append(pd.read_parquet(path).assign(agent=unit["agent"], seed=unit["seed"]))
+            tags = {"agent": unit["agent"], "opponent": unit["opponent"], "seed": unit["seed"], "group": label,
+                    "run": unit["key"]}  # fmt: skip
+            extra.setdefault(name, []).append(pd.read_parquet(path).assign(**tags))
     matches = {}
     for unit in tournament_units(suite, scale, results):
         path = Path(unit["out"]) / "summary.json"

@@ -151,34 +151,37 @@ def write_table1(runs: Runs, agents: list[str], budget: Budget, scale: str, out:
 
 
 def graph_loss_check_frame(runs: Runs) -> pd.DataFrame:
-    """Per MAGnet agent, over seeds: the stage-1 graph loss per row at the start and at the end, two ways.
+    """Per MAGnet agent and [[train]] group, over seeds: the stage-1 graph loss per row at the start and the end.
 
     "fixed games": Eq. 5 of the graph network at stage 1's start and end, on the same fixed games for every
     point and seed (the learner's "graph_probe" curve, `magnet.model.probe`); "online": of the graphs made while
-    playing the first and the last block of training games. The loss falls when every seed's end lies below
-    every seed's start (the ranges over seeds do not overlap)."""
-    measures = []
+    playing the first and the last block of training games. Each run is read on its own (groups of one agent
+    share seeds, and a run without a stage 1, such as an escape-task run, has its start probe only, on its own
+    task's games). The loss falls when every seed's end lies below every seed's start (the ranges over seeds do
+    not overlap)."""
     fixed = runs.extra.get("graph_probe")
-    if fixed is not None and not fixed.empty:
-        for (agent, seed), g in fixed.groupby(["agent", "seed"]):
-            g = g.sort_values("episodes")["fixed_graph_loss_per_row"]
-            if len(g) >= 2:
-                measures.append(("fixed games", agent, int(seed), g.iloc[0], g.iloc[-1]))
     online = runs.extra.get("graph_loss")
     if online is not None and "online_loss_per_row" in online:
-        stage1 = online[(online["stage"] == 1)].dropna(subset=["online_loss_per_row"])
-        for (agent, seed), g in stage1.groupby(["agent", "seed"]):
-            g = g.sort_values("episodes")["online_loss_per_row"]
-            if len(g) >= 2:
-                measures.append(("online blocks", agent, int(seed), g.iloc[0], g.iloc[-1]))
+        online = online[(online["stage"] == 1)].dropna(subset=["online_loss_per_row"])
+    else:
+        online = None
+    measures = []
+    for measure, curve, column in (("fixed games", fixed, "fixed_graph_loss_per_row"),
+                                   ("online blocks", online, "online_loss_per_row")):  # fmt: skip
+        if curve is None or curve.empty:
+            continue
+        for (agent, group, _), g in curve.groupby(["agent", "group", "run"], sort=False, dropna=False):
+            loss = g.sort_values("episodes")[column]
+            if len(loss) >= 2:
+                measures.append((measure, agent, group, int(g["seed"].iloc[0]), loss.iloc[0], loss.iloc[-1]))
     rows = []
-    frame = pd.DataFrame(measures, columns=["measure", "agent", "seed", "first", "last"])
-    for (measure, agent), g in frame.groupby(["measure", "agent"], sort=False):
+    frame = pd.DataFrame(measures, columns=["measure", "agent", "group", "seed", "first", "last"])
+    for (measure, agent, group), g in frame.groupby(["measure", "agent", "group"], sort=False, dropna=False):
         first, last = g["first"].to_numpy(float), g["last"].to_numpy(float)
         rows.append({
-            "agent": agent, "measure": measure, "seeds": len(g), "first_mean": first.mean(), "first_min": first.min(),
-            "first_max": first.max(), "last_mean": last.mean(), "last_min": last.min(), "last_max": last.max(),
-            "falls": bool(last.max() < first.min()),
+            "agent": agent, "group": group, "measure": measure, "seeds": len(g), "first_mean": first.mean(),
+            "first_min": first.min(), "first_max": first.max(), "last_mean": last.mean(), "last_min": last.min(),
+            "last_max": last.max(), "falls": bool(last.max() < first.min()),
         })  # fmt: skip
     return pd.DataFrame(rows)
 
@@ -194,12 +197,13 @@ def graph_loss_lines(frame: pd.DataFrame) -> list[str]:
         "seats, evaluation seeds); 'online blocks': the graphs made while playing the first and the last block of "
         "training games, whose events differ from block to block.",
         "",
-        "| agent | measure | seeds | start | end | falls |",
-        "|---|---|---|---|---|---|",
+        "| agent | group | measure | seeds | start | end | falls |",
+        "|---|---|---|---|---|---|---|",
     ]
     for r in frame.to_dict("records"):
         start = f"{r['first_mean']:.3f} [{r['first_min']:.3f}, {r['first_max']:.3f}]"
         end = f"{r['last_mean']:.3f} [{r['last_min']:.3f}, {r['last_max']:.3f}]"
-        lines.append(f"| `{r['agent']}` | {r['measure']} | {r['seeds']} | {start} | {end} | "
+        group = r["group"] if isinstance(r["group"], str) and r["group"] else "-"
+        lines.append(f"| `{r['agent']}` | {group} | {r['measure']} | {r['seeds']} | {start} | {end} | "
                      f"{'yes' if r['falls'] else 'no'} |")  # fmt: skip
     return lines
