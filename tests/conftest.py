@@ -41,6 +41,17 @@ def run_suite_file(root: Path, name: str, text: str, scale: str = "smoke", compl
     return suite, results
 
 
+# The smoke scale of the tests' stage-1 suites: 2 seeds of 4 graph episodes and 1 decision episode, 2 games a round
+TINY_GRAPH_SCALE = """
+[scale.smoke]
+graph_episodes = 4
+episodes = 1
+seeds = 2
+eval_games = 2
+eval_every = 1
+batch_games = 2
+"""
+
 CONFORMANCE_DIR = Path(__file__).resolve().parent / "data" / "conformance"
 
 

@@ -5,13 +5,14 @@ group's games must never be compared with another group's end."""
 from __future__ import annotations
 
 import pandas as pd
-from conftest import run_suite_file
+from conftest import TINY_GRAPH_SCALE, run_suite_file
 
 from magnet.report.runs import load_runs
 from magnet.report.tables import graph_loss_check_frame
 from magnet.suite import group_units
 
-TWO_GROUPS = """
+TWO_GROUPS = (
+    """
 [suite]
 name = "tinygraphcheck"
 produces = ["learning-check"]
@@ -29,15 +30,9 @@ label = "stage 1 against the random team"
 agents = ["magnet"]
 opponent = "random"
 config = {graph_batch = 4, graph_update_every = 8, graph_curve_block = 2, probe_games = 2, batch_size = 4}
-
-[scale.smoke]
-graph_episodes = 4
-episodes = 1
-seeds = 2
-eval_games = 2
-eval_every = 1
-batch_games = 2
 """
+    + TINY_GRAPH_SCALE
+)
 
 
 def test_the_graph_loss_check_compares_a_runs_own_start_and_end(tmp_path):

@@ -6,14 +6,15 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import run_suite_file
+from conftest import TINY_GRAPH_SCALE, run_suite_file
 
 from magnet.report.graphloss import GRAPH_NETWORKS, graph_loss_effects
 from magnet.report.paper import write_report
 from magnet.report.runs import load_runs
 from magnet.stats import contrast
 
-SUITE = """
+SUITE = (
+    """
 [suite]
 name = "figure-graph-loss"
 produces = ["figure-graph-loss"]
@@ -22,15 +23,9 @@ produces = ["figure-graph-loss"]
 agents = ["magnet-sa-gs", "magnet-sa", "magnet-gs", "magnet"]
 opponent = "random"
 config = {graph_batch = 4, graph_update_every = 8, graph_curve_block = 2, probe_games = 2, batch_size = 4}
-
-[scale.smoke]
-graph_episodes = 4
-episodes = 1
-seeds = 2
-eval_games = 2
-eval_every = 1
-batch_games = 2
 """
+    + TINY_GRAPH_SCALE
+)
 
 
 @pytest.fixture(scope="module")
