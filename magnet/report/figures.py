@@ -164,9 +164,9 @@ def figure_modules(runs: Runs, budget: Budget, scale: str, out: Path) -> list[Pa
         default_line(ax, runs)
         level_lines(ax, levels)
     left.set_title("Self-attention variants (the paper's Fig. 2b)")
-    left.legend(fontsize=8)
     right.set_title("All eight module combinations")
-    right.legend(fontsize=7, ncol=2)
+    for ax in (left, right):  # below the axes: "best" finds no free corner among wide bands, and 10 entries are wide
+        ax.legend(fontsize=7, ncol=2, loc="upper center", bbox_to_anchor=(0.5, -0.14))
     caption_title(fig, figure_caption(budget, scale, "Win % vs stage-2 episodes") + levels_caption(levels, scale))
     return save_figure(fig, out, "figure-modules")
 
