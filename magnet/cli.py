@@ -24,6 +24,18 @@ def _act_timeout(parser: argparse.ArgumentParser) -> None:
     )  # fmt: skip
 
 
+def _stall_timeout(parser: argparse.ArgumentParser) -> None:
+    """The --stall-timeout option of the commands that run local worker processes."""
+    from .workers import DEFAULT_STALL_S, STALL_FACTOR
+
+    parser.add_argument(
+        "--stall-timeout", type=float, default=DEFAULT_STALL_S, metavar="SECONDS",
+        help=f"a worker stuck in one call of an agent (build, reset, act) for longer than this, or {STALL_FACTOR:g} "
+        f"times the slowest call so far if longer, is stopped and the command fails, naming it; what is recorded "
+        f"is kept (default {DEFAULT_STALL_S:g}; 0: not watched)",
+    )  # fmt: skip
+
+
 def _timeout_value(seconds: float) -> float | None:
     """--act-timeout 0 turns the limit off."""
     return None if seconds == 0 else seconds
@@ -101,6 +113,7 @@ def _tournament(args: argparse.Namespace, parser: argparse.ArgumentParser, argv:
     from .harness.backends import BackendError, UnitError
     from .harness.store import StoreError
     from .harness.tournament import default_name, parse_team, tournament
+    from .workers import StallError, WorkerStartError
 
     try:
         team_a, team_b = parse_team(args.team_a), parse_team(args.team_b)
@@ -115,9 +128,9 @@ def _tournament(args: argparse.Namespace, parser: argparse.ArgumentParser, argv:
             team_a, team_b, args.games, args.seed, workers=args.workers, batch_size=args.batch, seats=args.seats,
             out=out, resume=args.resume, progress=not args.no_progress and not args.json, command=command,
             record=_record_count(args.record, args.games, parser), backend=args.backend, ray_address=args.ray_address,
-            act_timeout_s=_timeout_value(args.act_timeout),
+            act_timeout_s=_timeout_value(args.act_timeout), stall_s=_timeout_value(args.stall_timeout),
         )  # fmt: skip
-    except (StoreError, BackendError, UnitError) as e:
+    except (StoreError, BackendError, UnitError, StallError, WorkerStartError) as e:
         print(f"magnet-bench tournament: error: {e}", file=sys.stderr)
         return 1
     except ValueError as e:
@@ -202,6 +215,7 @@ def _evaluate(args: argparse.Namespace, parser: argparse.ArgumentParser, argv: l
     from .harness.checkpoint import CheckpointError, list_checkpoints, load_checkpoint
     from .harness.store import StoreError
     from .harness.tournament import TeamSpec, parse_team, tournament
+    from .workers import StallError, WorkerStartError
 
     path = Path(args.checkpoint)
     if path.is_dir():
@@ -222,9 +236,9 @@ def _evaluate(args: argparse.Namespace, parser: argparse.ArgumentParser, argv: l
         result = tournament(
             team_a, team_b, args.games, args.seed, workers=args.workers, batch_size=args.batch, out=out,
             resume=args.resume, progress=not args.no_progress, command=shlex.join(["magnet-bench", *argv]),
-            act_timeout_s=_timeout_value(args.act_timeout),
+            act_timeout_s=_timeout_value(args.act_timeout), stall_s=_timeout_value(args.stall_timeout),
         )  # fmt: skip
-    except (StoreError, CheckpointError) as e:
+    except (StoreError, CheckpointError, StallError, WorkerStartError) as e:
         print(f"magnet-bench evaluate: error: {e}", file=sys.stderr)
         return 1
     print(tournament_table(result.summary, f"{agent} ({path.name})", str(team_b), args.seed))
@@ -233,6 +247,7 @@ def _evaluate(args: argparse.Namespace, parser: argparse.ArgumentParser, argv: l
 
 
 def _suite(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from .harness.backends import BackendError, UnitError
     from .runner import run_suite
     from .suite import SuiteError, load_suite
 
@@ -244,7 +259,11 @@ def _suite(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         return 2
     try:
         out = run_suite(suite, args.scale, workers=args.workers, backend=args.backend, ray_address=args.ray_address,
-                        progress=not args.no_progress)  # fmt: skip
+                        progress=not args.no_progress, stall_s=_timeout_value(args.stall_timeout))  # fmt: skip
+    except (BackendError, UnitError) as e:
+        print(f"magnet-bench suite: error: {e}; finished units are on disk: rerun the same command to continue",
+              file=sys.stderr)  # fmt: skip
+        return 1
     except KeyboardInterrupt:
         print("\ninterrupted; finished units are on disk: rerun the same command to continue", file=sys.stderr)
         return 130
@@ -279,8 +298,23 @@ def _report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _start_workers_early(argv: list[str]) -> None:
+    """Start the worker processes' fork server before this process loads the harness, so both load at once
+    (about 3 s each on a 2-core VM), for the commands that play on local workers."""
+    if not argv or argv[0] not in ("tournament", "evaluate", "suite"):
+        return
+    if any(a in ("--workers=1", "--backend=ray") for a in argv) or any(
+        a == "--workers" and b == "1" or a == "--backend" and b == "ray" for a, b in zip(argv, argv[1:], strict=False)
+    ):
+        return
+    from .workers import start_server
+
+    start_server(torch=argv[0] != "tournament")  # evaluations and suites play learners
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    _start_workers_early(argv)
     from .harness.tasks import TASKS
 
     parser = argparse.ArgumentParser(prog="magnet-bench", description="Pommerman MARL reproducibility benchmark")
@@ -326,6 +360,7 @@ def main(argv: list[str] | None = None) -> int:
         help="the Ray cluster to join, e.g. HEAD_IP:6379 or auto (default: start a local Ray instance)",
     )  # fmt: skip
     _act_timeout(tour)
+    _stall_timeout(tour)
     tr = sub.add_parser("train", help="train a learner against the heuristic team, with evaluation and checkpoints")
     tr.add_argument("agent", help="a registered learner (see `magnet-bench agents`)")
     tr.add_argument("--profile", choices=("cpu", "paper"), default="cpu", help="hyper-parameter profile (default cpu)")
@@ -365,6 +400,7 @@ def main(argv: list[str] | None = None) -> int:
     ev.add_argument("--out", default=None, help="results folder (default <run>/evaluations/<checkpoint>-vs-<opponent>)")
     ev.add_argument("--resume", action="store_true", help="finish an interrupted evaluation in --out")
     _act_timeout(ev)
+    _stall_timeout(ev)
     ev.add_argument("--no-progress", action="store_true", help="no progress bar")
     su = sub.add_parser("suite", help="run a suite (suites/NAME.toml) at a scale: train what is missing, then report")
     su.add_argument("suite", help="a suite name under suites/ or a path to a suite file")
@@ -375,6 +411,7 @@ def main(argv: list[str] | None = None) -> int:
     su.add_argument("--check", action="store_true", help="compare with results/reference/<scale>/<suite>.json")
     su.add_argument("--update-reference", action="store_true", help="rewrite the reference from this run")
     su.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _stall_timeout(su)
     rep = sub.add_parser("report", help="write results/<scale>/REPORT.md from every suite run at that scale")
     rep.add_argument("--scale", choices=("smoke", "cpu", "paper"), default="cpu")
     from .replay.cli import add_commands as add_replay_commands

@@ -27,6 +27,7 @@ from .suite import (
     train_units,
     unit_done,
 )
+from .workers import DEFAULT_STALL_S
 
 
 def run_suite(
@@ -38,8 +39,11 @@ def run_suite(
     ray_address: str | None = None,
     results: Path = RESULTS_DIR,
     progress: bool = True,
+    stall_s: float | None = DEFAULT_STALL_S,
 ) -> dict:
-    """Run every unit of the suite that is not finished on disk; then write what the suite produces."""
+    """Run every unit of the suite that is not finished on disk; then write what the suite produces.
+
+    `stall_s`: the floor of the local workers' watchdog (`magnet.workers.Watchdog`; None: not watched)."""
     suite = suite if isinstance(suite, Suite) else load_suite(suite)
     suite.budget(scale)
     base = suite_dir(suite, scale, results)
@@ -51,7 +55,7 @@ def run_suite(
         pending += [Unit(u["key"], "magnet.suite:run_graph_game_unit", u) for u in games if not graph_game_done(u)]
         if pending:
             run_units(pending, backend=backend, workers=workers, ray_address=ray_address, progress=progress,
-                      log_dir=base / "logs")  # fmt: skip
+                      log_dir=base / "logs", stall_s=stall_s)  # fmt: skip
 
     if not suite.gated:
         run(train_units(suite, scale, results), tournament_units(suite, scale, results))

@@ -22,10 +22,10 @@ import pytest
 from magnet import agents
 from magnet.agents import Agent, register
 from magnet.agents.random import RandomAgent
-from magnet.harness import TOURNAMENT, GameSpec, game_seeds, play_games, tournament
+from magnet.harness import TOURNAMENT, GameSpec, game_seeds, play_games
 from magnet.harness.seeding import EVALUATION_ROOT
 from magnet.harness.store import StoreError, TournamentStore
-from magnet.harness.tournament import parse_team, tournament_games
+from magnet.harness.tournament import parse_team, tournament, tournament_games
 from magnet.harness.training import evaluation_games
 from magnet.pommerman import game_seed
 from magnet.stats import wilson
@@ -333,9 +333,10 @@ def test_killed_tournament_resumes_without_losing_or_repeating_a_game(tmp_path):
             import sys
             sys.path.insert(0, {str(ROOT / "tests")!r})
             import test_harness  # registers the test agents
-            from magnet.harness import tournament
-            tournament({team!r}, "random", 120, 5, workers=2, batch_size=4, out={str(out)!r},
-                       commit_every=4, progress=False)
+            from magnet.harness.tournament import tournament
+            if __name__ == "__main__":  # worker processes import this script: they must not start a tournament
+                tournament({team!r}, "random", 120, 5, workers=2, batch_size=4, out={str(out)!r},
+                           commit_every=4, progress=False)
             """
         )
     )

@@ -4,7 +4,7 @@ Read with `ast` from the source of `magnet/` and `baselines/` (nothing is import
 a function-level import counts as much as one at the top of a file: the layering
 is real only if no lazy import reaches upward either. The rooms, lowest first:
 
-  0  the game (`magnet.pommerman`) and the utilities `magnet.stats`, `magnet.provenance`
+  0  the game (`magnet.pommerman`) and the utilities `magnet.stats`, `magnet.provenance`, `magnet.workers`
   1  agents: the interface and registry (`magnet.agents`), MAGnet (`magnet.model`), `baselines`
   2  recorded games (`magnet.replay`): the replay format, the reference's replays, viewers, terminal play
   3  the harness (`magnet.harness`): the game loop, tournaments, training, checkpoints, the store
@@ -29,6 +29,7 @@ LAYERS = {
     "magnet.pommerman": 0,
     "magnet.stats": 0,
     "magnet.provenance": 0,
+    "magnet.workers": 0,
     "magnet.agents": 1,
     "magnet.model": 1,
     "baselines": 1,

@@ -14,6 +14,8 @@ from __future__ import annotations
 import functools
 import importlib
 import json
+import pickle
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from importlib import metadata
@@ -56,6 +58,11 @@ _MAGNET_FACTORY = "magnet.model.learner:magnet_variant"  # called with the varia
 _REGISTRY: dict[str, _Entry] = {name: _Entry(path) for name, path in _BUILTIN.items()}
 _REGISTRY.update({name: _Entry(_MAGNET_FACTORY, variant_description(name), (name,)) for name in VARIANTS})
 _entry_points_loaded = False
+_REGISTERED: set[str] = set()  # names given to `register` (in this process): what a worker must be told
+
+
+class RegistrationError(ValueError):
+    """A registered agent that worker processes cannot rebuild (made in an interactive session, or a lambda)."""
 
 
 def register(name: str, factory: Callable[..., Agent] | str | None = None, *, description: str | None = None):
@@ -65,9 +72,62 @@ def register(name: str, factory: Callable[..., Agent] | str | None = None, *, de
         if name in _REGISTRY and _REGISTRY[name].target != target:
             raise ValueError(f"an agent named {name!r} is already registered")
         _REGISTRY[name] = _Entry(target, description)
+        _REGISTERED.add(name)
         return target
 
     return add if factory is None else add(factory)
+
+
+def _unportable(target: str | Callable[..., Agent]) -> str | None:
+    """Why a worker process cannot rebuild `target` (None: it can)."""
+    if isinstance(target, str):
+        return None  # "module:attribute": imported where it is built
+    module = getattr(target, "__module__", None)
+    if module == "__main__" and getattr(sys.modules.get("__main__"), "__file__", None) is None:
+        return "it was registered in an interactive session, which worker processes cannot import"
+    try:
+        pickle.dumps(target)
+    except Exception as e:  # noqa: BLE001 - any failure to pickle means a worker cannot have it
+        return f"its factory cannot be sent to a worker process ({type(e).__name__}: {e})"
+    return None
+
+
+def portable_registrations(needed: list[str] | tuple[str, ...] = ()) -> dict[str, tuple[Any, str | None]]:
+    """The agents registered in this process with `register`, as {name: (target, description)} for `adopt` in a
+    worker process (which starts without them). A name in `needed` that a worker cannot rebuild is a
+    RegistrationError naming it; others of the kind are left out (a worker that builds one says it is unknown).
+    """
+    out: dict[str, tuple[Any, str | None]] = {}
+    for name in sorted(_REGISTERED):
+        entry = _REGISTRY[name]
+        why = _unportable(entry.target)
+        if why is None:
+            out[name] = (entry.target, entry.description)
+        elif name in needed:
+            raise RegistrationError(
+                f"agent {name!r} cannot be played by worker processes: {why}. Define it in a module or script "
+                "file that registers it when imported, or play with one worker (--workers 1)"
+            )
+    return out
+
+
+def adopt(registrations: dict[str, tuple[Any, str | None]]) -> None:
+    """In a worker: add the parent's registrations that this process does not have yet."""
+    for name, (target, description) in registrations.items():
+        if name not in _REGISTRY:
+            _REGISTRY[name] = _Entry(target, description)
+            _REGISTERED.add(name)
+
+
+def team_agent_names(*teams: TeamSpec) -> list[str]:
+    """The registered names a team's agents are built from: its own and any string config value that is one
+    (`filtered:agent=mine`)."""
+    known = set(names())
+    found = []
+    for team in teams:
+        found.append(team.name)
+        found += [v for _, v in team.config if isinstance(v, str) and v in known]
+    return found
 
 
 def _load_entry_points() -> None:

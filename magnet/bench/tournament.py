@@ -3,7 +3,8 @@
 Game-steps/s is the harness's own loop (`play_games`: 4 heuristic seats called
 seat by seat, the engine, observations and the per-game records) on one
 batch in one process. Games/s is `tournament()` end to end (worker start-up
-included, nothing written), heuristic against heuristic.
+included, after the process's first pool: `magnet.bench.workers` times that one), heuristic against heuristic,
+nothing written.
 """
 
 from __future__ import annotations
@@ -33,7 +34,9 @@ def heuristic_steps(batch: int, games: int) -> dict:
 
 
 def tournament_rate(workers: int, games: int, batch: int) -> dict:
-    tournament("heuristic", "heuristic", 4, seed=2, workers=1, progress=False)  # load compiled code
+    """Games/s of a tournament on `workers` processes, once this process has started its workers' fork server
+    (its one-time start is the `workers` benchmark's first-pool figure)."""
+    tournament("heuristic", "heuristic", 4, seed=2, workers=workers, batch_size=2, progress=False)  # warm
     start = time.perf_counter()
     result = tournament("heuristic", "heuristic", games, seed=2, workers=workers, batch_size=batch, progress=False)
     elapsed = time.perf_counter() - start
@@ -52,12 +55,12 @@ def parallel_control(n: int = 5_000_000) -> float:
 
     On a shared host the second core is not always there; the control says so.
     """
-    import multiprocessing as mp
+    from ..workers import context
 
     start = time.perf_counter()
     _spin(n)
     one = time.perf_counter() - start
-    with mp.get_context("fork").Pool(2) as pool:
+    with context().Pool(2) as pool:
         start = time.perf_counter()
         pool.map(_spin, [n, n])
         two = time.perf_counter() - start

@@ -7,7 +7,8 @@ back to the driver as it arrives (`on_result`), so the driver alone writes the
 shared records; a unit that writes its own outputs (a training run and its
 checkpoints) writes them atomically and resumes from them when run again.
 
-- `local`: each unit in its own forked process, at most `workers` at a time.
+- `local`: each unit in its own worker process (`workers.context`), at most `workers` at a time, watched
+  for a stuck agent call (`workers.Watchdog`).
 - `ray`: each unit a Ray task on an existing cluster (`ray_address`) or on a
   local Ray instance started here; units asking for GPUs get them when the
   cluster has any.
@@ -32,9 +33,7 @@ from __future__ import annotations
 
 import contextlib
 import importlib
-import multiprocessing as mp
 import os
-import signal
 import socket
 import sys
 import tempfile
@@ -47,9 +46,19 @@ from multiprocessing.connection import wait as wait_any
 from pathlib import Path
 from typing import Any
 
+from ..workers import (
+    DEFAULT_STALL_S,
+    Heartbeat,
+    Watchdog,
+    attach,
+    available_cores,
+    begin,
+    context,
+    limit_threads,
+)
+
 BACKENDS = ("local", "ray")
 RETRIES = 3  # further attempts for a unit whose worker died
-THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
 
 
 @dataclass(frozen=True)
@@ -109,14 +118,6 @@ def _check_units(units: list[Unit]) -> None:
 # -- what a worker does with one unit ---------------------------------------------
 
 
-def _limit_threads(cpus: int) -> None:
-    for var in THREAD_VARS:
-        os.environ[var] = str(cpus)
-    torch = sys.modules.get("torch")
-    if torch is not None and torch.get_num_threads() != cpus:
-        torch.set_num_threads(cpus)
-
-
 @contextlib.contextmanager
 def _captured(path: Path | None) -> Iterator[dict]:
     """Send fds 1 and 2 and sys.stdout/stderr to `path`, appending, or to a temporary file read back after.
@@ -156,7 +157,7 @@ def _captured(path: Path | None) -> Iterator[dict]:
 
 def execute(key: str, target: str, kwargs: dict, cpus: int, log: str | None, backend: str) -> dict:
     """Run one unit here with its output captured; its value, or the error it raised, as a dict (never raises)."""
-    _limit_threads(int(cpus))
+    limit_threads(int(cpus))
     result: dict[str, Any] = {"ok": False, "value": None, "error": None}
     with _captured(Path(log) if log is not None else None) as out:
         started = time.perf_counter()
@@ -196,13 +197,15 @@ def run_units(
     retries: int = RETRIES,
     bar: Any = None,
     desc: str = "units",
+    stall_s: float | None = DEFAULT_STALL_S,
 ) -> dict[str, Any]:
     """Run every unit on `backend`; {key: return value} in the order of `units`.
 
     `workers` caps the units in flight (default: every core here, or every CPU
     of the Ray cluster). `on_result(key, value)` runs in this process as each
     unit finishes (commit its records there). `bar` is an existing tqdm bar to
-    advance by each unit's `work` instead of a new one.
+    advance by each unit's `work` instead of a new one. `stall_s`: the local backend's watchdog floor
+    (`workers.Watchdog`; None: not watched).
     """
     if backend not in BACKENDS:
         raise BackendError(f"unknown backend {backend!r}; use one of {', '.join(BACKENDS)}")
@@ -240,8 +243,10 @@ def run_units(
 
     try:
         if units:
-            runner = _run_local if backend == "local" else _run_ray
-            runner(units, workers, ray_address, log_dir, int(retries), finished)
+            if backend == "local":
+                _run_local(units, workers, ray_address, log_dir, int(retries), finished, stall_s)
+            else:
+                _run_ray(units, workers, ray_address, log_dir, int(retries), finished)
     finally:
         if own_bar:
             bar.close()
@@ -251,50 +256,73 @@ def run_units(
 # -- local processes ------------------------------------------------------------------
 
 
-def _available_cores() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        return os.cpu_count() or 1
+def _local_child(conn, unit: Unit, log: str | None, heartbeat: Heartbeat, registrations: dict, environ: dict) -> None:
+    """A worker (`workers.begin`: the driver's environment, end with it), the driver's agents, its heartbeat; run
+    the unit, send back what came of it."""
+    begin(environ)
+    from ..agents.registry import adopt
 
-
-def _local_child(conn, unit: Unit, log: str | None) -> None:
-    """A forked worker: die with the driver, leave Ctrl-C to it, run the unit, send back what came of it."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    if sys.platform.startswith("linux"):
-        with contextlib.suppress(Exception):
-            import ctypes
-
-            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    adopt(registrations)
+    attach(heartbeat)
     result = execute(unit.key, unit.target, unit.kwargs, unit.cpus, log, "local")
     result["log"] = None  # same machine: already in the log file
     conn.send(result)
     conn.close()
 
 
-def _run_local(units, workers, ray_address, log_dir, retries, finished) -> None:
-    workers = min(int(workers) if workers is not None else _available_cores(), len(units))
-    ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else None)
+def _run_local(units, workers, ray_address, log_dir, retries, finished, stall_s=DEFAULT_STALL_S) -> None:
+    """Each unit in a worker process of its own, at most `workers` at once. A unit whose worker is stuck in one
+    agent call (`workers.Watchdog`, floor `stall_s`) is stopped at once; the running units finish, no new one
+    starts, and a UnitError names the stuck unit, agent and phase."""
+    from ..agents.registry import portable_registrations
+
+    workers = min(int(workers) if workers is not None else available_cores(), len(units))
+    ctx = context(torch=True)  # units are mostly training runs
+    registrations = portable_registrations()
     queue = deque((unit, 0) for unit in units)  # (unit, attempts so far)
-    running: dict[Any, tuple[Unit, int, Any]] = {}  # receiving end -> (unit, attempt, process)
+    running: dict[Any, tuple[Unit, int, Any, Heartbeat]] = {}  # receiving end -> (unit, attempt, process, beat)
+    watchdog = Watchdog([], stall_s)
+    stalled: list[tuple[str, str]] = []  # (unit key, what the watchdog found)
     try:
         while queue or running:
-            while queue and len(running) < workers:
+            while queue and not stalled and len(running) < workers:
                 unit, attempt = queue.popleft()
                 log = log_path(log_dir, unit.key)
                 receive, send = ctx.Pipe(duplex=False)
-                process = ctx.Process(target=_local_child, args=(send, unit, None if log is None else str(log)))
+                heartbeat = Heartbeat(ctx)
+                process = ctx.Process(
+                    target=_local_child,
+                    args=(send, unit, None if log is None else str(log), heartbeat, registrations, dict(os.environ)),
+                )
                 process.start()
                 send.close()
-                running[receive] = (unit, attempt, process)
-            for receive in wait_any(list(running)):
-                unit, attempt, process = running.pop(receive)
+                running[receive] = (unit, attempt, process, heartbeat)
+                watchdog.heartbeats.append(heartbeat)
+            if not running:
+                break
+            ready = wait_any(list(running), timeout=0.5)
+            stuck = watchdog.check()
+            if stuck is not None:
+                receive = next(r for r, entry in running.items() if entry[3].pid == stuck.pid)
+                unit, _, process, heartbeat = running.pop(receive)
+                process.kill()
+                process.join()
+                receive.close()
+                watchdog.ended(heartbeat)
+                text = str(stuck).replace(f"worker {stuck.worker} ", "its worker ", 1)
+                stalled.append((unit.key, text))
+                print(f"magnet-bench: unit {unit.key!r}: {text}; stopped it. The {len(running)} running units "
+                      "finish, no new one starts (rerun the command to continue)", file=sys.stderr)  # fmt: skip
+                continue
+            for receive in ready:
+                unit, attempt, process, heartbeat = running.pop(receive)
                 try:
                     result = receive.recv()
                 except EOFError:  # the worker died before it sent anything
                     result = None
                 receive.close()
                 process.join()
+                watchdog.ended(heartbeat)
                 if result is None:
                     if attempt >= retries:
                         raise UnitError(
@@ -304,8 +332,12 @@ def _run_local(units, workers, ray_address, log_dir, retries, finished) -> None:
                     queue.appendleft((unit, attempt + 1))
                     continue
                 finished(unit, result)
+        if stalled:
+            key, text = stalled[0]
+            more = "".join(f"; unit {k!r}: {t}" for k, t in stalled[1:])
+            raise UnitError(key, f"{text}{more}; stopped (rerun to continue)", log_path(log_dir, key))
     finally:
-        for receive, (_, _, process) in running.items():
+        for receive, (_, _, process, _) in running.items():
             with contextlib.suppress(Exception):
                 process.kill()
                 process.join(timeout=5)

@@ -36,6 +36,7 @@ from ..pommerman.constants import (
     NUM_ACTIONS,
     RESULT_WIN,
 )
+from ..workers import watched
 from .tasks import check_task, start_games
 
 SEATS = {"02": (0, 2), "13": (1, 3)}
@@ -147,7 +148,9 @@ class TimeLimit:
         return result
 
 
-def _call(agent: Agent, team: int, obs, seats: np.ndarray, acting: np.ndarray, streams, limit: TimeLimit) -> np.ndarray:
+def _call(
+    agent: Agent, team: int, obs, seats: np.ndarray, acting: np.ndarray, streams, limit: TimeLimit, who: str = "?"
+) -> np.ndarray:
     """The agent's actions int[B, k]; an exception, a call past its `limit` or a malformed array becomes an
     _AgentError naming the team.
 
@@ -156,7 +159,8 @@ def _call(agent: Agent, team: int, obs, seats: np.ndarray, acting: np.ndarray, s
     the whole batch (`_check_values`).
     """
     try:
-        out = np.asarray(limit("act", agent.act, obs, seats, acting, streams))
+        with watched("act", who):
+            out = np.asarray(limit("act", agent.act, obs, seats, acting, streams))
         if out.shape != seats.shape or out.dtype.kind not in "iu":
             nan = " (some NaN)" if out.dtype.kind in "fc" and np.isnan(out).any() else ""
             raise ValueError(
@@ -326,6 +330,7 @@ def play_games(
 
     slot_spec: list[GameSpec | None] = [None] * B
     team_seats = np.zeros((2, B, 2), dtype=np.int64)  # team_seats[t, slot] = that team's two seats
+    team_seats[0], team_seats[1] = SEATS["02"], SEATS["13"]  # a valid pair in slots no game reaches (a short queue)
     owner = np.zeros((B, 4), dtype=np.int64)  # owner[slot, seat] = team 0 (A) or 1 (B)
     death_step = np.full((B, 4), -1, dtype=np.int64)
     death_cause = np.zeros((B, 4), dtype=np.int64)
@@ -371,7 +376,8 @@ def play_games(
             try:
                 for t, agent in enumerate(agents):
                     try:
-                        limit("reset", agent.reset, idx)
+                        with watched("reset", team_names[t]):
+                            limit("reset", agent.reset, idx)
                     except Exception as e:  # noqa: BLE001 - any fault of an agent is that agent's loss
                         raise _AgentError(t, f"{type(e).__name__} in reset: {e}") from e
                 return
@@ -431,13 +437,13 @@ def play_games(
                     seats = team_seats[t]
                     acting = np.take_along_axis(may_act, seats, axis=1)
                     if acting.any():
-                        out = _call(agents[t], t, obs, seats, acting, env.streams, limit)
+                        out = _call(agents[t], t, obs, seats, acting, env.streams, limit, team_names[t])
                         scatter_actions(actions, out.astype(np.int64, copy=False), acting, seats)
                 for s in range(4):  # agents on the games' streams: one seat at a time, in seat order
                     for t in stream_order:
                         acting = np.empty((B, 2), dtype=np.bool_)
                         if seat_acting(may_act, owner, s, t, acting):
-                            out = _call(agents[t], t, obs, team_seats[t], acting, env.streams, limit)
+                            out = _call(agents[t], t, obs, team_seats[t], acting, env.streams, limit, team_names[t])
                             scatter_actions(actions, out.astype(np.int64, copy=False), acting, team_seats[t])
                 _check_values(actions, owner)
             except _AgentError as err:

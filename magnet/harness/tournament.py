@@ -26,12 +26,12 @@ from __future__ import annotations
 
 import contextlib
 import math
-import multiprocessing as mp
 import os
 import signal
 import sys
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -39,10 +39,24 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from ..agents.registry import TeamSpec, parse_team
+from ..agents.registry import TeamSpec, adopt, parse_team, portable_registrations, team_agent_names
 from ..pommerman import BatchedPommerman
 from ..provenance import provenance
 from ..stats import summarize
+from ..workers import (
+    DEFAULT_STALL_S,
+    Heartbeat,
+    StallError,
+    Stuck,
+    Watchdog,
+    WorkerStartError,
+    attach,
+    available_cores,
+    begin,
+    context,
+    start_server,
+    watched,
+)
 from .backends import BACKENDS, Unit, import_ray, run_units
 from .play import GameSpec, TimeLimit, play_games, warm_up
 from .seeding import TOURNAMENT, tournament_seed_text, tournament_seeds
@@ -78,26 +92,25 @@ def default_name(team_a: TeamSpec, team_b: TeamSpec, seed: int) -> str:
     return "".join(c if c.isalnum() or c in "-_.=" else "_" for c in raw)
 
 
-def available_cores() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        return os.cpu_count() or 1
-
-
 # -- worker side -------------------------------------------------------------------
 
 
 @dataclass
 class _Shared:
-    """What every worker shares: the games still to play, the next one to hand out, the count finished."""
+    """What every worker shares: the games still to play, the next one to hand out, the count finished, a stop
+    flag (the watchdog's: hand out no more games) and the next free heartbeat."""
 
     games: list[GameSpec]
     next: Any  # multiprocessing Value("q"): index into games of the next game to hand out
     finished: Any  # multiprocessing Value("q"): games finished (progress)
+    stop: Any = None  # multiprocessing Value("b"): set, no game is handed out any more
+    heartbeats: list[Heartbeat] | None = None  # one per worker, claimed in turn through `claimed`
+    claimed: Any = None  # multiprocessing Value("q"): heartbeats claimed so far
 
     def __iter__(self):
         while True:
+            if self.stop is not None and self.stop.value:
+                return
             with self.next.get_lock():
                 i = self.next.value
                 if i >= len(self.games):
@@ -109,16 +122,18 @@ class _Shared:
 _shared: _Shared | None = None  # set in each worker (and in-process for one worker)
 
 
-def _init_worker(shared: _Shared) -> None:
-    """Worker start: the shared queue; Ctrl-C is left to the parent; die with the parent (Linux)."""
+def _init_worker(shared: _Shared, registrations: dict, threads: int, environ: dict[str, str]) -> None:
+    """Worker start (`workers.begin`: the parent's environment, its share of the cores, end with the parent), the
+    shared queue, the parent's registered agents and this worker's heartbeat."""
     global _shared
+    begin(environ, threads)
     _shared = shared
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    if sys.platform.startswith("linux"):
-        with contextlib.suppress(Exception):
-            import ctypes
-
-            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    adopt(registrations)
+    if shared.heartbeats is not None:
+        with shared.claimed.get_lock():
+            mine = shared.claimed.value
+            shared.claimed.value = mine + 1
+        attach(shared.heartbeats[mine])
 
 
 def _work(
@@ -158,8 +173,12 @@ def _work(
         from ..replay.record import Recorder
 
         recorder = Recorder(record[0], Recorder.first(record[1]))
+    agents = []
+    for team, name in zip((team_a, team_b), names, strict=True):
+        with watched("build", name):
+            agents.append(team.build())
     records = play_games(
-        team_a.build(), team_b.build(), shared, batch_size, team_names=names, on_game=on_game, recorder=recorder,
+        agents[0], agents[1], shared, batch_size, team_names=names, on_game=on_game, recorder=recorder,
         act_timeout_s=act_timeout_s,
     )  # fmt: skip
     if store is not None and block:
@@ -215,6 +234,7 @@ def tournament(
     ray_address: str | None = None,
     record: int | None = None,
     act_timeout_s: float | None = DEFAULT_ACT_TIMEOUT_S,
+    stall_s: float | None = DEFAULT_STALL_S,
 ) -> TournamentResult:
     """Play `games` games of team A against team B from root seed `seed` and summarise them for team A.
 
@@ -238,6 +258,12 @@ def tournament(
     limit) loses the games in progress in its batch, with the reason in their
     `error` column (`play_games`); the tournament goes on. The limit is
     written in the manifest's run entry.
+
+    A local pool's worker stuck in one call of an agent (build, reset or act) past the watchdog's limit (the
+    larger of `stall_s` and 10 times the slowest call so far; None: not watched), where the call's own
+    limit cannot reach it (blocked in compiled code or a lock), is stopped with the rest of the pool once
+    the others have finished and recorded their games in play: a StallError names the worker, agent and
+    phase, and says what is recorded (`resume=True` plays the rest).
     """
     team_a, team_b = parse_team(team_a), parse_team(team_b)
     games, seed, pairing = int(games), int(seed), int(pairing)
@@ -257,6 +283,8 @@ def tournament(
             raise ValueError(f"act_timeout_s must be a positive number of seconds or None, got {act_timeout_s}")
     if ray_address is not None and backend != "ray":
         raise ValueError("ray_address is for the ray backend")
+    if stall_s is not None and not 0 < float(stall_s) < math.inf:
+        raise ValueError(f"stall_s must be a positive number of seconds or None, got {stall_s}")
     if workers is None and backend == "local":
         workers = available_cores()
     if workers is not None and int(workers) < 1:
@@ -273,6 +301,8 @@ def tournament(
             team.build()
         except TypeError as e:
             raise ValueError(f"team {team}: cannot build the agent ({e})") from e
+    if backend == "local" and workers > 1:
+        start_server()  # the workers' fork server loads its modules while this process sets up (torch if they need it)
     names = (str(team_a), str(team_b))
     specs = tournament_games(seed, games, seats, pairing)
 
@@ -290,7 +320,7 @@ def tournament(
             "seed_purpose": TOURNAMENT,
         }
         run = {"command": command, "backend": backend, "workers": workers, "batch_size": int(batch_size),
-               "act_timeout_s": act_timeout_s, **provenance()}  # fmt: skip
+               "act_timeout_s": act_timeout_s, "stall_s": stall_s, **provenance()}  # fmt: skip
         if record is not None:
             run["record"] = int(record)
         manifest = {
@@ -322,8 +352,15 @@ def tournament(
     try:
         if backend == "local":
             replays = (str(Path(out) / "replays"), int(record)) if record else None
-            new = _run(missing, team_a, team_b, int(batch_size), names, workers, store, commit_every, bar, replays,
-                       act_timeout_s)  # fmt: skip
+            try:
+                new = _run(missing, team_a, team_b, int(batch_size), names, workers, store, commit_every, bar,
+                           replays, act_timeout_s, stall_s)  # fmt: skip
+            except StallError as e:
+                if store is None:
+                    raise StallError(f"{e}; nothing was kept (no results folder)") from None
+                kept = len(store.load(specs, seed))
+                where = f"{kept} of {games} games are recorded in {store.path}: resume to play the rest"
+                raise StallError(f"{e}; {where}") from None
         else:
             new = _run_blocks(missing, team_a, team_b, int(batch_size), names, workers, store, commit_every, bar,
                               backend, ray_address, act_timeout_s)  # fmt: skip
@@ -351,16 +388,23 @@ def _progress_bar(total: int, initial: int, enabled: bool, desc: str):
 
 
 def _run(
-    missing, team_a, team_b, batch_size, names, workers, store, commit_every, bar, record=None, act_timeout_s=None
-) -> list:
-    """Play the missing games in-process (one worker) or on a process pool sharing one queue of games."""
+    missing, team_a, team_b, batch_size, names, workers, store, commit_every, bar, record=None, act_timeout_s=None,
+    stall_s=DEFAULT_STALL_S,
+) -> list:  # fmt: skip
+    """Play the missing games in-process (one worker) or on a process pool sharing one queue of games.
+
+    The pool's workers are watched (`workers.Watchdog`, floor `stall_s`; None: not watched): when one is stuck,
+    no more games are handed out, the others finish and commit the games in their batches, the pool is stopped
+    and a StallError says where the stuck worker was.
+    """
     global _shared
     if not missing:
         return []
     workers = min(workers, len(missing))
     batch = min(batch_size, math.ceil(len(missing) / workers))  # no empty slots when games are few
-    ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else None)
-    shared = _Shared(missing, ctx.Value("q", 0), ctx.Value("q", 0))
+    ctx = context()
+    heartbeats = [Heartbeat(ctx) for _ in range(workers)] if workers > 1 else None
+    shared = _Shared(missing, ctx.Value("q", 0), ctx.Value("q", 0), ctx.Value("b", 0), heartbeats, ctx.Value("q", 0))
     args = (team_a, team_b, batch, names, None if store is None else str(store.path), commit_every, record,
             act_timeout_s)  # fmt: skip
     base = bar.n
@@ -370,21 +414,47 @@ def _run(
             return _work(*args, tick=bar.update)
         finally:
             _shared = None
-    _warm_up(team_a, team_b, act_timeout_s)  # compiled code loads once here and is inherited by the forked workers
-    executor = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker, initargs=(shared,))
+    registrations = portable_registrations(team_agent_names(team_a, team_b))
+    _warm_up(team_a, team_b, act_timeout_s)  # fills numba's cache and checks the agents build, before the pool
+    executor = ProcessPoolExecutor(
+        workers,
+        mp_context=ctx,
+        initializer=_init_worker,
+        initargs=(shared, registrations, max(1, available_cores() // workers), dict(os.environ)),
+    )
+    watchdog = Watchdog(heartbeats, stall_s)
     new: list[dict] = []
+    stuck: dict[int, Stuck] = {}  # pid -> what the watchdog found
     try:
         pending = {executor.submit(_work, *args) for _ in range(workers)}
-        while pending:
+        while len(pending) > len(stuck):  # once stuck workers are found, the others still finish their batches
             finished, pending = wait(pending, timeout=0.25, return_when=FIRST_COMPLETED)
             for future in finished:
                 new.extend(future.result())
             bar.update(base + shared.finished.value - bar.n)
+            found = watchdog.check(skip=stuck)
+            if found is not None:
+                stuck[found.pid] = found
+                shared.stop.value = 1  # no game is handed out any more
+    except BrokenProcessPool as e:
+        _terminate(executor)
+        raise WorkerStartError(str(e)) from e
     except BaseException:
         _terminate(executor)
         raise
+    if stuck:
+        _terminate(executor)  # the stuck workers are killed here (the pool would kill the others with them)
+        for pid in stuck:
+            _kill(pid)
+        what = "; ".join(str(s) for s in stuck.values())
+        raise StallError(f"{what}. Stopped, after the other workers finished the games they had in play")
     executor.shutdown(wait=True)
     return new
+
+
+def _kill(pid: int) -> None:
+    with contextlib.suppress(ProcessLookupError):
+        os.kill(pid, signal.SIGKILL)
 
 
 def _run_blocks(

@@ -57,6 +57,7 @@ from ..pommerman import BatchedPommerman
 from ..pommerman.constants import ACTION_NAMES
 from ..provenance import provenance
 from ..stats import summarize
+from ..workers import watched
 from .checkpoint import (
     KEPT_AGENTS,
     CheckpointError,
@@ -157,7 +158,8 @@ def build_learner(agent: str, profile: str, seed: int, device: str, overrides: d
     built_by = registry.factory(agent)
     if isinstance(built_by, type) and not issubclass(built_by, Learner):
         raise ValueError(f"agent {agent!r} does not learn (it is a {built_by.__name__}); pick a learner")
-    learner = registry.make(agent, profile=profile, seed=seed, device=device, **overrides)
+    with watched("build", agent):
+        learner = registry.make(agent, profile=profile, seed=seed, device=device, **overrides)
     if not isinstance(learner, Learner):
         raise ValueError(f"agent {agent!r} does not learn (it is a {type(learner).__name__}); pick a learner")
     return learner
@@ -386,7 +388,8 @@ class TrainingRound:
             agents = {id(a): a for a in (team.learner, team.actor) if a is not None}
             for agent in agents.values():
                 agent.bind_env(env)
-                agent.reset(slots)
+                with watched("reset", type(agent).__name__):
+                    agent.reset(slots)
         # seats are played by the learner itself, or by its behaviour policy, or by the fixed team's agent
         learners = [(t, team) for t, team in enumerate(teams) if team.learner is not None]
         free = [(t, team.actor) for t, team in enumerate(teams) if team.actor is not team.learner
@@ -405,11 +408,11 @@ class TrainingRound:
             acted = [np.take_along_axis(may_act, team_seats[t], axis=1) for t in (0, 1)]
             actions = np.zeros((B, 4), dtype=np.int64)
             for t, team in learners:
-                with phase("act"):
+                with phase("act"), watched("act", type(team.learner).__name__):
                     own = np.asarray(team.learner.act(obs, team_seats[t], acted[t], env.streams), dtype=np.int64)
                     if team.actor is team.learner:
                         scatter_actions(actions, own, acted[t], team_seats[t])
-            with phase("agents"):
+            with phase("agents"), watched("act", "the fixed team"):
                 for t, agent in free:
                     if acted[t].any():
                         out = np.asarray(agent.act(obs, team_seats[t], acted[t], env.streams), dtype=np.int64)
@@ -432,7 +435,7 @@ class TrainingRound:
                 with phase("observe"):
                     team.learner.observe(step)
                 if self.learn:
-                    with phase("update"):
+                    with phase("update"), watched("update", type(team.learner).__name__):
                         team.learner.update()
             for g in np.flatnonzero(res.done):
                 r = int(res.rewards[g, team_seats[0][g, 0]])
