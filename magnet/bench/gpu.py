@@ -1,7 +1,7 @@
 """Milliseconds per team step of every learner at the paper profile on a GPU, and what Table 1 costs there.
 
 `make bench-gpu` (a few minutes). Each learner trains through the harness's own loop
-(`magnet.harness.training.TrainingRound`) against the heuristic team on `BATCH` fresh games for `STEPS` team
+(`magnet.harness.rounds.TrainingRound`) against the heuristic team on `BATCH` fresh games for `STEPS` team
 steps after `WARM_STEPS` untimed ones, with its networks, updates and minibatches on the device and its warm-up
 set to 0 so that the timed steps learn at the profile's rates (MAGnet's two stages are timed apart). The same
 loop runs on the CPU for `magnet` and `magnet-sa-gs-mg`, beside. Table 1 at the paper scale is priced as

@@ -2,7 +2,7 @@
 
 For DQN and MADDPG: the networks' own forward and training-step times,
 acting throughput on a batch of 64 games, and training against the heuristic
-team through the harness's own round loop (`magnet.harness.training.TrainingRound`),
+team through the harness's own round loop (`magnet.harness.rounds.TrainingRound`),
 timed phase by phase by the loop's own clock (the learner's act / observe /
 update, the heuristic's acts, the engine's step), with the learner's encoding
 and forward functions wrapped inside them (the rest of the loop is the
@@ -33,8 +33,9 @@ import numpy as np
 import torch
 
 from ..agents import Agent, Learner, make
+from ..harness.rounds import LEARNER_SEATS, TrainingRound, round_teams
 from ..harness.seeding import training_seeds
-from ..harness.training import LEARNER_SEATS, TrainingRound, round_teams, train
+from ..harness.training import train
 from ..model.config import VARIANTS
 from ..pommerman import BatchedPommerman
 from .heuristic import mid_game
