@@ -167,6 +167,7 @@ class DQNLearner(Learner):
     """Multi-agent DQN (Egorov 2016): one Q-network, one teammate trained at a time, the other frozen."""
 
     description = "multi-agent DQN after Egorov: one Q-network, one teammate trained at a time (docs/PROTOCOL.md#dqn)"
+    profiles = PROFILES  # its profile configs, read by the harness before building it (told the run's length)
 
     def __init__(self, profile: str = "cpu", seed: int = 0, device: str = "cpu", **overrides) -> None:
         self.config: DQNConfig = make_config(PROFILES, profile, overrides)

@@ -196,6 +196,7 @@ class MADDPGLearner(Learner):
     """
 
     description = "MADDPG baseline: per-agent MLP actors (Gumbel-softmax) and centralised critics"
+    profiles = PROFILES  # its profile configs, read by the harness before building it (told the run's length)
 
     def __init__(self, profile: str = "cpu", seed: int = 0, device: str = "cpu", **overrides) -> None:
         self.config = cfg = make_config(PROFILES, profile, overrides)

@@ -353,6 +353,7 @@ class PPOLearner(Learner):
     """Clipped PPO with GAE(lambda), one policy and one value network shared by both teammates (registry `ppo`)."""
 
     description = "PPO (an addition, not one of the paper's agents): clipped PPO, GAE, MLPs on E_flat shared by both"
+    profiles = PROFILES  # its profile configs, read by the harness before building it (told the run's length)
 
     def __init__(self, profile: str = "cpu", seed: int = 0, device: str = "cpu", **overrides) -> None:
         self.config = cfg = make_config(PROFILES, profile, overrides)

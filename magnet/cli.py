@@ -11,8 +11,6 @@ from pathlib import Path
 TOURNAMENTS_DIR = Path("results") / "tournaments"
 DEFAULT_BATCH = 128  # = magnet.harness.tournament.DEFAULT_BATCH (not imported: `magnet-bench agents` stays light)
 DEFAULT_ACT_TIMEOUT_S = 10.0  # = magnet.harness.tournament.DEFAULT_ACT_TIMEOUT_S, likewise
-CURRICULUM = ("static", "mover", "random", "heuristic")  # = magnet.harness.training.CURRICULUM, likewise
-PROMOTE_AT = 0.8  # = magnet.harness.training.PROMOTE_AT, likewise
 
 
 def _act_timeout(parser: argparse.ArgumentParser) -> None:
@@ -88,7 +86,6 @@ def tournament_table(summary: dict, team_a: str, team_b: str, seed: int) -> str:
 
 
 def _agents(_args: argparse.Namespace) -> int:
-    from . import harness  # noqa: F401 - the harness registers its own agent (checkpoint)
     from .agents import describe, names
 
     known = names()
@@ -156,36 +153,20 @@ def _tournament(args: argparse.Namespace, parser: argparse.ArgumentParser, argv:
 RUNS_DIR = Path("results") / "runs"
 
 
-def _key_values(pairs: list[str], parser: argparse.ArgumentParser) -> dict:
-    """--set key=value (repeatable) -> {key: JSON value or raw text}."""
-    out = {}
-    for pair in pairs:
-        key, sep, text = pair.partition("=")
-        if not sep or not key:
-            parser.error(f"--set takes key=value, got {pair!r}")
-        try:
-            out[key] = json.loads(text)
-        except json.JSONDecodeError:
-            out[key] = text
-    return out
-
-
 def _train(args: argparse.Namespace, parser: argparse.ArgumentParser, argv: list[str]) -> int:
     from .harness.checkpoint import CheckpointError
+    from .harness.settings import from_arguments
     from .harness.store import WriteError
     from .harness.training import train
 
-    out = Path(args.out) if args.out else RUNS_DIR / f"{args.agent}-{args.profile}-seed{args.seed}"
     try:
-        result = train(
-            args.agent, episodes=args.episodes, profile=args.profile, seed=args.seed, out=out,
-            batch_games=args.batch_games, eval_every=args.eval_every, eval_games=args.eval_games,
-            eval_seed=args.eval_seed, eval_start=args.eval_start, opponent=args.opponent,
-            overrides=_key_values(args.set, parser), task=args.task, learn=not args.no_learning,
-            eval_opponent=args.eval_opponent, curriculum=args.curriculum, promote_at=args.promote_at,
-            device=args.device, resume=args.resume, progress=not args.no_progress,
-            command=shlex.join(["magnet-bench", *argv]),
-        )  # fmt: skip
+        settings = from_arguments(args)
+    except ValueError as e:
+        parser.error(str(e))
+    out = Path(args.out) if args.out else RUNS_DIR / f"{settings.agent}-{settings.profile}-seed{settings.seed}"
+    try:
+        result = train(settings, out=out, device=args.device, resume=args.resume, progress=not args.no_progress,
+                       command=shlex.join(["magnet-bench", *argv]))  # fmt: skip
     except (CheckpointError, WriteError) as e:
         print(f"magnet-bench train: error: {e}", file=sys.stderr)
         return 1
@@ -194,21 +175,25 @@ def _train(args: argparse.Namespace, parser: argparse.ArgumentParser, argv: list
     except KeyboardInterrupt:
         print(f"\ninterrupted; rerun with --resume to continue from the last checkpoint in {out}", file=sys.stderr)
         return 130
-    last = result.curve.iloc[-1]
-    win = _pct(last["win_rate"], [last["win_lo"], last["win_hi"]])
-    against = args.eval_opponent or (args.curriculum[-1] if args.curriculum else args.opponent)
-    overrides = _key_values(args.set, parser)
-    changed = f", set {', '.join(f'{k}={v}' for k, v in overrides.items())}" if overrides else ""
-    print(
-        f"{args.agent} ({args.profile} profile{changed}, seed {args.seed}): {int(last['episodes'])} episodes; greedy "
-        f"vs {against} over {int(last['games'])} games: win % {win.strip()}"
-    )
-    if args.curriculum:
-        reached = list(dict.fromkeys(result.episodes["opponent"]))
-        print(f"curriculum {' > '.join(args.curriculum)} (promotion above {100 * args.promote_at:g}% wins): trained "
-              f"against {' > '.join(reached)}")  # fmt: skip
+    print(_train_summary(settings, result))
     print(f"run: {out} (curve.csv, episodes.parquet, checkpoints/, manifest.json)")
     return 0
+
+
+def _train_summary(settings, result) -> str:
+    """The run's last evaluation in one line (and the curriculum's stages reached)."""
+    last = result.curve.iloc[-1]
+    win = _pct(last["win_rate"], [last["win_lo"], last["win_hi"]])
+    s = settings
+    against = s.eval_opponent or ("heuristic" if s.opponent_learns else (s.curriculum or (s.opponent,))[-1])
+    changed = f", set {', '.join(f'{k}={v}' for k, v in s.overrides.items())}" if s.overrides else ""
+    lines = [f"{s.agent} ({s.profile} profile{changed}, seed {s.seed}): {int(last['episodes'])} episodes; greedy vs "
+             f"{against} over {int(last['games'])} games: win % {win.strip()}"]  # fmt: skip
+    if s.curriculum:
+        reached = list(dict.fromkeys(result.episodes["opponent"]))
+        lines.append(f"curriculum {' > '.join(s.curriculum)} (promotion above {100 * s.promote_at:g}% wins): trained "
+                     f"against {' > '.join(reached)}")  # fmt: skip
+    return "\n".join(lines)
 
 
 def _evaluate(args: argparse.Namespace, parser: argparse.ArgumentParser, argv: list[str]) -> int:
@@ -312,19 +297,7 @@ def _start_workers_early(argv: list[str]) -> None:
     start_server(torch=argv[0] != "tournament")  # evaluations and suites play learners
 
 
-def main(argv: list[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    _start_workers_early(argv)
-    from .harness.tasks import TASKS
-
-    parser = argparse.ArgumentParser(prog="magnet-bench", description="Pommerman MARL reproducibility benchmark")
-    sub = parser.add_subparsers(dest="command", required=True)
-    conf = sub.add_parser("conformance", help="check the engine against recorded reference transitions")
-    conf.add_argument("paths", nargs="+")
-    bench = sub.add_parser("bench", help="speed benchmarks (writes results/bench/)")
-    bench.add_argument("names", nargs="*")
-    bench.add_argument("--quick", action="store_true")
-    sub.add_parser("agents", help="list the registered agents")
+def _add_tournament(sub) -> argparse.ArgumentParser:
     tour = sub.add_parser(
         "tournament",
         help="play a fixed-seed tournament between two teams",
@@ -361,35 +334,22 @@ def main(argv: list[str] | None = None) -> int:
     )  # fmt: skip
     _act_timeout(tour)
     _stall_timeout(tour)
+    return tour
+
+
+def _add_train(sub) -> argparse.ArgumentParser:
+    from .harness.settings import add_arguments
+
     tr = sub.add_parser("train", help="train a learner against the heuristic team, with evaluation and checkpoints")
-    tr.add_argument("agent", help="a registered learner (see `magnet-bench agents`)")
-    tr.add_argument("--profile", choices=("cpu", "paper"), default="cpu", help="hyper-parameter profile (default cpu)")
-    tr.add_argument("--episodes", type=int, required=True, help="training episodes")
-    tr.add_argument("--seed", type=int, default=0, help="root seed of the run (default 0)")
+    add_arguments(tr)  # one flag per field of the run's settings (magnet.harness.settings.TrainSettings)
     tr.add_argument("--out", default=None, help=f"run folder (default {RUNS_DIR}/<agent>-<profile>-seed<seed>)")
-    tr.add_argument("--batch-games", type=int, default=16, help="games played side by side (default 16)")
-    tr.add_argument("--eval-every", type=int, default=None, help="episodes between evaluations (default episodes/20)")
-    tr.add_argument("--eval-games", type=int, default=100, help="greedy games per evaluation (default 100)")
-    tr.add_argument("--eval-seed", type=int, default=0, help="root of the fixed evaluation seeds (default 0)")
-    tr.add_argument("--eval-start", type=int, default=0, help="first evaluation, in episodes (MAGnet: its stage-1 "
-                    "budget, where its curve begins; default 0)")  # fmt: skip
-    tr.add_argument("--opponent", default="heuristic", help="the fixed team (default heuristic)")
-    tr.add_argument("--eval-opponent", default=None, help="the evaluation curve's team (default: the fixed team, or "
-                    "the curriculum's last)")  # fmt: skip
-    tr.add_argument(
-        "--curriculum", nargs="?", const=list(CURRICULUM), default=None, type=lambda text: text.split(","),
-        metavar="A,B,...", help=f"fixed teams in order, replacing --opponent; the next from the round after an "
-        f"evaluation won above --promote-at against the current one (bare flag: {','.join(CURRICULUM)})",
-    )  # fmt: skip
-    tr.add_argument("--promote-at", type=float, default=PROMOTE_AT, metavar="RATE",
-                    help=f"the curriculum's promotion threshold, a win rate (default {PROMOTE_AT:g})")  # fmt: skip
-    tr.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config value")
-    tr.add_argument("--task", choices=TASKS, default="standard", help="how games start (default standard; escape: "
-                    "all four agents on a fresh bomb, a learning check)")  # fmt: skip
-    tr.add_argument("--no-learning", action="store_true", help="the negative control: play the same run, never update")
     tr.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto", help="torch device (default auto)")
     tr.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     tr.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return tr
+
+
+def _add_evaluate(sub) -> argparse.ArgumentParser:
     ev = sub.add_parser("evaluate", help="play a saved learner (greedy) against a fixed team")
     ev.add_argument("checkpoint", help="a checkpoint file, or a run folder (its newest checkpoint)")
     ev.add_argument("--games", type=int, default=1000, help="number of games (default 1000)")
@@ -402,6 +362,10 @@ def main(argv: list[str] | None = None) -> int:
     _act_timeout(ev)
     _stall_timeout(ev)
     ev.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return ev
+
+
+def _add_suite(sub) -> argparse.ArgumentParser:
     su = sub.add_parser("suite", help="run a suite (suites/NAME.toml) at a scale: train what is missing, then report")
     su.add_argument("suite", help="a suite name under suites/ or a path to a suite file")
     su.add_argument("--scale", choices=("smoke", "cpu", "paper"), default="cpu", help="budgets (default cpu)")
@@ -412,36 +376,55 @@ def main(argv: list[str] | None = None) -> int:
     su.add_argument("--update-reference", action="store_true", help="rewrite the reference from this run")
     su.add_argument("--no-progress", action="store_true", help="no progress bar")
     _stall_timeout(su)
+    return su
+
+
+def _add_report(sub) -> argparse.ArgumentParser:
     rep = sub.add_parser("report", help="write results/<scale>/REPORT.md from every suite run at that scale")
     rep.add_argument("--scale", choices=("smoke", "cpu", "paper"), default="cpu")
+    return rep
+
+
+def _add_small(sub) -> None:
+    conf = sub.add_parser("conformance", help="check the engine against recorded reference transitions")
+    conf.add_argument("paths", nargs="+")
+    bench = sub.add_parser("bench", help="speed benchmarks (writes results/bench/)")
+    bench.add_argument("names", nargs="*")
+    bench.add_argument("--quick", action="store_true")
+    sub.add_parser("agents", help="list the registered agents")
+
+
+def _conformance(args: argparse.Namespace) -> int:
+    from .pommerman.conformance import main as conformance_main
+
+    return conformance_main(args.paths)
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from .bench.__main__ import main as bench_main
+
+    return bench_main(args.names + (["--quick"] if args.quick else []))
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    _start_workers_early(argv)
+    parser = argparse.ArgumentParser(prog="magnet-bench", description="Pommerman MARL reproducibility benchmark")
+    sub = parser.add_subparsers(dest="command", required=True)
+    _add_small(sub)
+    parsers = {"tournament": _add_tournament(sub), "train": _add_train(sub), "evaluate": _add_evaluate(sub),
+               "suite": _add_suite(sub), "report": _add_report(sub)}  # fmt: skip
     from .replay.cli import add_commands as add_replay_commands
 
-    replay_commands = add_replay_commands(sub)  # replay, play
+    commands = {**add_replay_commands(sub), "conformance": _conformance, "bench": _bench, "agents": _agents,
+                "report": _report}  # fmt: skip
+    with_parser = {"tournament": _tournament, "train": _train, "evaluate": _evaluate}
     args = parser.parse_args(argv)
-    if args.command in replay_commands:
-        return replay_commands[args.command](args)
-    if args.command == "conformance":
-        from .pommerman.conformance import main as conformance_main
-
-        return conformance_main(args.paths)
-    if args.command == "bench":
-        from .bench.__main__ import main as bench_main
-
-        return bench_main(args.names + (["--quick"] if args.quick else []))
-    if args.command == "agents":
-        return _agents(args)
-    if args.command == "tournament":
-        return _tournament(args, tour, argv)
-    if args.command == "train":
-        return _train(args, tr, argv)
-    if args.command == "evaluate":
-        return _evaluate(args, ev, argv)
+    if args.command in with_parser:
+        return with_parser[args.command](args, parsers[args.command], argv)
     if args.command == "suite":
-        return _suite(args, su)
-    if args.command == "report":
-        return _report(args)
-    parser.error(f"unknown command {args.command}")
-    return 2
+        return _suite(args, parsers["suite"])
+    return commands[args.command](args)
 
 
 if __name__ == "__main__":

@@ -2,7 +2,8 @@
 
 This sits above the suite definitions (`magnet.suite`) and the reports
 (`magnet.report`): a gated suite reads its finished groups back to decide which
-learners go on to the next group, and every suite ends by writing its products.
+learners go on to the next group (`magnet.rungs`, below the reports), and every
+suite ends by writing its products (`magnet.products`, made by the reports).
 """
 
 from __future__ import annotations
@@ -12,8 +13,8 @@ from pathlib import Path
 
 from .harness.backends import Unit, run_units
 from .report import write_products
-from .report.ladder import passed_group
-from .report.runs import load_runs
+from .rungs import passed_group
+from .runs import load_runs
 from .suite import (
     RESULTS_DIR,
     Suite,
@@ -22,6 +23,9 @@ from .suite import (
     group_units,
     load_suite,
     match_done,
+    run_graph_game_unit,
+    run_match_unit,
+    run_training_unit,
     suite_dir,
     tournament_units,
     train_units,
@@ -50,9 +54,9 @@ def run_suite(
     base.mkdir(parents=True, exist_ok=True)
 
     def run(units: list[dict], matches: list[dict], games: Sequence[dict] = ()) -> None:
-        pending = [Unit(u["key"], "magnet.suite:run_training_unit", u) for u in units if not unit_done(u)]
-        pending += [Unit(u["key"], "magnet.suite:run_match_unit", u) for u in matches if not match_done(u)]
-        pending += [Unit(u["key"], "magnet.suite:run_graph_game_unit", u) for u in games if not graph_game_done(u)]
+        pending = [Unit(u.key, run_training_unit, {"unit": u}) for u in units if not unit_done(u)]
+        pending += [Unit(u["key"], run_match_unit, u) for u in matches if not match_done(u)]
+        pending += [Unit(u["key"], run_graph_game_unit, u) for u in games if not graph_game_done(u)]
         if pending:
             run_units(pending, backend=backend, workers=workers, ray_address=ray_address, progress=progress,
                       log_dir=base / "logs", stall_s=stall_s)  # fmt: skip

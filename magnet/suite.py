@@ -24,28 +24,19 @@ import json
 import re
 import tomllib
 from collections.abc import Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+from .products import PRODUCTS
+
+if TYPE_CHECKING:
+    from .harness.settings import TrainSettings
 
 SCALES = ("smoke", "cpu", "paper")
 SUITES_DIR = Path(__file__).resolve().parent.parent / "suites"
 RESULTS_DIR = Path("results")
 
-PRODUCTS = (
-    "table1",
-    "figure-baselines",
-    "figure-modules",
-    "figure-graph-evaluation",
-    "figure-graph-loss",
-    "figure-graph-vis",
-    "learning-check",
-    "costs",
-    "levels",
-    "ladder",
-    "figure-ppo",
-    "update-ratio",
-)
 _KEYS = {
     "suite": {"name", "title", "description", "produces", "seed", "gated"},
     "train": {
@@ -174,8 +165,34 @@ def _line_of(text: str, key: str, table: str | None = None) -> int:
     return 0
 
 
-def load_suite(path: str | Path) -> Suite:
-    """Read and check a suite file (or a suite name under suites/)."""
+@dataclass(frozen=True)
+class _SuiteFile:
+    """A suite file being checked: every error names the file and, where the key is found, its line."""
+
+    path: Path
+    text: str
+
+    def fail(self, key: str, message: str, table: str | None = None) -> SuiteError:
+        line = _line_of(self.text, key, table)
+        return SuiteError(f"{self.path}:{line}: {message}" if line else f"{self.path}: {message}")
+
+    def check_keys(self, table: dict, kind: str, where: str) -> None:
+        for key in table:
+            if key not in _KEYS[kind]:
+                known = ", ".join(sorted(_KEYS[kind]))
+                raise self.fail(key, f"unknown key {key!r} in [{where}]; known: {known}", where)
+
+    def check_task(self, table: dict, where: str) -> str:
+        from .harness.tasks import TASKS
+
+        task = table.get("task", "standard")
+        if task not in TASKS:
+            raise self.fail("task", f"unknown task {task!r}; known: {', '.join(TASKS)}", where)
+        return task
+
+
+def _read_suite_file(path: str | Path) -> tuple[_SuiteFile, dict]:
+    """The file (a suite name is looked up under suites/) and its TOML, or the error a person can act on."""
     path = Path(path)
     if not path.suffix and not path.exists():
         path = SUITES_DIR / f"{path}.toml"
@@ -189,135 +206,135 @@ def load_suite(path: str | Path) -> Suite:
         raise SuiteError(f"{path}: not valid TOML: {e}") from e
     except RecursionError:  # tomllib recurses into nested arrays and tables
         raise SuiteError(f"{path}: not valid TOML: nested too deeply") from None
+    return _SuiteFile(path, text), data
 
-    def fail(key: str, message: str, table: str | None = None) -> SuiteError:
-        line = _line_of(text, key, table)
-        return SuiteError(f"{path}:{line}: {message}" if line else f"{path}: {message}")
 
+def _suite_head(file: _SuiteFile, data: dict) -> dict:
+    """The checked [suite] table (after the file's top-level keys): its name, products and seed."""
     for key in data:
         if key not in _TOP:
-            raise fail(key, f"unknown table or key {key!r}; known: {', '.join(sorted(_TOP))}")
-
-    def check_keys(table: dict, kind: str, where: str) -> None:
-        for key in table:
-            if key not in _KEYS[kind]:
-                raise fail(key, f"unknown key {key!r} in [{where}]; known: {', '.join(sorted(_KEYS[kind]))}", where)
-
+            raise file.fail(key, f"unknown table or key {key!r}; known: {', '.join(sorted(_TOP))}")
     head = data.get("suite")
     if not isinstance(head, dict) or "name" not in head:
-        raise fail("suite", "the file needs a [suite] table with a name")
-    check_keys(head, "suite", "suite")
+        raise file.fail("suite", "the file needs a [suite] table with a name")
+    file.check_keys(head, "suite", "suite")
     if not isinstance(head.get("produces", []), list):
-        raise fail("produces", "produces must be a list of product names", "suite")
+        raise file.fail("produces", "produces must be a list of product names", "suite")
     if type(head.get("seed", 0)) is not int:
-        raise fail("seed", f"seed must be a whole number, got {head['seed']!r}", "suite")
-    produces = tuple(head.get("produces", ()))
-    for product in produces:
+        raise file.fail("seed", f"seed must be a whole number, got {head['seed']!r}", "suite")
+    for product in head.get("produces", ()):
         if product not in PRODUCTS:
-            raise fail("produces", f"unknown product {product!r}; known: {', '.join(PRODUCTS)}", "suite")
+            raise file.fail("produces", f"unknown product {product!r}; known: {', '.join(PRODUCTS)}", "suite")
+    return head
+
+
+def _train_group(file: _SuiteFile, group: dict, known_agents: set[str]) -> TrainGroup:
+    """One [[train]] table, checked; its budgets are checked once the scales are known (`_group_budgets`)."""
+    file.check_keys(group, "train", "train")
+    names = group.get("agents")
+    if not isinstance(names, list) or not names:
+        raise file.fail("agents", "[[train]] needs a non-empty list of agents", "train")
+    for name in [*names, group.get("opponent", "heuristic")]:
+        if not isinstance(name, str) or name not in known_agents:
+            raise file.fail(
+                "agents" if name in names else "opponent",
+                f"unknown agent {name!r}; known: {', '.join(sorted(known_agents))}", "train",
+            )  # fmt: skip
+    if not isinstance(group.get("config", {}), dict):
+        raise file.fail("config", "config must be a table of overrides", "train")
+    for key, example in (("budget", "budget.smoke = {seeds = 3}"), ("scale_config", "scale_config.cpu = {...}")):
+        tables = group.get(key, {})
+        if not isinstance(tables, dict) or not all(isinstance(t, dict) for t in tables.values()):
+            raise file.fail(key, f"{key} must be a table of scale tables, e.g. {example}", "train")
+    task = file.check_task(group, "train")
+    return TrainGroup(tuple(names), group.get("opponent", "heuristic"), dict(group.get("config", {})),
+                      str(group.get("label", "")), bool(group.get("opponent_learns", False)),
+                      dict(group.get("opponent_config", {})), dict(group.get("budget", {})),
+                      dict(group.get("scale_config", {})), task, bool(group.get("controls", False)))  # fmt: skip
+
+
+def _match(file: _SuiteFile, match: dict, known_agents: set[str]) -> Match:
+    file.check_keys(match, "tournament", "tournament")
+    for side in ("team_a", "team_b"):
+        name = str(match.get(side, "")).split(":")[0]
+        if name not in known_agents:
+            raise file.fail(side, f"unknown agent {name!r} in [[tournament]] {side}", "tournament")
+    return Match(str(match.get("label", f"{match['team_a']} vs {match['team_b']}")), match["team_a"],
+                 match["team_b"], file.check_task(match, "tournament"))  # fmt: skip
+
+
+def _budget(file: _SuiteFile, table: dict, where: str, training: bool) -> Budget:
+    """One scale table (or a group's adjusted copy of one) as a Budget; a suite without [[train]] groups (only
+    tournaments) needs no training keys, which are then 0 and unchecked."""
+    file.check_keys(table, "scale", where)
+    values = {"profile": "paper" if where.endswith("paper") else "cpu", "graph_episodes": 0, "eval_batch": 64,
+              "block_episodes": 500, **table}  # fmt: skip
+    for key in ("eval_games", *_TRAINING_KEYS) if training else ("eval_games",):
+        if key not in values:
+            why = " (the suite has [[train]] groups)" if key in _TRAINING_KEYS else ""
+            raise file.fail(where.split(".")[-1], f"[{where}] needs {key}{why}", "scale")
+    if not training:
+        values = {**dict.fromkeys(_TRAINING_KEYS, 0), **values}
+    if not isinstance(values["graph_episodes"], int) or values["graph_episodes"] < 0:
+        raise file.fail("graph_episodes", "graph_episodes must be a whole number >= 0", where)
+    stage1_only = values["episodes"] == 0 and values["graph_episodes"] > 0  # graph pre-training alone
+    for key in ("episodes", "seeds", "eval_games", "eval_every", "batch_games", "eval_batch", "block_episodes"):
+        if (key == "episodes" and stage1_only) or (not training and key in _TRAINING_KEYS and key not in table):
+            continue
+        if not isinstance(values[key], int) or isinstance(values[key], bool) or values[key] < 1:
+            raise file.fail(key, f"{key} must be a positive whole number, got {values[key]!r}", where)
+    if values["eval_every"] > values["episodes"] and not stage1_only and training:
+        raise file.fail("eval_every", f"eval_every ({values['eval_every']}) is longer than the training budget "
+                        f"({values['episodes']} episodes): no evaluation would happen", where)  # fmt: skip
+    if values["profile"] not in ("cpu", "paper"):
+        raise file.fail("profile", f"unknown profile {values['profile']!r}; use cpu or paper", where)
+    values["checkpoint_episodes"] = tuple(values.get("checkpoint_episodes", ()))
+    values["vis_steps"] = tuple(values.get("vis_steps", (8, 41)))
+    return Budget(**values)
+
+
+def _group_budgets(file: _SuiteFile, group: TrainGroup, raw_scales: dict, training: bool) -> TrainGroup:
+    """The group with its own budgets as Budgets: each adjusts a [scale.*] table the suite has."""
+    budgets = {}
+    for scale, table in group.budgets.items():
+        if scale not in raw_scales or not isinstance(table, dict):
+            known = ", ".join(raw_scales) or "none"
+            raise file.fail(f"budget.{scale}", f"[[train]] budget.{scale}: the suite has no [scale.{scale}] table "
+                            f"to adjust (scales: {known})", "train")  # fmt: skip
+        budgets[scale] = _budget(file, {**raw_scales[scale], **table}, f"train.budget.{scale}", training)
+    for scale in group.scale_config:
+        if scale not in raw_scales:
+            known = ", ".join(raw_scales) or "none"
+            raise file.fail(f"scale_config.{scale}", f"[[train]] scale_config.{scale}: the suite has no "
+                            f"[scale.{scale}] table (scales: {known})", "train")  # fmt: skip
+    return dataclasses.replace(group, budgets=budgets)
+
+
+def load_suite(path: str | Path) -> Suite:
+    """Read and check a suite file (or a suite name under suites/)."""
+    file, data = _read_suite_file(path)
+    head = _suite_head(file, data)
 
     from . import agents as registry
-    from . import harness  # noqa: F401 - the harness registers its own agent (checkpoint)
 
     known_agents = set(registry.names())
-
-    def check_task_key(table: dict, where: str) -> str:
-        from .harness.tasks import TASKS
-
-        task = table.get("task", "standard")
-        if task not in TASKS:
-            raise fail("task", f"unknown task {task!r}; known: {', '.join(TASKS)}", where)
-        return task
-
-    groups = []
-    for group in data.get("train", []):
-        check_keys(group, "train", "train")
-        names = group.get("agents")
-        if not isinstance(names, list) or not names:
-            raise fail("agents", "[[train]] needs a non-empty list of agents", "train")
-        for name in [*names, group.get("opponent", "heuristic")]:
-            if not isinstance(name, str) or name not in known_agents:
-                raise fail(
-                    "agents" if name in names else "opponent",
-                    f"unknown agent {name!r}; known: {', '.join(sorted(known_agents))}", "train",
-                )  # fmt: skip
-        if not isinstance(group.get("config", {}), dict):
-            raise fail("config", "config must be a table of overrides", "train")
-        for key, example in (("budget", "budget.smoke = {seeds = 3}"), ("scale_config", "scale_config.cpu = {...}")):
-            tables = group.get(key, {})
-            if not isinstance(tables, dict) or not all(isinstance(t, dict) for t in tables.values()):
-                raise fail(key, f"{key} must be a table of scale tables, e.g. {example}", "train")
-        task = check_task_key(group, "train")
-        groups.append(TrainGroup(tuple(names), group.get("opponent", "heuristic"), dict(group.get("config", {})),
-                                 str(group.get("label", "")), bool(group.get("opponent_learns", False)),
-                                 dict(group.get("opponent_config", {})), dict(group.get("budget", {})),
-                                 dict(group.get("scale_config", {})), task,
-                                 bool(group.get("controls", False))))  # fmt: skip
-    matches = []
-    for match in data.get("tournament", []):
-        check_keys(match, "tournament", "tournament")
-        for side in ("team_a", "team_b"):
-            name = str(match.get(side, "")).split(":")[0]
-            if name not in known_agents:
-                raise fail(side, f"unknown agent {name!r} in [[tournament]] {side}", "tournament")
-        matches.append(Match(str(match.get("label", f"{match['team_a']} vs {match['team_b']}")), match["team_a"],
-                             match["team_b"], check_task_key(match, "tournament")))  # fmt: skip
-
+    groups = [_train_group(file, group, known_agents) for group in data.get("train", [])]
+    matches = [_match(file, match, known_agents) for match in data.get("tournament", [])]
     training = bool(groups)  # a tournament-only suite needs no training budget
-
-    def budget_of(table: dict, where: str) -> Budget:
-        check_keys(table, "scale", where)
-        values = {"profile": "paper" if where.endswith("paper") else "cpu", "graph_episodes": 0, "eval_batch": 64,
-                  "block_episodes": 500, **table}  # fmt: skip
-        for key in ("eval_games", *_TRAINING_KEYS) if training else ("eval_games",):
-            if key not in values:
-                why = " (the suite has [[train]] groups)" if key in _TRAINING_KEYS else ""
-                raise fail(where.split(".")[-1], f"[{where}] needs {key}{why}", "scale")
-        if not training:  # training keys a tournament-only suite leaves out are 0 and unchecked
-            values = {**dict.fromkeys(_TRAINING_KEYS, 0), **values}
-        if not isinstance(values["graph_episodes"], int) or values["graph_episodes"] < 0:
-            raise fail("graph_episodes", "graph_episodes must be a whole number >= 0", where)
-        stage1_only = values["episodes"] == 0 and values["graph_episodes"] > 0  # graph pre-training alone
-        for key in ("episodes", "seeds", "eval_games", "eval_every", "batch_games", "eval_batch", "block_episodes"):
-            if (key == "episodes" and stage1_only) or (not training and key in _TRAINING_KEYS and key not in table):
-                continue
-            if not isinstance(values[key], int) or isinstance(values[key], bool) or values[key] < 1:
-                raise fail(key, f"{key} must be a positive whole number, got {values[key]!r}", where)
-        if values["eval_every"] > values["episodes"] and not stage1_only and training:
-            raise fail("eval_every", f"eval_every ({values['eval_every']}) is longer than the training budget "
-                       f"({values['episodes']} episodes): no evaluation would happen", where)  # fmt: skip
-        if values["profile"] not in ("cpu", "paper"):
-            raise fail("profile", f"unknown profile {values['profile']!r}; use cpu or paper", where)
-        values["checkpoint_episodes"] = tuple(values.get("checkpoint_episodes", ()))
-        values["vis_steps"] = tuple(values.get("vis_steps", (8, 41)))
-        return Budget(**values)
-
     raw_scales = data.get("scale", {})
     scales = {}
     for scale, table in raw_scales.items():
         if scale not in SCALES:
-            raise fail(scale, f"unknown scale {scale!r}; known: {', '.join(SCALES)}", "scale")
-        scales[scale] = budget_of(table, f"scale.{scale}")
-    for k, group in enumerate(groups):
-        budgets = {}
-        for scale, table in group.budgets.items():
-            if scale not in raw_scales or not isinstance(table, dict):
-                known = ", ".join(raw_scales) or "none"
-                raise fail(f"budget.{scale}", f"[[train]] budget.{scale}: the suite has no [scale.{scale}] table "
-                           f"to adjust (scales: {known})", "train")  # fmt: skip
-            budgets[scale] = budget_of({**raw_scales[scale], **table}, f"train.budget.{scale}")
-        for scale in group.scale_config:
-            if scale not in raw_scales:
-                known = ", ".join(raw_scales) or "none"
-                raise fail(f"scale_config.{scale}", f"[[train]] scale_config.{scale}: the suite has no "
-                           f"[scale.{scale}] table (scales: {known})", "train")  # fmt: skip
-        groups[k] = dataclasses.replace(group, budgets=budgets)
+            raise file.fail(scale, f"unknown scale {scale!r}; known: {', '.join(SCALES)}", "scale")
+        scales[scale] = _budget(file, table, f"scale.{scale}", training)
+    groups = [_group_budgets(file, group, raw_scales, training) for group in groups]
     if not scales:
-        raise fail("scale", "the suite defines no [scale.<smoke|cpu|paper>] budgets")
+        raise file.fail("scale", "the suite defines no [scale.<smoke|cpu|paper>] budgets")
     return Suite(
-        path=path, name=str(head["name"]), title=str(head.get("title", head["name"])),
-        description=str(head.get("description", "")), produces=produces, seed=int(head.get("seed", 0)),
-        train=tuple(groups), tournaments=tuple(matches), scales=scales, gated=bool(head.get("gated", False)),
+        path=file.path, name=str(head["name"]), title=str(head.get("title", head["name"])),
+        description=str(head.get("description", "")), produces=tuple(head.get("produces", ())),
+        seed=int(head.get("seed", 0)), train=tuple(groups), tournaments=tuple(matches), scales=scales,
+        gated=bool(head.get("gated", False)),
     )  # fmt: skip
 
 
@@ -335,16 +352,24 @@ def is_staged(agent: str) -> bool:
     return agent in VARIANTS
 
 
-def run_dir(unit: dict, scale: str, results: Path = RESULTS_DIR) -> Path:
+@dataclass(frozen=True)
+class TrainUnit:
+    """One training run of a suite: its settings (all the run is), its key in the suite and its folder."""
+
+    key: str
+    settings: TrainSettings
+    out: str
+
+
+def run_dir(key: str, settings: TrainSettings, scale: str, results: Path = RESULTS_DIR) -> Path:
     """results/<scale>/runs/<key>-<digest of the run's settings>: suites that train the same run (Table 1 and
     Fig. 2b, the paper's one experiment) share it, and a run with other settings never takes its place."""
-    settings = {k: v for k, v in unit.items() if k not in ("key", "out")}
-    digest = hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:10]
-    return Path(results) / scale / "runs" / f"{unit['key']}-{digest}"
+    digest = hashlib.sha256(json.dumps(settings.to_json(), sort_keys=True).encode()).hexdigest()[:10]
+    return Path(results) / scale / "runs" / f"{key}-{digest}"
 
 
-def train_units(suite: Suite, scale: str, results: Path = RESULTS_DIR) -> list[dict]:
-    """One unit per (group, agent, seed): the keyword arguments of `magnet.harness.training.train`."""
+def train_units(suite: Suite, scale: str, results: Path = RESULTS_DIR) -> list[TrainUnit]:
+    """One unit per (group, agent, seed), negative controls included."""
     suite.budget(scale)
     return [unit for group in suite.train for unit in group_units(suite, group, scale, results)]
 
@@ -368,69 +393,52 @@ def _group_tag(suite: Suite, group: TrainGroup, agent: str) -> str:
 
 def group_units(
     suite: Suite, group: TrainGroup, scale: str, results: Path = RESULTS_DIR, agents: Iterable[str] | None = None
-) -> list[dict]:
+) -> list[TrainUnit]:
     """The training units of one group (of its `agents` only, when given), negative controls included."""
     from .harness.seeding import run_seeds
+    from .harness.settings import TrainSettings
 
     units = []
     budget = suite.group_budget(group, scale)
+    overrides, rival_overrides = group.overrides(scale)
     for agent in group.agents if agents is None else [a for a in group.agents if a in set(agents)]:
         for k, run_seed in enumerate(run_seeds(suite.seed, budget.seeds)):
-            overrides, rival_overrides = group.overrides(scale)
-            episodes = budget.episodes
-            eval_start = 0
-            if is_staged(agent):
-                overrides["stage1_episodes"] = budget.graph_episodes
-                episodes += budget.graph_episodes
-                eval_start = budget.graph_episodes
-            if group.opponent_learns and is_staged(group.opponent):
-                rival_overrides["stage1_episodes"] = budget.graph_episodes
-            run = f"{agent}-vs-{group.opponent}{_group_tag(suite, group, agent)}-seed{k}"
-            unit = {
-                "key": run, "agent": agent, "profile": budget.profile, "episodes": episodes,
-                "seed": run_seed, "batch_games": budget.batch_games, "eval_every": budget.eval_every,
-                "eval_games": budget.eval_games, "eval_batch": budget.eval_batch, "eval_start": eval_start,
-                "opponent": group.opponent, "overrides": overrides,
-            }  # fmt: skip
-            if group.opponent_learns:
-                unit.update(opponent_learns=True, opponent_overrides=rival_overrides)
-            if group.task != "standard":
-                unit["task"] = group.task
-            unit["out"] = str(run_dir(unit, scale, results).resolve())
-            units.append(unit)
-            if group.controls:
-                control = {**unit, "key": f"{run}-control", "learn": False}
-                control["out"] = str(run_dir(control, scale, results).resolve())
-                units.append(control)
+            settings = TrainSettings(
+                agent, budget.episodes, graph_episodes=budget.graph_episodes if is_staged(agent) else None,
+                profile=budget.profile, seed=run_seed, batch_games=budget.batch_games, eval_every=budget.eval_every,
+                eval_games=budget.eval_games, eval_batch=budget.eval_batch, opponent=group.opponent,
+                overrides=overrides, opponent_learns=group.opponent_learns,
+                opponent_overrides=rival_overrides if group.opponent_learns else {}, task=group.task,
+            )  # fmt: skip
+            key = f"{agent}-vs-{group.opponent}{_group_tag(suite, group, agent)}-seed{k}"
+            runs = [(key, settings)] + ([(f"{key}-control", replace(settings, learn=False))] if group.controls else [])
+            units += [TrainUnit(key, s, str(run_dir(key, s, scale, results).resolve())) for key, s in runs]
     return units
 
 
-def run_training_unit(**unit: Any) -> dict:
+def run_training_unit(unit: TrainUnit) -> dict:
     """Train one unit to its budget (continuing a cut-short run from its checkpoint); a short summary."""
     from .harness.checkpoint import list_checkpoints
     from .harness.training import train
 
-    unit = dict(unit)
-    unit.pop("key", None)
-    out = Path(unit["out"])
-    resume = bool(list_checkpoints(out / "checkpoints"))
-    result = train(**unit, resume=resume, progress=False)
+    resume = bool(list_checkpoints(Path(unit.out) / "checkpoints"))
+    result = train(unit.settings, out=unit.out, resume=resume, progress=False)
     last = result.curve.iloc[-1]
     return {"episodes": int(last["episodes"]), "win_rate": float(last["win_rate"]), "seconds": result.seconds}
 
 
-def unit_done(unit: dict) -> bool:
+def unit_done(unit: TrainUnit) -> bool:
     """A training unit is done when its newest checkpoint is at its budget and its tables show that checkpoint
     (a kill between the last checkpoint and its tables leaves the unit to a resume, which rewrites them)."""
     from .harness.checkpoint import checkpoint_episodes, list_checkpoints
     from .harness.training import tables_episodes
 
-    out = Path(unit["out"])
+    out = Path(unit.out)
     found = list_checkpoints(out / "checkpoints")
     if not found:
         return False
     at = checkpoint_episodes(found[-1])
-    return at >= unit["episodes"] and tables_episodes(out) == at
+    return at >= unit.settings.total_episodes and tables_episodes(out) == at
 
 
 def tournament_units(suite: Suite, scale: str, results: Path = RESULTS_DIR) -> list[dict]:
@@ -490,8 +498,8 @@ def graph_game_units(suite: Suite, scale: str, results: Path = RESULTS_DIR) -> l
     if "figure-graph-vis" not in suite.produces:
         return []
     first = first_run_seed(suite)
-    runs = {u["agent"]: u["out"] for u in train_units(suite, scale, results)
-            if u["seed"] == first and u.get("learn", True)}  # fmt: skip
+    runs = {u.settings.agent: u.out for u in train_units(suite, scale, results)
+            if u.settings.seed == first and u.settings.learn}  # fmt: skip
     base = suite_dir(suite, scale, results) / "graph-games"
     return [{"key": f"graph-game-{agent}", "agent": agent, "run": runs[agent], "out": str((base / agent).resolve())}
             for agent in GRAPH_GAME_AGENTS if agent in runs]  # fmt: skip
@@ -502,10 +510,11 @@ def run_graph_game_unit(**unit: Any) -> dict:
     that played and the replay's file."""
     from .agents.registry import make
     from .harness.checkpoint import CheckpointError, list_checkpoints
+    from .harness.evaluation import evaluation_games
+    from .harness.learners import checkpoint_agent
     from .harness.play import play_games
     from .harness.seeding import EVALUATION_ROOT
     from .harness.store import atomic_write_json
-    from .harness.training import checkpoint_agent, evaluation_games
     from .replay import Recorder
 
     out = Path(unit["out"])

@@ -30,8 +30,8 @@ from magnet.agents.learning import make_config, seeded_init, torch_generator
 from magnet.harness.backends import Unit, UnitError, gpu_request, run_units
 from magnet.harness.checkpoint import list_checkpoints, load_checkpoint
 from magnet.harness.store import TournamentStore, records_frame
-from magnet.harness.tournament import tournament, tournament_games
-from magnet.harness.training import TIMING_COLUMNS, train
+from magnet.harness.tournament import play_block, tournament, tournament_games
+from magnet.harness.training import TIMING_COLUMNS, TrainSettings, train
 
 TESTS = Path(__file__).resolve().parent
 # One Ray instance for the module: with `pytest -n ... --dist loadgroup` its tests stay on one xdist worker.
@@ -166,9 +166,9 @@ def train_tiny(out: str, episodes: int = 32, delay: float = 0.0, stop_after: int
     found = list_checkpoints(Path(out) / "checkpoints")
     if found:
         print(f"resuming from {found[-1].name}")
-    result = train("test-tiny", episodes=episodes, seed=5, out=out, batch_games=8, eval_every=16, eval_games=4,
-                   opponent="random", resume=bool(found),
-                   stop_after=stop_after)  # fmt: skip
+    settings = TrainSettings("test-tiny", episodes=episodes, seed=5, batch_games=8, eval_every=16, eval_games=4,
+                             opponent="random")  # fmt: skip
+    result = train(settings, out=out, resume=bool(found), stop_after=stop_after)
     return {"episodes": int(result.curve.iloc[-1]["episodes"]), "win_rate": float(result.curve.iloc[-1]["win_rate"])}
 
 
@@ -195,7 +195,7 @@ def _unit_starts(log: Path) -> int:
 
 
 def test_local_units_return_their_values_and_logs(tmp_path):
-    units = [Unit(f"sq/{i}", "test_backends:square", {"x": i}) for i in range(5)]
+    units = [Unit(f"sq/{i}", square, {"x": i}) for i in range(5)]
     got = []
     values = run_units(
         units, "local", workers=2, progress=False, log_dir=tmp_path, on_result=lambda k, v: got.append(k)
@@ -208,21 +208,23 @@ def test_local_units_return_their_values_and_logs(tmp_path):
 
 def test_local_unit_that_raises_fails_the_run_and_names_its_log(tmp_path):
     with pytest.raises(UnitError, match=r"unit 'bad': raised RuntimeError: this unit is broken \(log: .*bad.log\)"):
-        run_units([Unit("bad", "test_backends:broken")], "local", progress=False, log_dir=tmp_path)
+        run_units([Unit("bad", broken)], "local", progress=False, log_dir=tmp_path)
     assert "Traceback" in (tmp_path / "bad.log").read_text()
     with pytest.raises(ValueError, match="appears twice"):
-        run_units([Unit("a", "test_backends:broken"), Unit("a", "test_backends:broken")], progress=False)
-    with pytest.raises(AttributeError):
-        run_units([Unit("a", "test_backends:nothing_here")], progress=False)
+        run_units([Unit("a", broken), Unit("a", broken)], progress=False)
+    with pytest.raises(ValueError, match=r"unit 'a': target .* cannot be sent to a worker process"):
+        run_units([Unit("a", lambda: None)], progress=False)  # a worker cannot import it by name
+    with pytest.raises(ValueError, match=r"unit 'a': target 'test_backends:square' is not a function"):
+        run_units([Unit("a", "test_backends:square")], progress=False)  # a name, not the function
 
 
 def test_local_worker_killed_mid_unit_is_run_again(tmp_path):
-    units = [Unit(f"u{i}", "test_backends:die_once", {"marker": str(tmp_path / f"m{i}"), "value": i}) for i in range(3)]
+    units = [Unit(f"u{i}", die_once, {"marker": str(tmp_path / f"m{i}"), "value": i}) for i in range(3)]
     values = run_units(units, "local", workers=2, progress=False, log_dir=tmp_path / "logs")
     assert values == {"u0": 0, "u1": 1, "u2": 2}
     assert all(_unit_starts(tmp_path / "logs" / f"u{i}.log") == 2 for i in range(3))
     with pytest.raises(UnitError, match="'doomed': its worker died 2 times"):
-        run_units([Unit("doomed", "test_backends:die_always")], "local", progress=False, retries=1)
+        run_units([Unit("doomed", die_always)], "local", progress=False, retries=1)
 
 
 def test_tournament_blocks_on_local_units_equal_the_local_tournament(tmp_path):
@@ -230,7 +232,7 @@ def test_tournament_blocks_on_local_units_equal_the_local_tournament(tmp_path):
     whole = tournament("heuristic", "random", 90, 4, workers=2, progress=False).records
     specs = tournament_games(4, 90)
     blocks = [specs[i : i + 40] for i in range(0, 90, 40)]
-    units = [Unit(f"b{i}", "magnet.harness.tournament:play_block",
+    units = [Unit(f"b{i}", play_block,
                   {"team_a": {"name": "heuristic"}, "team_b": {"name": "random"},
                    "games": [[g.index, g.seed, g.seats_a, g.root] for g in block], "batch_size": 16,
                    "names": ["heuristic", "random"]})
@@ -254,24 +256,24 @@ def ray_instance():
 
 
 def test_ray_units_return_their_values_and_logs(ray_instance, tmp_path):
-    values = run_units([Unit(f"sq{i}", "test_backends:square", {"x": i}) for i in range(4)], "ray", progress=False,
+    values = run_units([Unit(f"sq{i}", square, {"x": i}) for i in range(4)], "ray", progress=False,
                        log_dir=tmp_path)  # fmt: skip
     assert values == {f"sq{i}": i * i for i in range(4)}
     text = (tmp_path / "sq2.log").read_text()
     assert "python says 2" in text and "fd 2 says 2" in text and "on ray" in text
     with pytest.raises(UnitError, match="raised RuntimeError: this unit is broken"):
-        run_units([Unit("bad", "test_backends:broken")], "ray", progress=False, log_dir=tmp_path)
+        run_units([Unit("bad", broken)], "ray", progress=False, log_dir=tmp_path)
     assert "Traceback" in (tmp_path / "bad.log").read_text()
 
 
 def test_units_get_their_threads_and_gpus(ray_instance):
-    units = [Unit("cpu", "test_backends:resources", cpus=1), Unit("gpu", "test_backends:resources", gpus=1),
-             Unit("greedy", "test_backends:resources", gpus=4)]  # fmt: skip
+    units = [Unit("cpu", resources, cpus=1), Unit("gpu", resources, gpus=1),
+             Unit("greedy", resources, gpus=4)]  # fmt: skip
     got = run_units(units, "ray", progress=False)
     assert got["cpu"] == {"threads": 1, "gpus": []}
     assert got["gpu"]["gpus"] == [0] and got["greedy"]["gpus"] == [0]  # more than a node has: what it has
     assert gpu_request(1, []) == gpu_request(1, [0.0, 0.0]) == 0.0 and gpu_request(0.5, [2.0]) == 0.5
-    local = run_units([Unit("two", "test_backends:resources", {"on_ray": False}, cpus=2)], "local", progress=False)
+    local = run_units([Unit("two", resources, {"on_ray": False}, cpus=2)], "local", progress=False)
     assert local["two"]["threads"] == 2
 
 
@@ -354,7 +356,7 @@ def test_training_units_same_weights_on_both_backends_and_after_a_kill(ray_insta
     Each ends with the same weights, generator state, evaluation curve and episode records.
     """
     local, killed_run, moved = (tmp_path / n for n in ("local", "killed", "moved"))
-    run_units([Unit("local", "test_backends:train_tiny", {"out": str(local)})], "local", progress=False)
+    run_units([Unit("local", train_tiny, {"out": str(local)})], "local", progress=False)
 
     logs = tmp_path / "logs"
     stop, killed = threading.Event(), []
@@ -367,7 +369,7 @@ def test_training_units_same_weights_on_both_backends_and_after_a_kill(ray_insta
     killer = threading.Thread(target=kill_after_first_checkpoint)
     killer.start()
     try:
-        unit = Unit("killed", "test_backends:train_tiny", {"out": str(killed_run), "delay": 0.004})
+        unit = Unit("killed", train_tiny, {"out": str(killed_run), "delay": 0.004})
         values = run_units([unit], "ray", progress=False, log_dir=logs)
     finally:
         stop.set()
@@ -377,8 +379,8 @@ def test_training_units_same_weights_on_both_backends_and_after_a_kill(ray_insta
     assert _unit_starts(logs / "killed.log") == 2 and "resuming from episode-000000016.pt" in text
     _assert_same_run(killed_run, local)
 
-    run_units([Unit("moved", "test_backends:train_tiny", {"out": str(moved), "stop_after": 16})], "ray",
+    run_units([Unit("moved", train_tiny, {"out": str(moved), "stop_after": 16})], "ray",
               progress=False)  # fmt: skip
     assert _final_state(moved)["episodes_done"] == 16
-    run_units([Unit("moved", "test_backends:train_tiny", {"out": str(moved)})], "local", progress=False)
+    run_units([Unit("moved", train_tiny, {"out": str(moved)})], "local", progress=False)
     _assert_same_run(moved, local)

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from magnet.bench import gpu
-from magnet.harness.training import train
+from magnet.harness.training import TrainSettings, train
 from magnet.model.config import VARIANTS
 
 CUDA = torch.cuda.is_available()
@@ -43,9 +43,9 @@ def test_without_cuda_the_benchmark_measures_nothing_and_says_so():
 @pytest.mark.parametrize("agent", ["magnet-sa-gs-mg", "dqn", "maddpg", "ppo"])
 def test_a_run_trains_on_cuda_and_resumes_bit_for_bit(tmp_path, agent):
     kwargs = {"episodes": 8, "batch_games": 4, "eval_games": 4, "device": "cuda"}
-    full = train(agent, out=tmp_path / "full", **kwargs)
-    train(agent, out=tmp_path / "cut", stop_after=4, **kwargs)
-    resumed = train(agent, out=tmp_path / "cut", resume=True, **kwargs)
+    full = train(TrainSettings(agent, **kwargs), out=tmp_path / "full")
+    train(TrainSettings(agent, **kwargs), out=tmp_path / "cut", stop_after=4)
+    resumed = train(TrainSettings(agent, **kwargs), out=tmp_path / "cut", resume=True)
     assert json.loads((tmp_path / "full" / "manifest.json").read_text())["device"].startswith("cuda")
     cols = ["episodes", "wins", "ties", "losses"]
     assert resumed.curve[cols].equals(full.curve[cols]) and resumed.episodes.equals(full.episodes)

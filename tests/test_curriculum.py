@@ -16,7 +16,7 @@ import pytest
 import torch
 
 from magnet.harness.checkpoint import list_checkpoints, load_checkpoint
-from magnet.harness.training import TIMING_COLUMNS, train
+from magnet.harness.training import TIMING_COLUMNS, TrainSettings, train
 
 RUN = dict(episodes=48, batch_games=16, eval_every=16, eval_games=16, task="escape", seed=3, eval_opponent="static",
            curriculum=("static", "mover"), promote_at=0.9)  # fmt: skip
@@ -28,11 +28,11 @@ def runs(tmp_path_factory):
     promotes."""
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
-    full = train("ppo", **RUN)
+    full = train(TrainSettings("ppo", **RUN))
     path = tmp_path_factory.mktemp("curriculum") / "run"
-    train("ppo", out=path, stop_after=16, **RUN)
-    resumed = train("ppo", out=path, resume=True, **RUN)
-    never = train("ppo", **{**RUN, "episodes": 32, "promote_at": 1.01})
+    train(TrainSettings("ppo", **RUN), out=path, stop_after=16)
+    resumed = train(TrainSettings("ppo", **RUN), out=path, resume=True)
+    never = train(TrainSettings("ppo", **{**RUN, "episodes": 32, "promote_at": 1.01}))
     torch.set_num_threads(threads)
     return full, resumed, never, path
 
@@ -81,7 +81,7 @@ def test_resume_across_a_promotion_is_the_uninterrupted_run(runs):
 
 def test_unknown_agents_in_the_curriculum_are_refused_by_name():
     with pytest.raises(ValueError, match=r"unknown agent\(s\) in the curriculum: 'nobody', 'ghost'"):
-        train("ppo", episodes=4, curriculum=("static", "nobody", "mover", "ghost"))
+        train(TrainSettings("ppo", episodes=4, curriculum=("static", "nobody", "mover", "ghost")))
     out = subprocess.run(
         [sys.executable, "-m", "magnet.cli", "train", "ppo", "--episodes", "2", "--curriculum", "static,nobody"],
         capture_output=True, text=True,

@@ -11,7 +11,7 @@ import numpy as np
 from magnet.agents import Learner, register
 from magnet.agents.learning import numpy_generator
 from magnet.agents.random import RandomAgent
-from magnet.harness.training import train
+from magnet.harness.training import TrainSettings, train
 from magnet.pommerman.constants import LAY_BOMB, STOP
 
 
@@ -69,7 +69,7 @@ register("test-bomber", BomberLearner)
 
 def test_a_dead_learner_gets_the_final_reward_discounted_from_its_last_action():
     episodes = 32
-    result = train("test-bomber", episodes=episodes, batch_games=16, eval_games=2, opponent="random")
+    result = train(TrainSettings("test-bomber", episodes=episodes, batch_games=16, eval_games=2, opponent="random"))
     learner = result.learner
     games = {r.episode: r for r in result.episodes.itertuples()}
     assert len(learner.terminals) == 2 * episodes, "every learner seat ends with exactly one terminal transition"
@@ -118,7 +118,11 @@ def test_in_the_escape_task_each_learner_is_rewarded_by_its_own_survival():
     """The escape task's opponents die in the same blast as a learner who stays: the game is won by one
     survivor, but the seat that died gets -1, so the team's return is highest only when both escape."""
     episodes = 64
-    result = train("test-wanderer", episodes=episodes, batch_games=16, eval_games=2, opponent="static", task="escape")
+    result = train(
+        TrainSettings(
+            "test-wanderer", episodes=episodes, batch_games=16, eval_games=2, opponent="static", task="escape"
+        )
+    )
     learner = result.learner
     assert learner.own_outcome  # the harness told the learner the task's rule
     games = {r.episode: r for r in result.episodes.itertuples()}

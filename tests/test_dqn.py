@@ -114,10 +114,19 @@ register("test-dqn-batches", BatchLoggingDQN)
 
 
 def test_harness_batches_never_straddle_an_egorov_round():
-    from magnet.harness.training import train
+    from magnet.harness.training import TrainSettings, train
 
-    result = train("test-dqn-batches", episodes=8, batch_games=4, eval_every=8, eval_games=2, opponent="random",
-                   overrides={"round_length": 3, "learning_starts": 10**9})  # fmt: skip
+    result = train(
+        TrainSettings(
+            "test-dqn-batches",
+            episodes=8,
+            batch_games=4,
+            eval_every=8,
+            eval_games=2,
+            opponent="random",
+            overrides={"round_length": 3, "learning_starts": 10**9},
+        )
+    )
     learner = result.learner
     assert learner.milestones() == [3, 6]
     assert learner.batches == [(0, 3), (3, 3), (6, 2)]  # batches of 4 would mix rounds (episodes 0-2 and 3)
@@ -280,15 +289,15 @@ def test_state_dict_round_trip_resumes_bit_for_bit():
 
 
 def test_training_harness_resumes_dqn_bit_for_bit(tmp_path):
-    from magnet.harness.training import train
+    from magnet.harness.training import TrainSettings, train
 
     settings = dict(
         episodes=4, batch_games=2, eval_every=2, eval_games=2, opponent="random", seed=3,
         overrides={"learning_starts": 20, "batch_size": 8, "round_length": 2},
     )  # fmt: skip
-    whole = train("dqn", **settings)
-    train("dqn", out=tmp_path / "run", stop_after=2, **settings)
-    resumed = train("dqn", out=tmp_path / "run", resume=True, **settings)
+    whole = train(TrainSettings("dqn", **settings))
+    train(TrainSettings("dqn", **settings), out=tmp_path / "run", stop_after=2)
+    resumed = train(TrainSettings("dqn", **settings), out=tmp_path / "run", resume=True)
     assert whole.learner.gradient_steps > 0 and whole.learner.config.total_episodes == 4
     assert whole.learner.gradient_steps == resumed.learner.gradient_steps
     assert same(weights(whole.learner.q), weights(resumed.learner.q))

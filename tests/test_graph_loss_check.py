@@ -40,20 +40,20 @@ def test_the_graph_loss_check_compares_a_runs_own_start_and_end(tmp_path):
     escape, staged = (group_units(suite, g, "smoke", results) for g in suite.train)
     probes = {}
     for unit in escape + staged:
-        probe = pd.read_parquet(f"{unit['out']}/curve_graph_probe.parquet").sort_values("episodes")
-        probes[unit["key"]] = probe["fixed_graph_loss_per_row"].to_numpy(float)
+        probe = pd.read_parquet(f"{unit.out}/curve_graph_probe.parquet").sort_values("episodes")
+        probes[unit.key] = probe["fixed_graph_loss_per_row"].to_numpy(float)
     for unit in escape:  # no stage 1: its start probe only, on the escape task's own fixed games
-        assert len(probes[unit["key"]]) == 1
-    twin = {u["seed"]: u["key"] for u in escape}
+        assert len(probes[unit.key]) == 1
+    twin = {u.settings.seed: u.key for u in escape}
     for unit in staged:  # the same seed's escape run scores other games: mixing the two would change the start
-        assert probes[twin[unit["seed"]]][0] != probes[unit["key"]][0]
+        assert probes[twin[unit.settings.seed]][0] != probes[unit.key][0]
 
     frame = graph_loss_check_frame(load_runs(suite, "smoke", results))
     fixed = frame[frame["measure"] == "fixed games"]
     assert list(fixed["group"]) == ["stage 1 against the random team"]  # the escape runs have no end to compare
     row = fixed.iloc[0]
-    starts = [probes[u["key"]][0] for u in staged]
-    ends = [probes[u["key"]][-1] for u in staged]
+    starts = [probes[u.key][0] for u in staged]
+    ends = [probes[u.key][-1] for u in staged]
     assert row["seeds"] == 2
     assert (row["first_min"], row["first_max"]) == (min(starts), max(starts))
     assert (row["last_min"], row["last_max"]) == (min(ends), max(ends))

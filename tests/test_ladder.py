@@ -63,8 +63,8 @@ batch_games = 4
 def test_a_learner_that_fails_the_first_rung_trains_for_no_later_one(tmp_path):
     suite, results = run_suite_file(tmp_path, "tinyladder", GATED, complete=False)
     first, second = (group_units(suite, g, "smoke", results) for g in suite.train)
-    assert all((Path(u["out"]) / "curve.parquet").is_file() for u in first)  # runs and controls of rung (a)
-    assert not any(Path(u["out"]).exists() for u in second)  # 4 episodes teach nothing: rung (b) never runs
+    assert all((Path(u.out) / "curve.parquet").is_file() for u in first)  # runs and controls of rung (a)
+    assert not any(Path(u.out).exists() for u in second)  # 4 episodes teach nothing: rung (b) never runs
     ladder = pd.read_csv(results / "smoke" / "ladder.csv")
     row = ladder.set_index("agent").loc["dqn"]
     assert row["a"] == False and pd.isna(row["b"]) and row["reached"] == "-"  # noqa: E712 - a stored bool
@@ -109,7 +109,7 @@ def test_a_learner_that_passes_the_first_rung_is_graded_on_the_next_with_its_con
     graded against the levels, not taken for a second learning check; a rung whose runs are gone reads 'not run'."""
     suite, results = run_suite_file(tmp_path, "tinyladder2", GRADED, complete=False)
     second = group_units(suite, suite.train[1], "smoke", results)
-    assert len(second) == 4 and all((Path(u["out"]) / "curve.parquet").is_file() for u in second)
+    assert len(second) == 4 and all((Path(u.out) / "curve.parquet").is_file() for u in second)
     row = pd.read_csv(results / "smoke" / "ladder.csv").set_index("agent").loc["ppo"]
     assert row["a"] == True and row["b"] in (True, False)  # noqa: E712 - stored bools
     assert not pd.isna(row["heuristic_win"])  # rung (b)'s pooled win rate against the heuristic team

@@ -8,7 +8,8 @@ is real only if no lazy import reaches upward either. The rooms, lowest first:
   1  agents: the interface and registry (`magnet.agents`), MAGnet (`magnet.model`), `baselines`
   2  recorded games (`magnet.replay`): the replay format, the reference's replays, viewers, terminal play
   3  the harness (`magnet.harness`): the game loop, tournaments, training, checkpoints, the store
-  4  suites (`magnet.suite`): suite files and their units
+  4  suites (`magnet.suite`): suite files and their units; the table of what a suite can produce
+     (`magnet.products`); its runs read back (`magnet.runs`) and the ladder's rungs judged on them (`magnet.rungs`)
   5  reports (`magnet.report`): tables, figures and checks read from stored runs
   6  the top: the suite runner (`magnet.runner`), the command line (`magnet.cli`), benchmarks (`magnet.bench`)
 
@@ -18,6 +19,7 @@ A module may import its own room and the rooms below it, never one above.
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -36,6 +38,9 @@ LAYERS = {
     "magnet.replay": 2,
     "magnet.harness": 3,
     "magnet.suite": 4,
+    "magnet.products": 4,
+    "magnet.runs": 4,
+    "magnet.rungs": 4,
     "magnet.report": 5,
     "magnet.runner": 6,
     "magnet.cli": 6,
@@ -197,11 +202,36 @@ def test_the_registry_names_no_agent_above_its_room():
     tree = ast.parse(MODULES["magnet.agents.registry"].read_text())
     assigned = [n for n in ast.walk(tree) if isinstance(n, ast.Assign)]
     (table,) = [n.value for n in assigned if ast.unparse(n.targets[0]) == "_BUILTIN"]
-    (magnet,) = [n.value for n in assigned if ast.unparse(n.targets[0]) == "_MAGNET_FACTORY"]
-    targets = [ast.literal_eval(v).partition(":")[0] for v in [*table.values, magnet]]
+    magnet = [n.value for n in assigned if ast.unparse(n.targets[0]) in ("_MAGNET_FACTORY", "_MAGNET_VARIANTS")]
+    assert len(magnet) == 2
+    targets = [ast.literal_eval(v).partition(":")[0] for v in [*table.values, *magnet]]
     assert targets and all(t in MODULES for t in targets)
     above = [t for t in targets if layer(t) > layer("magnet.agents.registry")]
     assert not above, f"the registry names agents above the agents' room: {above}"
+
+
+REPORT_NAME = re.compile(r"magnet\.report(\.\w+)*(:[\w.]+)?")
+
+
+def named_modules(module: str) -> list[str]:
+    """The strings in `module`'s source that name a module of the reports ("magnet.report.x" or
+    "magnet.report.x:function"): a lazy load by import path reaches upward as much as an import does."""
+    tree = ast.parse(MODULES[module].read_text(), filename=str(MODULES[module]))
+    return [n.value for n in ast.walk(tree)
+            if isinstance(n, ast.Constant) and isinstance(n.value, str) and REPORT_NAME.fullmatch(n.value)]  # fmt: skip
+
+
+def test_nothing_below_the_runner_reads_the_reports():
+    """The runner's gate (`magnet.rungs`, on `magnet.runs`) and the table of products (`magnet.products`) sit
+    below the reports, so a gated suite runs without them; the runner imports the reports only to write the
+    products. Imports anywhere in a module count (a function-level one too), and so do import paths in strings."""
+    below = sorted(m for m in MODULES if layer(m) < LAYERS["magnet.report"])
+    assert {"magnet.products", "magnet.runs", "magnet.rungs", "magnet.suite", "magnet.harness.backends"} <= set(below)
+    reading = [f"{m} imports {t}" for m in below for t in sorted(GRAPH[m][0]) if layer(t) == LAYERS["magnet.report"]]
+    reading += [f"{m} names {name!r}" for m in below for name in named_modules(m)]
+    assert not reading, "modules below the runner that read the reports:\n" + "\n".join(reading)
+    report = sorted(t for t in GRAPH["magnet.runner"][0] if layer(t) == LAYERS["magnet.report"])
+    assert report == ["magnet.report"], f"the runner reads more of the reports than write_products: {report}"
 
 
 def test_reports_play_no_games():

@@ -18,7 +18,7 @@ from magnet.agents import make
 from magnet.agents.encodings import FLAT_DIVISOR, encode_flat, flat_numerators
 from magnet.agents.learning import generator_state
 from magnet.harness.checkpoint import from_plain, to_plain
-from magnet.harness.training import TIMING_COLUMNS, evaluate_agent, train
+from magnet.harness.training import TIMING_COLUMNS, TrainSettings, evaluate_agent, train
 from magnet.pommerman import BatchedPommerman
 
 SMALL = {"warmup": 300, "minibatch": 64, "update_every": 50}
@@ -26,18 +26,27 @@ SMALL = {"warmup": 300, "minibatch": 64, "update_every": 50}
 
 def _run(tmp_path=None, episodes=24, stop_after=None, resume=False, **overrides):
     return train(
-        "maddpg", episodes=episodes, batch_games=8, eval_games=4, eval_every=8, opponent="random", seed=3,
-        overrides={**SMALL, **overrides}, out=tmp_path, stop_after=stop_after, resume=resume,
-    )  # fmt: skip
+        TrainSettings(
+            "maddpg",
+            episodes=episodes,
+            batch_games=8,
+            eval_games=4,
+            eval_every=8,
+            opponent="random",
+            seed=3,
+            overrides={**SMALL, **overrides},
+        ),
+        out=tmp_path,
+        stop_after=stop_after,
+        resume=resume,
+    )
 
 
 @pytest.fixture(scope="module")
 def stored():
     """A learner that played one round of 16 games against the random team without learning (replay only)."""
-    result = train(
-        "maddpg", episodes=16, batch_games=16, eval_games=1, eval_every=16, opponent="random", seed=5,
-        overrides={"update_every": 10**9},
-    )  # fmt: skip
+    result = train(TrainSettings("maddpg", episodes=16, batch_games=16, eval_games=1, eval_every=16, opponent="random",
+                                 seed=5, overrides={"update_every": 10**9}))  # fmt: skip
     return result
 
 

@@ -14,7 +14,7 @@ from magnet.agents import make, names
 from magnet.agents.registry import describe
 from magnet.harness.checkpoint import from_plain, to_plain
 from magnet.harness.play import GameSpec, play_games
-from magnet.harness.training import train
+from magnet.harness.training import TrainSettings, train
 from magnet.model.acting import MAGnetPlayer
 from magnet.model.config import SWITCHES, VARIANTS
 from magnet.model.events import graph_loss
@@ -266,11 +266,10 @@ def test_greedy_player_plays_whole_games_deterministically():
 
 
 def test_trains_through_the_harness(tmp_path):
-    result = train(
-        "magnet", episodes=2, batch_games=1, eval_games=2, eval_every=2, out=tmp_path / "run", opponent="random",
-        overrides={"stage1_episodes": 1, "graph_batch": 4, "batch_size": 4, "warmup_steps": 2,
-                   "graph_update_every": 16, "ddpg_update_every": 4},
-    )  # fmt: skip
+    small = {"graph_batch": 4, "batch_size": 4, "warmup_steps": 2, "graph_update_every": 16, "ddpg_update_every": 4}
+    settings = TrainSettings("magnet", episodes=1, graph_episodes=1, batch_games=1, eval_games=2, eval_every=2,
+                             opponent="random", overrides=small)  # fmt: skip
+    result = train(settings, out=tmp_path / "run")
     assert isinstance(result.learner, MAGnetLearner)
     assert result.learner.counters["graph_updates"] > 0 and result.learner.counters["ddpg_updates"] > 0
     assert (tmp_path / "run" / "curve_graph_loss.parquet").exists()

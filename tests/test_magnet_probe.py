@@ -9,11 +9,11 @@ import torch
 
 from magnet.agents import make
 from magnet.harness.play import play_games
-from magnet.harness.training import evaluation_games, train
+from magnet.harness.training import TrainSettings, evaluation_games, train
 from magnet.model.probe import fixed_games_graph_loss
 
 torch.set_num_threads(1)
-STAGE1 = {"stage1_episodes": 8, "graph_curve_block": 4, "graph_batch": 4, "graph_update_every": 8, "probe_games": 4}
+STAGE1 = {"graph_curve_block": 4, "graph_batch": 4, "graph_update_every": 8, "probe_games": 4}
 
 
 def score(seed: int, batch: int, games: int = 6, **overrides) -> dict:
@@ -45,19 +45,19 @@ def test_event_targets_set_the_event_part():
 
 
 def test_stage_one_probes_at_block_ends_survive_resume_and_leave_training_alone(tmp_path):
-    kwargs = dict(episodes=8, batch_games=4, eval_every=4, eval_games=4, opponent="random", seed=3)
-    full = train("magnet", out=tmp_path / "full", overrides=STAGE1, **kwargs)
+    kwargs = dict(episodes=0, graph_episodes=8, batch_games=4, eval_every=4, eval_games=4, opponent="random", seed=3)
+    full = train(TrainSettings("magnet", overrides=STAGE1, **kwargs), out=tmp_path / "full")
     probes = full.learner.curves()["graph_probe"]
     assert [p["episodes"] for p in probes] == [0, 4, 8]
     assert len({p["fixed_graph_rows"] for p in probes}) == 1  # the same steps at every point
     assert probes[-1]["fixed_graph_loss_per_row"] != probes[0]["fixed_graph_loss_per_row"]  # the network moved
 
-    cut = train("magnet", out=tmp_path / "cut", overrides=STAGE1, stop_after=4, **kwargs)
-    resumed = train("magnet", out=tmp_path / "cut", overrides=STAGE1, resume=True, **kwargs)
+    cut = train(TrainSettings("magnet", overrides=STAGE1, **kwargs), out=tmp_path / "cut", stop_after=4)
+    resumed = train(TrainSettings("magnet", overrides=STAGE1, **kwargs), out=tmp_path / "cut", resume=True)
     assert cut.learner.curves()["graph_probe"] == probes[:2]
     assert resumed.learner.curves()["graph_probe"] == probes
 
-    quiet = train("magnet", overrides={**STAGE1, "probe_games": 0}, **kwargs)
+    quiet = train(TrainSettings("magnet", overrides={**STAGE1, "probe_games": 0}, **kwargs))
     assert "graph_probe" not in quiet.learner.curves()
     for k, v in full.learner.nets.state_dict().items():
         assert torch.equal(v, quiet.learner.nets.state_dict()[k]), k
@@ -68,7 +68,8 @@ def test_stage_one_probes_at_block_ends_survive_resume_and_leave_training_alone(
 def test_probes_and_evaluations_against_the_heuristic_team_keep_apart():
     """The probe plays the evaluation's opponent on another batch size: it needs its own heuristic agent (whose
     memory is sized to one batch), or every evaluation game would end at step 0 on the opponent's error."""
-    result = train("magnet", episodes=4, batch_games=2, eval_every=4, eval_games=6, opponent="heuristic", seed=0,
-                   overrides={**STAGE1, "stage1_episodes": 4})  # fmt: skip
+    settings = TrainSettings("magnet", episodes=0, graph_episodes=4, batch_games=2, eval_every=4, eval_games=6,
+                             opponent="heuristic", seed=0, overrides=STAGE1)  # fmt: skip
+    result = train(settings)
     assert result.curve["games"].tolist() == [6, 6] and (result.curve["mean_length"] > 0).all()
     assert [p["episodes"] for p in result.learner.curves()["graph_probe"]] == [0, 4]

@@ -23,7 +23,7 @@ from magnet.agents import describe, make
 from magnet.agents.encodings import encode_e4
 from magnet.agents.random import RandomAgent
 from magnet.harness.play import play_games
-from magnet.harness.training import evaluation_games, train
+from magnet.harness.training import TrainSettings, evaluation_games, train
 from magnet.pommerman import BatchedPommerman
 from magnet.pommerman.constants import A_ALIVE, WOOD
 
@@ -301,8 +301,11 @@ def _params(learner):
 def test_one_update_after_b_complete_episodes_through_the_harness():
     overrides = dict(SMALL, simulations=2, episodes_per_update=3)
     before = _params(MCTSNetLearner(seed=0, **overrides))
-    result = train("mctsnet", episodes=3, batch_games=3, opponent="random", overrides=overrides, eval_games=1,
-                   eval_batch=1)  # fmt: skip
+    result = train(
+        TrainSettings(
+            "mctsnet", episodes=3, batch_games=3, opponent="random", overrides=overrides, eval_games=1, eval_batch=1
+        )
+    )
     learner = result.learner
     assert learner.updates == 1 and learner.store.size == 0 and not learner.completed
     stats = learner.log[0]
@@ -318,10 +321,10 @@ def test_save_and_load_resume_bit_for_bit_with_unlearned_episodes_stored(tmp_pat
     overrides = dict(SMALL, simulations=2, episodes_per_update=4)
     settings = dict(episodes=4, batch_games=2, eval_every=2, eval_games=1, eval_batch=1, opponent="random",
                     overrides=overrides, seed=3)  # fmt: skip
-    whole = train("mctsnet", out=tmp_path / "whole", **settings)
-    part = train("mctsnet", out=tmp_path / "part", stop_after=2, **settings)
+    whole = train(TrainSettings("mctsnet", **settings), out=tmp_path / "whole")
+    part = train(TrainSettings("mctsnet", **settings), out=tmp_path / "part", stop_after=2)
     assert part.learner.updates == 0 and part.learner.store.size > 0 and len(part.learner.completed) == 2
-    resumed = train("mctsnet", out=tmp_path / "part", resume=True, **settings)
+    resumed = train(TrainSettings("mctsnet", **settings), out=tmp_path / "part", resume=True)
     assert whole.learner.updates == resumed.learner.updates == 1
     assert whole.learner.log == resumed.learner.log
     for x, y in zip(_params(whole.learner), _params(resumed.learner), strict=True):

@@ -88,7 +88,7 @@ TRAIN = ["--episodes", "2", "--batch-games", "2", "--eval-every", "2", "--eval-s
 MCTSNET_SMALL = {"embed_channels": 8, "embed_blocks": 1, "sim_channels": 8, "sim_blocks": 1, "memory": 16,
                  "readout_hidden": 16, "backup_hidden": 16, "fc_blocks": 1}  # fmt: skip
 # One stage-1 episode, one stage-2; probe_games 0: the cpu profile scores stage 1 on 50 games, most of the time.
-MAGNET_SMALL = {"stage1_episodes": 1, "probe_games": 0, "graph_batch": 4, "batch_size": 4, "warmup_steps": 2,
+MAGNET_SMALL = {"probe_games": 0, "graph_batch": 4, "batch_size": 4, "warmup_steps": 2,
                 "graph_update_every": 4, "ddpg_update_every": 4}  # fmt: skip
 LEARNERS = {
     "dqn": {"learning_starts": 10, "batch_size": 8, "round_length": 2},
@@ -105,7 +105,8 @@ def trained(request, tmp_path_factory) -> tuple[str, Path]:
     agent = request.param
     run = tmp_path_factory.mktemp(f"train-{agent}") / "run"
     overrides = [a for key, value in LEARNERS[agent].items() for a in ("--set", f"{key}={json.dumps(value)}")]
-    _cli("train", agent, *TRAIN, *overrides, "--out", str(run))
+    stages = ["--episodes", "1", "--graph-episodes", "1"] if agent == "magnet" else []  # a graph episode, a decision
+    _cli("train", agent, *TRAIN, *stages, *overrides, "--out", str(run))
     found = list_checkpoints(run / "checkpoints")
     assert found and checkpoint_episodes(found[-1]) == 2, found
     return agent, run

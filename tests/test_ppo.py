@@ -13,7 +13,7 @@ import torch
 from baselines.ppo import PPOLearner, gae
 from magnet.agents import describe, make, register
 from magnet.harness.checkpoint import list_checkpoints, load_checkpoint
-from magnet.harness.training import TIMING_COLUMNS, load_learner, train
+from magnet.harness.training import TIMING_COLUMNS, TrainSettings, load_learner, train
 from magnet.pommerman import BatchedPommerman
 
 RUN = dict(episodes=32, batch_games=8, eval_every=16, eval_games=8, opponent="static", task="escape", seed=3)
@@ -26,10 +26,10 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 def runs(tmp_path_factory):
     """The same 32-episode run twice straight through, and once stopped at its checkpoint at 16 and resumed."""
     torch.set_num_threads(1)
-    a, b = train("ppo", **RUN), train("ppo", **RUN)
+    a, b = train(TrainSettings("ppo", **RUN)), train(TrainSettings("ppo", **RUN))
     path = tmp_path_factory.mktemp("ppo") / "run"
-    train("ppo", out=path, stop_after=16, **RUN)
-    c = train("ppo", out=path, resume=True, **RUN)
+    train(TrainSettings("ppo", **RUN), out=path, stop_after=16)
+    c = train(TrainSettings("ppo", **RUN), out=path, resume=True)
     return a, b, c, path
 
 
@@ -95,8 +95,8 @@ register("test-ppo-steps", StepRecordingPPO)
 
 def test_rollout_holds_every_seat_trajectory_with_the_rewards_the_harness_delivered():
     """Standard games against the random team (short, with early deaths), no update: the round's rollout stays."""
-    result = train("test-ppo-steps", episodes=8, batch_games=8, eval_every=8, eval_games=1, opponent="random",
-                   seed=1, learn=False)  # fmt: skip
+    result = train(TrainSettings("test-ppo-steps", episodes=8, batch_games=8, eval_every=8, eval_games=1,
+                                 opponent="random", seed=1, learn=False))  # fmt: skip
     learner = result.learner
     assert same(weights(learner), weights(PPOLearner(seed=1)))  # learn=False: no gradient step
     r = learner.rollout
@@ -150,7 +150,7 @@ def test_same_seed_same_run(runs):
     assert same(weights(a.learner), weights(b.learner))
     assert a.learner.history == b.learner.history
     assert a.curve.drop(columns=TIMING_COLUMNS).equals(b.curve.drop(columns=TIMING_COLUMNS))
-    other = train("ppo", **{**RUN, "seed": 4, "episodes": 8, "eval_every": 8})
+    other = train(TrainSettings("ppo", **{**RUN, "seed": 4, "episodes": 8, "eval_every": 8}))
     assert not same(weights(other.learner)[:1], weights(a.learner)[:1])
 
 

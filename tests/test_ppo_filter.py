@@ -16,7 +16,7 @@ import torch
 from baselines.ppo import PPOGreedy, PPOLearner, masked
 from magnet.agents import Agent, make, register
 from magnet.agents.action_filter import mask_logits, safe_actions
-from magnet.harness.training import TIMING_COLUMNS, evaluate_agent, train
+from magnet.harness.training import TIMING_COLUMNS, TrainSettings, evaluate_agent, train
 from magnet.pommerman import BatchedPommerman
 
 RUN = dict(episodes=16, batch_games=8, eval_every=8, eval_games=8, opponent="static", task="escape", seed=5)
@@ -67,12 +67,12 @@ register("test-ppo-filter-checked", CheckedPPO)
 def filtered_runs(tmp_path_factory):
     """The filtered run twice (checked, and stopped at 8 then resumed), and the same run unfiltered (checked)."""
     torch.set_num_threads(1)
-    on = train("test-ppo-filter-checked", overrides=ON, **RUN)
-    off = train("test-ppo-filter-checked", **RUN)
+    on = train(TrainSettings("test-ppo-filter-checked", overrides=ON, **RUN))
+    off = train(TrainSettings("test-ppo-filter-checked", **RUN))
     path = tmp_path_factory.mktemp("ppo-filter") / "run"
-    full = train("ppo", overrides=ON, **RUN)
-    train("ppo", out=path, stop_after=8, overrides=ON, **RUN)
-    resumed = train("ppo", out=path, resume=True, overrides=ON, **RUN)
+    full = train(TrainSettings("ppo", overrides=ON, **RUN))
+    train(TrainSettings("ppo", overrides=ON, **RUN), out=path, stop_after=8)
+    resumed = train(TrainSettings("ppo", overrides=ON, **RUN), out=path, resume=True)
     return on, off, full, resumed, path
 
 

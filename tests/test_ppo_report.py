@@ -11,10 +11,10 @@ import pytest
 from conftest import run_suite_file
 
 from magnet.agents import make
-from magnet.harness.checkpoint import KEPT_AGENTS, kept_path
 from magnet.harness.training import evaluate_agent
 from magnet.report import write_products
 from magnet.report.figures import ppo_lines
+from magnet.report.kept import KEPT_AGENTS, kept_path
 from magnet.stats import wilson
 from magnet.suite import SuiteError, load_suite, train_units
 
@@ -49,8 +49,8 @@ batch_games = 4
 def test_the_ppo_report_judges_each_run_against_its_untrained_self_and_keeps_the_best(tmp_path):
     suite, results = run_suite_file(tmp_path, "tinyppo", TWO_GROUPS)
     units = train_units(suite, "smoke", results)
-    assert len({u["out"] for u in units}) == 4  # the groups' runs are apart: a tag from each label in the key
-    assert {u["key"] for u in units} == {f"ppo-vs-mover-{tag}-seed{k}" for tag in ("ppo-action-filter", "ppo")
+    assert len({u.out for u in units}) == 4  # the groups' runs are apart: a tag from each label in the key
+    assert {u.key for u in units} == {f"ppo-vs-mover-{tag}-seed{k}" for tag in ("ppo-action-filter", "ppo")
                                          for k in (0, 1)}  # fmt: skip
     written = write_products(suite, "smoke", results)["written"]["figure-ppo"]
     out = results / "smoke"
@@ -60,9 +60,9 @@ def test_the_ppo_report_judges_each_run_against_its_untrained_self_and_keeps_the
         (g, s) for g in ("PPO", "PPO + action filter") for s in (3, 4)
     )
     for unit, group in zip(units, ["PPO + action filter"] * 2 + ["PPO"] * 2, strict=True):
-        curve = pd.read_parquet(f"{unit['out']}/curve.parquet").sort_values("episodes")
+        curve = pd.read_parquet(f"{unit.out}/curve.parquet").sort_values("episodes")
         first, last = curve.iloc[0], curve.iloc[-1]
-        row = rows[(rows["group"] == group) & (rows["seed"] == unit["seed"])].iloc[0]
+        row = rows[(rows["group"] == group) & (rows["seed"] == unit.settings.seed)].iloc[0]
         assert row["untrained"] == pytest.approx(100 * first["wins"] / first["games"])
         assert row["final"] == pytest.approx(100 * last["wins"] / last["games"]) and row["episodes"] == 8
         learned = wilson(int(last["wins"]), 8)[0] > wilson(int(first["wins"]), 8)[1]
@@ -92,10 +92,10 @@ def test_twin_groups_need_distinct_labels(tmp_path):
 
 
 def test_ppo_best_names_the_missing_file(tmp_path, monkeypatch):
-    from magnet.harness import checkpoint
     from magnet.harness.checkpoint import CheckpointError
+    from magnet.report import kept
 
-    monkeypatch.setattr(checkpoint, "REPOSITORY", tmp_path)
+    monkeypatch.setattr(kept, "REPOSITORY", tmp_path)
     with pytest.raises(CheckpointError, match=r"ppo-best: .*ppo-best\.pt is missing; `make figure-ppo SCALE=cpu`"):
         make("ppo-best")
 

@@ -21,7 +21,7 @@ from conftest import learner_step
 from baselines.ppo import PPOConfig, PPOLearner, Shaping, cell_index, explore_weight, shaped_reward, shaping_counts
 from magnet.agents import register
 from magnet.harness.play import tally_events
-from magnet.harness.training import TIMING_COLUMNS, train
+from magnet.harness.training import TIMING_COLUMNS, TrainSettings, train
 from magnet.pommerman import BatchedPommerman
 from magnet.pommerman.constants import (
     AGENT0,
@@ -224,8 +224,9 @@ register("test-ppo-shaping-steps", StepRecordingPPO)
 
 def played_round(overrides: dict) -> PPOLearner:
     """One round of 8 standard games against the random team, no update: the round's rollout stays."""
-    return train("test-ppo-shaping-steps", episodes=8, batch_games=8, eval_every=8, eval_games=1, opponent="random",
-                 seed=1, learn=False, overrides=overrides).learner  # fmt: skip
+    settings = TrainSettings("test-ppo-shaping-steps", episodes=8, batch_games=8, eval_every=8, eval_games=1,
+                             opponent="random", seed=1, learn=False, overrides=overrides)  # fmt: skip
+    return train(settings).learner
 
 
 def test_rollout_rewards_are_the_games_without_shaping_and_the_game_plus_shaping_with_it():
@@ -268,13 +269,13 @@ def shaped_runs(tmp_path_factory):
     """The run unshaped, shaped with every coefficient 0, shaped, and shaped stopped at 8 and resumed."""
     torch.set_num_threads(1)
     plain, zero, shaped = (
-        train("ppo", **RUN),
-        train("ppo", overrides=ZERO, **RUN),
-        train("ppo", overrides=SHAPED, **RUN),
+        train(TrainSettings("ppo", **RUN)),
+        train(TrainSettings("ppo", overrides=ZERO, **RUN)),
+        train(TrainSettings("ppo", overrides=SHAPED, **RUN)),
     )
     path = tmp_path_factory.mktemp("ppo-shaping") / "run"
-    train("ppo", out=path, stop_after=8, overrides=SHAPED, **RUN)
-    resumed = train("ppo", out=path, resume=True, overrides=SHAPED, **RUN)
+    train(TrainSettings("ppo", overrides=SHAPED, **RUN), out=path, stop_after=8)
+    resumed = train(TrainSettings("ppo", overrides=SHAPED, **RUN), out=path, resume=True)
     return plain, zero, shaped, resumed, path
 
 
@@ -342,7 +343,7 @@ def test_a_checkpoint_saved_before_the_shaping_fields_existed_still_loads_and_re
     from magnet.harness.checkpoint import CheckpointError, list_checkpoints
 
     added = [k for k in PPOConfig.__dataclass_fields__ if k.startswith("shap")]
-    train("ppo", out=tmp_path, **{**RUN, "episodes": 8}, progress=False)
+    train(TrainSettings("ppo", **{**RUN, "episodes": 8}), out=tmp_path, progress=False)
     (path,) = list_checkpoints(tmp_path / "checkpoints")
     payload = torch.load(path, weights_only=True)
     for config in (payload["config"], payload["learner"]["config"]):
@@ -350,7 +351,7 @@ def test_a_checkpoint_saved_before_the_shaping_fields_existed_still_loads_and_re
             del config[key]
     torch.save(payload, path)  # as a run of the code before shaping wrote it
     make("checkpoint", path=str(path))
-    resumed = train("ppo", out=tmp_path, **RUN, resume=True, progress=False)
+    resumed = train(TrainSettings("ppo", **RUN), out=tmp_path, resume=True, progress=False)
     assert int(resumed.curve["episodes"].iloc[-1]) == 16
     payload["config"]["gamma"] = 0.5
     torch.save(payload, path)

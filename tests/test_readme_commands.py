@@ -316,6 +316,20 @@ def test_extraction_reads_the_forms_the_docs_use():
     ]  # fmt: skip
 
 
+def test_every_page_is_read():
+    """The README and every page under docs/ are read, and the docs pages' commands are found where they are."""
+    read = {path.relative_to(REPO).as_posix() for path in doc_files()}
+    pages = {path.relative_to(REPO).as_posix() for path in (REPO / "docs").rglob("*.md")}
+    assert "README.md" in read and pages <= read, sorted(pages - read)
+    places = {place.rpartition(":")[0] for places in doc_commands().values() for place in places}
+    with_commands = {
+        page
+        for page in pages
+        if any(block_commands(language, lines) for language, _, lines in code_blocks((REPO / page).read_text()))
+    }
+    assert with_commands <= places, sorted(with_commands - places)
+
+
 def test_entries_are_well_formed():
     """Each entry says how it is checked, in one way: a smoke form, as-is, or an honest reason to skip."""
     problems = []

@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import ast
+import dataclasses
+import inspect
 import json
+import textwrap
 from pathlib import Path
 
 import pandas as pd
@@ -10,9 +14,13 @@ import pytest
 import torch
 
 from magnet.harness.checkpoint import list_checkpoints
+from magnet.harness.learners import rival_settings
 from magnet.harness.seeding import EVALUATION_ROOT, evaluation_seeds
+from magnet.products import PRODUCTS, makes
 from magnet.provenance import cpu_kind, cpu_model
 from magnet.replay import load
+from magnet.report import products
+from magnet.report.inputs import Inputs
 from magnet.report.regression import compare, snapshot, update_reference
 from magnet.runner import run_suite
 from magnet.suite import (
@@ -82,12 +90,13 @@ budget.smoke = {episodes = 0, graph_episodes = 12, seeds = 3}
 
 def test_a_train_group_may_have_budgets_of_its_own(tmp_path):
     suite = load_suite(write(tmp_path, TINY.replace("[[tournament]]", GROUP + "\n[[tournament]]")))
-    units = {u["key"]: u for u in train_units(suite, "smoke", tmp_path)}
-    assert units["dqn-vs-random-seed0"]["episodes"] == 8 and "dqn-vs-random-seed1" not in units
+    units = {u.key: u.settings for u in train_units(suite, "smoke", tmp_path)}
+    assert units["dqn-vs-random-seed0"].episodes == 8 and "dqn-vs-random-seed1" not in units
     magnet = [u for k, u in units.items() if k.startswith("magnet")]
     assert len(magnet) == 3  # the group's seeds
-    assert all(u["episodes"] == 12 and u["eval_start"] == 12 and u["eval_games"] == 6 for u in magnet)
-    assert magnet[0]["overrides"]["stage1_episodes"] == 12
+    # stage 1 alone: no decision episode, 12 graph episodes, the curve from the start of the decision stage
+    assert all((s.episodes, s.graph_episodes, s.total_episodes) == (0, 12, 12) for s in magnet)
+    assert all(s.evaluation_points() == [12] and s.eval_games == 6 for s in magnet)
 
 
 @pytest.mark.parametrize(
@@ -122,12 +131,13 @@ def test_scale_config_overrides_the_group_config_at_that_scale_only(tmp_path):
     text += "\n[scale.cpu]\ngraph_episodes = 4\nepisodes = 8\nseeds = 1\neval_games = 6\neval_every = 8\n"
     suite = load_suite(write(tmp_path, text + "batch_games = 4\n"))
     units = {scale: train_units(suite, scale, tmp_path) for scale in ("smoke", "cpu")}
-    at = {scale: next(u for u in found if u["agent"] == "magnet") for scale, found in units.items()}
-    assert at["smoke"]["overrides"] == {"graph_batch": 32, "warmup_steps": 50, "stage1_episodes": 0}
-    assert at["smoke"]["opponent_overrides"] == {"graph_batch": 32, "warmup_steps": 50, "stage1_episodes": 0}
-    assert at["cpu"]["overrides"] == {"graph_batch": 16, "stage1_episodes": 4}
-    assert at["cpu"]["opponent_overrides"] == {"graph_batch": 8, "stage1_episodes": 4}
-    assert at["smoke"]["out"] != at["cpu"]["out"]
+    at = {scale: next(u for u in found if u.settings.agent == "magnet") for scale, found in units.items()}
+    smoke, cpu = at["smoke"].settings, at["cpu"].settings
+    assert smoke.overrides == smoke.opponent_overrides == {"graph_batch": 32, "warmup_steps": 50}
+    assert (cpu.overrides, cpu.opponent_overrides) == ({"graph_batch": 16}, {"graph_batch": 8})
+    assert (smoke.graph_episodes, cpu.graph_episodes) == (0, 4)
+    assert rival_settings(cpu).graph_episodes == 4  # the learning opponent pre-trains its graph as long
+    assert at["smoke"].out != at["cpu"].out
     assert suite.budget_with_note("smoke").note == (
         " Config at this scale: magnet, magnet-gs: warmup_steps = 50, graph_batch = 32."
     )
@@ -174,7 +184,7 @@ def test_suite_runs_skips_finished_units_and_checks_against_its_reference(tmp_pa
     assert list(check["agent"]) == ["dqn"] and int(check["trained_games"].iloc[0]) == 6
     assert int(check["random_games"].iloc[0]) == 6 and not check["control_passes"].iloc[0]
     unit = train_units(suite, "smoke", results)[0]
-    (checkpoint,) = list_checkpoints(tmp_path / unit["out"] / "checkpoints")[-1:]
+    (checkpoint,) = list_checkpoints(tmp_path / unit.out / "checkpoints")[-1:]
     stamp = checkpoint.stat().st_mtime_ns
     run_suite(suite, "smoke", results=results, workers=2, progress=False)  # everything is done: nothing reruns
     assert checkpoint.stat().st_mtime_ns == stamp
@@ -236,7 +246,7 @@ def test_costs_per_team_step_come_from_the_runs_and_price_the_suites(tmp_path):
     costs = pd.read_csv(results / "smoke" / "tinycosts-costs.csv")
     (row,) = costs.to_dict("records")
     (unit,) = train_units(suite, "smoke", results)
-    episodes = pd.read_parquet(Path(unit["out"]) / "episodes.parquet")
+    episodes = pd.read_parquet(Path(unit.out) / "episodes.parquet")
     assert row["stage1_steps"] + row["stage2_steps"] == episodes["length"].sum()
     assert row["stage1_steps"] > 0 and row["stage2_steps"] > 0 and row["stage1_ms"] > 0 and row["stage2_ms"] > 0
     text = (results / "smoke" / "tinycosts-costs.md").read_text()
@@ -304,6 +314,25 @@ def test_every_product_is_drawn_from_real_runs_with_its_caption(tmp_path):
     meta = Path(games["magnet-sa-mg"]["out"]) / "game.json"
     meta.write_text(json.dumps({**json.loads(meta.read_text()), "checkpoint": "episode-000000001.pt"}))
     assert not graph_game_done(games["magnet-sa-mg"])  # a game an older checkpoint played is played again
+
+
+def test_every_product_is_made_by_one_function_from_the_inputs_its_row_names():
+    """One table of products: the suite checks `produces` against it, and once the report is loaded every row has
+    its function, which takes the report's Inputs and reads exactly the fields the row names."""
+    fields = {f.name for f in dataclasses.fields(Inputs)}
+    table = products()
+    assert table is PRODUCTS and "ladder" in table and not table["levels"].listed
+    for name, product in table.items():
+        assert product.make is not None and product.make.__module__.startswith("magnet.report."), name
+        (function,) = ast.parse(textwrap.dedent(inspect.getsource(product.make))).body
+        (arg,) = function.args.args
+        uses = [n for n in ast.walk(function) if isinstance(n, ast.Attribute) and isinstance(n.value, ast.Name)]
+        read = {n.attr for n in uses if n.value.id == arg.arg}
+        assert read == set(product.inputs) and read <= fields, (name, read)
+    with pytest.raises(ValueError, match="unknown product 'table2'"):
+        makes("table2")
+    with pytest.raises(ValueError, match="'table1' is already made by write_table1"):
+        makes("table1")(lambda inputs: [])
 
 
 def test_a_tournament_only_suite_needs_no_training_budget(tmp_path):

@@ -9,7 +9,7 @@ import torch
 from magnet import agents as registry
 from magnet.harness.play import play_games
 from magnet.harness.tasks import check_task, start_games
-from magnet.harness.training import evaluation_games, train
+from magnet.harness.training import TrainSettings, evaluation_games, train
 from magnet.pommerman import BatchedPommerman
 from magnet.suite import SuiteError, load_suite, train_units
 
@@ -71,17 +71,17 @@ def test_a_group_with_controls_adds_one_control_run_per_seed_with_its_own_folder
     )
     (tmp_path / "t.toml").write_text(text)
     units = train_units(load_suite(tmp_path / "t.toml"), "smoke", tmp_path)
-    assert [u["key"] for u in units] == ["dqn-vs-static-seed0", "dqn-vs-static-seed0-control",
-                                         "dqn-vs-static-seed1", "dqn-vs-static-seed1-control"]  # fmt: skip
-    assert [u.get("learn", True) for u in units] == [True, False, True, False]
-    assert all(u["task"] == "escape" for u in units) and len({u["out"] for u in units}) == 4
+    assert [u.key for u in units] == ["dqn-vs-static-seed0", "dqn-vs-static-seed0-control",
+                                      "dqn-vs-static-seed1", "dqn-vs-static-seed1-control"]  # fmt: skip
+    assert [u.settings.learn for u in units] == [True, False, True, False]
+    assert all(u.settings.task == "escape" for u in units) and len({u.out for u in units}) == 4
 
 
 def test_the_negative_control_plays_the_same_games_and_never_changes_the_weights():
     kwargs = dict(episodes=16, opponent="static", task="escape", batch_games=8, eval_games=8, eval_every=8,
                   overrides={"warmup": 20, "update_every": 1, "minibatch": 16})  # fmt: skip
-    learned = train("maddpg", **kwargs)
-    control = train("maddpg", **kwargs, learn=False)
+    learned = train(TrainSettings("maddpg", **kwargs))
+    control = train(TrainSettings("maddpg", **kwargs, learn=False))
     untouched = registry.make("maddpg", profile="cpu", seed=0, device="cpu", warmup=20, update_every=1, minibatch=16)
     for name, weights in untouched.actor.state_dict().items():
         assert torch.equal(control.learner.actor.state_dict()[name], weights)

@@ -18,7 +18,7 @@ from magnet.agents.random import RandomAgent
 from magnet.harness import TRAINING, game_seeds
 from magnet.harness.checkpoint import CheckpointError, list_checkpoints
 from magnet.harness.play import GameSpec, play_games
-from magnet.harness.training import evaluate_agent, evaluation_games, train
+from magnet.harness.training import TrainSettings, evaluate_agent, evaluation_games, train
 
 
 class AuditLearner(Learner):
@@ -81,7 +81,7 @@ register("test-audit", AuditLearner)
 
 
 def test_every_seat_gets_one_terminal_transition_with_the_team_reward():
-    result = train("test-audit", episodes=24, batch_games=8, eval_games=4)
+    result = train(TrainSettings("test-audit", episodes=24, batch_games=8, eval_games=4))
     learner = result.learner
     assert not learner.open.any(), "transitions left open after the run"
     by_episode: dict[int, list[tuple[int, float]]] = {}
@@ -98,7 +98,9 @@ def test_every_seat_gets_one_terminal_transition_with_the_team_reward():
 
 def test_delegated_rounds_play_the_behaviour_agent_game_for_game():
     """With `behaviour() = "heuristic"` the training games are heuristic-vs-heuristic games on the training seeds."""
-    result = train("test-audit", episodes=16, batch_games=8, eval_games=2, overrides={"delegate": "heuristic"})
+    result = train(
+        TrainSettings("test-audit", episodes=16, batch_games=8, eval_games=2, overrides={"delegate": "heuristic"})
+    )
     seeds = game_seeds(0, TRAINING, 0, range(16))
     specs = [GameSpec(i, s, "02" if i % 2 == 0 else "13") for i, s in enumerate(seeds)]
     from baselines.heuristic import HeuristicAgent
@@ -111,15 +113,27 @@ def test_delegated_rounds_play_the_behaviour_agent_game_for_game():
 
 
 def test_rounds_end_at_milestones_and_evaluation_starts_at_eval_start():
-    result = train("test-audit", episodes=20, batch_games=8, eval_games=2, eval_start=5, eval_every=10,
-                   overrides={"milestone": 13})  # fmt: skip
+    result = train(
+        TrainSettings(
+            "test-audit",
+            episodes=20,
+            batch_games=8,
+            eval_games=2,
+            eval_start=5,
+            eval_every=10,
+            overrides={"milestone": 13},
+        )
+    )
     assert result.learner.rounds == [(0, 5), (5, 8), (13, 2), (15, 5)]
     assert list(result.curve["episodes"]) == [5, 15, 20]
 
 
 def test_head_to_head_both_teams_learn_with_opposite_rewards():
-    result = train("test-audit", episodes=16, batch_games=8, eval_games=2, opponent="test-audit",
-                   opponent_learns=True)  # fmt: skip
+    result = train(
+        TrainSettings(
+            "test-audit", episodes=16, batch_games=8, eval_games=2, opponent="test-audit", opponent_learns=True
+        )
+    )
     outcome = {r.episode: r.result for r in result.episodes.itertuples()}
     for learner, win in ((result.learner, "win"), (result.rival, "loss")):
         assert len(learner.terminals) == 32 and not learner.open.any()
@@ -141,8 +155,11 @@ register("test-still", StillLearner)
 
 
 def test_head_to_head_evaluates_the_other_team_too_on_the_same_games():
-    result = train("test-audit", episodes=8, batch_games=4, eval_games=40, opponent="test-still",
-                   opponent_learns=True)  # fmt: skip
+    result = train(
+        TrainSettings(
+            "test-audit", episodes=8, batch_games=4, eval_games=40, opponent="test-still", opponent_learns=True
+        )
+    )
     heuristic = make("heuristic")
     mine = evaluate_agent(RandomAgent(), heuristic, 40)
     theirs = evaluate_agent(make("static"), heuristic, 40)
@@ -151,7 +168,7 @@ def test_head_to_head_evaluates_the_other_team_too_on_the_same_games():
         assert (row["wins"], row["games"]) == (mine["wins"], 40)
         assert (row["rival_wins"], row["rival_games"]) == (theirs["wins"], 40)
         assert (row["rival_win_lo"], row["rival_win_hi"]) == pytest.approx(theirs["win_ci"])
-    alone = train("test-audit", episodes=8, batch_games=4, eval_games=6)
+    alone = train(TrainSettings("test-audit", episodes=8, batch_games=4, eval_games=6))
     assert "rival_wins" not in alone.curve  # a fixed opponent has nothing to evaluate
 
 
@@ -163,7 +180,7 @@ def test_evaluation_seeds_are_fixed_and_alternate_seats():
 
 
 def test_curve_has_wilson_intervals_and_is_stored(tmp_path):
-    result = train("test-audit", episodes=16, batch_games=8, eval_games=30, out=tmp_path / "run")
+    result = train(TrainSettings("test-audit", episodes=16, batch_games=8, eval_games=30), out=tmp_path / "run")
     curve = result.curve
     assert list(curve["episodes"]) == [0, 8, 16]
     assert ((curve["win_lo"] <= curve["win_rate"]) & (curve["win_rate"] <= curve["win_hi"])).all()
@@ -177,9 +194,11 @@ def test_curve_has_wilson_intervals_and_is_stored(tmp_path):
 
 
 def test_resumed_run_equals_the_uninterrupted_run(tmp_path):
-    full = train("test-audit", episodes=24, batch_games=8, eval_games=8, out=tmp_path / "full")
-    train("test-audit", episodes=24, batch_games=8, eval_games=8, out=tmp_path / "cut", stop_after=8)
-    resumed = train("test-audit", episodes=24, batch_games=8, eval_games=8, out=tmp_path / "cut", resume=True)
+    full = train(TrainSettings("test-audit", episodes=24, batch_games=8, eval_games=8), out=tmp_path / "full")
+    train(TrainSettings("test-audit", episodes=24, batch_games=8, eval_games=8), out=tmp_path / "cut", stop_after=8)
+    resumed = train(
+        TrainSettings("test-audit", episodes=24, batch_games=8, eval_games=8), out=tmp_path / "cut", resume=True
+    )
     assert resumed.learner.rng.bit_generator.state == full.learner.rng.bit_generator.state
     cols = ["episodes", "wins", "ties", "losses"]
     assert resumed.curve[cols].equals(full.curve[cols])
@@ -188,25 +207,25 @@ def test_resumed_run_equals_the_uninterrupted_run(tmp_path):
 
 def test_checkpoint_errors_name_the_file_and_the_mismatch(tmp_path):
     run = tmp_path / "run"
-    train("test-audit", episodes=16, batch_games=8, eval_games=2, out=run)
+    train(TrainSettings("test-audit", episodes=16, batch_games=8, eval_games=2), out=run)
     with pytest.raises(CheckpointError, match="already has checkpoints"):
-        train("test-audit", episodes=16, batch_games=8, eval_games=2, out=run)
+        train(TrainSettings("test-audit", episodes=16, batch_games=8, eval_games=2), out=run)
     with pytest.raises(CheckpointError, match=r"episode-000000016\.pt.*seed: checkpoint has 0, this run has 1"):
-        train("test-audit", episodes=32, seed=1, batch_games=8, eval_games=2, out=run, resume=True)
+        train(TrainSettings("test-audit", episodes=32, seed=1, batch_games=8, eval_games=2), out=run, resume=True)
     newest = list_checkpoints(run / "checkpoints")[-1]
     newest.write_bytes(newest.read_bytes()[:100])  # a truncated file
     with pytest.raises(CheckpointError, match=r"episode-000000016\.pt: not a readable checkpoint"):
-        train("test-audit", episodes=32, batch_games=8, eval_games=2, out=run, resume=True)
+        train(TrainSettings("test-audit", episodes=32, batch_games=8, eval_games=2), out=run, resume=True)
     assert list_checkpoints(run / "checkpoints")[0].stat().st_size > 1000  # the previous one is intact
 
 
 def test_train_refuses_a_non_learner_and_bad_settings():
     with pytest.raises(ValueError, match="does not learn"):
-        train("heuristic", episodes=4)
+        train(TrainSettings("heuristic", episodes=4))
     with pytest.raises(ValueError, match="unknown profile"):
-        train("test-audit", episodes=4, profile="gpu")
+        train(TrainSettings("test-audit", episodes=4, profile="gpu"))
     with pytest.raises(ValueError, match="unknown agent"):
-        train("no-such-agent", episodes=4)
+        train(TrainSettings("no-such-agent", episodes=4))
 
 
 def test_cli_train_reports_unknown_agent():

@@ -29,9 +29,10 @@ from magnet.harness.checkpoint import (
     load_checkpoint,
     to_plain,
 )
+from magnet.harness.learners import load_learner
 from magnet.harness.play import GameSpec, play_games
 from magnet.harness.seeding import TOURNAMENT, game_seeds
-from magnet.harness.training import load_learner, train
+from magnet.harness.training import TrainSettings, train
 from magnet.pommerman.conformance import check_lines, iter_lines
 from magnet.replay import Recorder, load, save, save_reference
 from magnet.replay.html import render_page
@@ -78,7 +79,7 @@ def test_a_checkpoint_that_runs_code_is_refused_by_every_reader(tmp_path, how):
         "load_learner": lambda: load_learner(path),
         "checkpoint agent": lambda: make("checkpoint", path=str(path)),
         "checkpoint agent (run folder)": lambda: make("checkpoint", path=str(run)),
-        "resume": lambda: train("dqn", out=run, resume=True, **DQN),
+        "resume": lambda: train(TrainSettings("dqn", **DQN), out=run, resume=True),
     }
     for name, read in readers.items():
         with pytest.raises(CheckpointError, match="refused") as e:

@@ -173,7 +173,7 @@ def test_without_levels_no_learner_claim_is_tested(stored, tmp_path):
 
 def _edit_last_point(unit: dict, wins: int) -> None:
     """Rewrite the run's last curve point as `wins` of its games, with the Wilson interval the harness stores."""
-    path = Path(unit["out"]) / "curve.parquet"
+    path = Path(unit.out) / "curve.parquet"
     curve = pd.read_parquet(path)
     i = curve["episodes"].idxmax()
     games = int(curve.loc[i, "games"])
@@ -192,7 +192,7 @@ def test_a_claim_between_agents_that_both_pass_is_tested(stored, tmp_path):
     results = tmp_path / "results"
     shutil.copytree(stored["results"], results)
     learners = stored["learners"]
-    units = {u["key"]: u for u in train_units(learners, "smoke", results)}
+    units = {u.key: u for u in train_units(learners, "smoke", results)}
     _edit_last_point(units["magnet-sa-gs-mg-vs-heuristic-seed0"], 4)  # 4 of 4
     claim = "MAGnet-SA-GS-MG beats dqn (final win rate, Fig. 2a)"
     assert NO_LEARNING in _claim_rows(write_report("smoke", results, suites=[learners]))[claim]  # dqn did not

@@ -281,8 +281,7 @@ def test_a_suite_unit_stuck_in_a_build_is_stopped_and_the_others_are_kept(tmp_pa
     from magnet.harness.backends import Unit, UnitError, run_units
 
     got = {}
-    units = [Unit("stuck", f"{__name__}:blocking_unit", {"block": True}),
-             Unit("fine", f"{__name__}:blocking_unit", {"block": False})]  # fmt: skip
+    units = [Unit("stuck", blocking_unit, {"block": True}), Unit("fine", blocking_unit, {"block": False})]
     with pytest.raises(UnitError, match=r"unit 'stuck'.*in build of agent 'unit-agent'"):
         run_units(units, workers=2, progress=False, log_dir=tmp_path / "logs", stall_s=2.0,
                   on_result=lambda key, value: got.update({key: value}))  # fmt: skip

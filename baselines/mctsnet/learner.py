@@ -30,6 +30,7 @@ class MCTSNetLearner(Learner):
     """
 
     description = "MCTSNet after Guez et al. 2018: model-based, full-state search (docs/PROTOCOL.md#mctsnet)"
+    profiles = PROFILES  # its profile configs, read by the harness before building it (told the run's length)
 
     def __init__(self, profile: str = "cpu", seed: int = 0, device: str = "cpu", **overrides) -> None:
         self.config: MCTSNetConfig = make_config(PROFILES, profile, overrides)

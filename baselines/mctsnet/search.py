@@ -172,9 +172,25 @@ class SearchResult:
 
     logits: torch.Tensor  # [T, 6] pi_M logits
     value: torch.Tensor  # [T]
-    tree: dict  # numpy arrays, one row per tree (see Search.run)
+    tree: dict  # numpy arrays, one row per tree (see _new_tree)
     children: np.ndarray  # int[T, K, 6]: child node per (node, action), -1 where none
     memory: torch.Tensor  # [T, K, d] node memories after the last backup
+
+
+@dataclass
+class _Trees:
+    """One search's trees as they grow and the scratch rows of its simulated steps, held together so that planting
+    the roots and each simulation's expansions work on the same arrays."""
+
+    tree: dict  # the stored form (`_new_tree`)
+    children: np.ndarray  # int[T, K, 6]: child node per (node, action), -1 where none
+    probs: np.ndarray  # float64[T, K, 6]: simulation-policy probabilities per node
+    H: torch.Tensor  # [T, K, d] node memories
+    edge_action: torch.Tensor  # [T, K] tree["action"] on the device, for the backups
+    edge_reward: torch.Tensor  # [T, K] tree["reward"] on the device
+    expand: np.ndarray  # int[T, 4]: (tree, parent, new node, action) per expansion of a simulation
+    actions: np.ndarray  # int[slots, 4]: joint actions of the slots being stepped, Stop elsewhere
+    acting: np.ndarray  # bool[slots, 3]: which of a slot's heuristic models act
 
 
 class Search:
@@ -219,7 +235,7 @@ class Search:
         """
         clock = self.clock
         t_start = clock()
-        net, M, K, dev = self.net, self.M, self.K, self.device
+        net = self.net
         if net.training:  # searching reads running BN statistics
             net.eval()
         uniforms, stream_seeds = draws
@@ -227,6 +243,28 @@ class Search:
         games = np.asarray(games, dtype=np.int64)
         seats = np.asarray(seats, dtype=np.int64)
         self._ensure(T, env.full_observability)
+        trees = self._plant(env, games, seats, prev)
+        tree = trees.tree
+        for m in range(self.M):
+            n = _descend(m, uniforms, trees.probs, trees.children, tree["terminal"], tree["n_nodes"], tree["action"],
+                         tree["paths"], tree["path_len"], trees.expand)  # fmt: skip
+            if n:
+                self._expand(trees, n, seats, stream_seeds[:, m])
+            t0 = clock()
+            trees.H = backup_paths(net, trees.H, tree["paths"][:, m], tree["path_len"][:, m], trees.edge_action,
+                                   trees.edge_reward)  # fmt: skip
+            self.timing["network"] += clock() - t0
+        t0 = clock()
+        logits, value = net.readout(trees.H[:, 0])
+        self.timing["network"] += clock() - t0
+        self.timing["search"] += clock() - t_start
+        self.timing["trees"] += T
+        return SearchResult(logits, value, tree, trees.children, trees.H)
+
+    def _plant(self, env: BatchedPommerman, games: np.ndarray, seats: np.ndarray, prev: np.ndarray) -> _Trees:
+        """Each tree's root: a copy of its game in the first of the tree's K slots, seen as the searcher sees it."""
+        clock, K, dev = self.clock, self.K, self.device
+        T = len(games)
         te, heur = self.env, self.heuristic
         root = np.arange(T, dtype=np.int64) * K
         t0 = clock()
@@ -236,21 +274,8 @@ class Search:
         self.timing["engine"] += clock() - t0
         for name in ("recent", "nrecent", "prev_dir"):  # heuristic models start with empty memory at the root
             getattr(heur, name)[root] = 0
-        model_seats = self._model_seats
-        model_seats[: T * K] = np.repeat(_OTHERS[seats], K, axis=0)  # the three seats the models play, per slot
-
-        tree = {
-            "maps": np.zeros((T, K, MAPS_KEPT, BOARD, BOARD), np.int8),
-            "position": np.zeros((T, K, 2), np.int8),
-            "action": np.full((T, K), -1, np.int8),  # edge action into the node; the root's previous action
-            "reward": np.zeros((T, K), np.float32),  # team reward on the edge into the node
-            "terminal": np.zeros((T, K), np.bool_),
-            "n_nodes": np.ones(T, np.int64),
-            "paths": np.full((T, M, K), -1, np.int8),
-            "path_len": np.zeros((T, M), np.int64),
-        }
-        children = np.full((T, K, NUM_ACTIONS), -1, np.int64)
-        probs = np.zeros((T, K, NUM_ACTIONS), np.float64)
+        self._model_seats[: T * K] = np.repeat(_OTHERS[seats], K, axis=0)  # the three seats the models play, per slot
+        tree = _new_tree(T, self.M)
         tree["action"][:, 0] = prev
         maps, position = node_inputs(te, root, seats)
         tree["maps"][:, 0], tree["position"][:, 0] = maps, position
@@ -258,60 +283,73 @@ class Search:
         h, p = self._new_nodes(maps, position, tree["action"][:, 0])
         H = torch.zeros((T, K, h.shape[1]), dtype=h.dtype, device=dev)
         H[:, 0] = h
+        probs = np.zeros((T, K, NUM_ACTIONS), np.float64)
         probs[:, 0] = p
         self.timing["network"] += clock() - t0
-        expand = np.zeros((T, 4), np.int64)
-        actions = np.zeros((te.num_games, 4), np.int64)
-        acting = np.zeros((te.num_games, 3), np.bool_)
-        edge_action = torch.from_numpy(tree["action"].astype(np.int64)).to(dev)
-        edge_reward = torch.from_numpy(tree["reward"]).to(dev)
-        for m in range(M):
-            n = _descend(m, uniforms, probs, children, tree["terminal"], tree["n_nodes"], tree["action"],
-                         tree["paths"], tree["path_len"], expand)  # fmt: skip
-            if n:
-                t, parent, new, a = (x.copy() for x in expand[:n].T)
-                s = seats[t]
-                src, dst = t * K + parent, t * K + new
-                t0 = clock()
-                te.copy_games(te, src, dst)
-                seed_streams(te.mt, te.mt_pos, dst, stream_seeds[t, m])
-                _prepare_models(src, dst, heur.recent, heur.nrecent, heur.prev_dir, te.agents, model_seats, acting)
-                t1 = clock()
-                out = heur.act(te.observations, model_seats, acting, te.streams)
-                t2 = clock()
-                _joint_actions(dst, s, a, model_seats, out, acting, actions)
-                te.finished[dst] = False
-                res = te.step(actions)
-                te.finished[dst] = True
-                reward = np.empty(n, np.float32)
-                terminal = np.empty(n, np.bool_)
-                simulation_outcomes(
-                    dst, s, res.rewards, res.done, te.agents, actions, reward, terminal, self.own_outcome
-                )
-                tree["reward"][t, new] = reward
-                tree["terminal"][t, new] = terminal
-                maps, position = node_inputs(te, dst, s)
-                tree["maps"][t, new], tree["position"][t, new] = maps, position
-                t3 = clock()
-                h, p = self._new_nodes(maps, position, a)
-                tt, nn_ = torch.from_numpy(t).to(dev), torch.from_numpy(new).to(dev)
-                H[tt, nn_] = h
-                probs[t, new] = p
-                edge_action[tt, nn_] = torch.from_numpy(a).to(dev)
-                edge_reward[tt, nn_] = torch.from_numpy(reward).to(dev)
-                self.timing["engine"] += (t1 - t0) + (t3 - t2)
-                self.timing["heuristic"] += t2 - t1
-                self.timing["expansions"] += n
-                self.timing["network"] += clock() - t3
-            t0 = clock()
-            H = backup_paths(net, H, tree["paths"][:, m], tree["path_len"][:, m], edge_action, edge_reward)
-            self.timing["network"] += clock() - t0
+        return _Trees(
+            tree=tree,
+            children=np.full((T, K, NUM_ACTIONS), -1, np.int64),
+            probs=probs,
+            H=H,
+            edge_action=torch.from_numpy(tree["action"].astype(np.int64)).to(dev),
+            edge_reward=torch.from_numpy(tree["reward"]).to(dev),
+            expand=np.zeros((T, 4), np.int64),
+            actions=np.zeros((te.num_games, 4), np.int64),
+            acting=np.zeros((te.num_games, 3), np.bool_),
+        )
+
+    def _expand(self, trees: _Trees, n: int, seats: np.ndarray, stream_seeds: np.ndarray) -> None:
+        """The n new nodes of this simulation (rows of trees.expand): one engine step from the parent's state, with
+        the searcher's edge action and the heuristic models' choices, then their memories and policies."""
+        clock, K, dev = self.clock, self.K, self.device
+        te, heur, model_seats, tree = self.env, self.heuristic, self._model_seats, trees.tree
+        t, parent, new, a = (x.copy() for x in trees.expand[:n].T)
+        s = seats[t]
+        src, dst = t * K + parent, t * K + new
         t0 = clock()
-        logits, value = net.readout(H[:, 0])
-        self.timing["network"] += clock() - t0
-        self.timing["search"] += clock() - t_start
-        self.timing["trees"] += T
-        return SearchResult(logits, value, tree, children, H)
+        te.copy_games(te, src, dst)
+        seed_streams(te.mt, te.mt_pos, dst, stream_seeds[t])
+        _prepare_models(src, dst, heur.recent, heur.nrecent, heur.prev_dir, te.agents, model_seats, trees.acting)
+        t1 = clock()
+        out = heur.act(te.observations, model_seats, trees.acting, te.streams)
+        t2 = clock()
+        _joint_actions(dst, s, a, model_seats, out, trees.acting, trees.actions)
+        te.finished[dst] = False
+        res = te.step(trees.actions)
+        te.finished[dst] = True
+        reward = np.empty(n, np.float32)
+        terminal = np.empty(n, np.bool_)
+        simulation_outcomes(dst, s, res.rewards, res.done, te.agents, trees.actions, reward, terminal, self.own_outcome)
+        tree["reward"][t, new] = reward
+        tree["terminal"][t, new] = terminal
+        maps, position = node_inputs(te, dst, s)
+        tree["maps"][t, new], tree["position"][t, new] = maps, position
+        t3 = clock()
+        h, p = self._new_nodes(maps, position, a)
+        tt, nn_ = torch.from_numpy(t).to(dev), torch.from_numpy(new).to(dev)
+        trees.H[tt, nn_] = h
+        trees.probs[t, new] = p
+        trees.edge_action[tt, nn_] = torch.from_numpy(a).to(dev)
+        trees.edge_reward[tt, nn_] = torch.from_numpy(reward).to(dev)
+        self.timing["engine"] += (t1 - t0) + (t3 - t2)
+        self.timing["heuristic"] += t2 - t1
+        self.timing["expansions"] += n
+        self.timing["network"] += clock() - t3
+
+
+def _new_tree(T: int, M: int) -> dict:
+    """The stored form of T trees of M simulations (K = M + 1 nodes at most), before the root is set."""
+    K = M + 1
+    return {
+        "maps": np.zeros((T, K, MAPS_KEPT, BOARD, BOARD), np.int8),
+        "position": np.zeros((T, K, 2), np.int8),
+        "action": np.full((T, K), -1, np.int8),  # edge action into the node; the root's previous action
+        "reward": np.zeros((T, K), np.float32),  # team reward on the edge into the node
+        "terminal": np.zeros((T, K), np.bool_),
+        "n_nodes": np.ones(T, np.int64),
+        "paths": np.full((T, M, K), -1, np.int8),
+        "path_len": np.zeros((T, M), np.int64),
+    }
 
 
 def replay_trees(net: MCTSNet, tree: dict, device: torch.device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

@@ -3,7 +3,8 @@
 Built-in agents are named by import path and loaded on first use, so the
 registry (and the harness above it) never imports `baselines` eagerly (nor
 torch). MAGnet's eight variants are registered from its variant table
-(`magnet.model.config.VARIANTS`), all built by one factory. A
+(`magnet.model.config`, named by import path like the rest and read the first
+time names are looked up), all built by one factory. A
 user's own agent registers with the `register` decorator, or from another
 package through the `magnet_bench.agents` entry-point group
 (`name = "package.module:Factory"`), without editing this project.
@@ -21,7 +22,6 @@ from dataclasses import dataclass, field
 from importlib import metadata
 from typing import Any
 
-from ..model.config import VARIANTS, variant_description
 from .base import Agent
 
 ENTRY_POINT_GROUP = "magnet_bench.agents"
@@ -34,12 +34,14 @@ class _Entry:
     args: tuple = ()  # bound before the caller's config (a MAGnet variant's name)
 
     def factory(self) -> Callable[..., Agent]:
-        if callable(self.target):
-            built_by = self.target
-        else:
-            module, _, attribute = self.target.partition(":")
-            built_by = getattr(importlib.import_module(module), attribute)
+        built_by = self.target if callable(self.target) else _load(self.target)
         return functools.partial(built_by, *self.args) if self.args else built_by
+
+
+def _load(path: str) -> Any:
+    """The attribute named "module:attribute", imported now."""
+    module, _, attribute = path.partition(":")
+    return getattr(importlib.import_module(module), attribute)
 
 
 _BUILTIN = {
@@ -54,9 +56,10 @@ _BUILTIN = {
     "maddpg": "baselines.maddpg:MADDPGLearner",
     "ppo": "baselines.ppo:PPOLearner",
 }
+_MAGNET_VARIANTS = "magnet.model.config:variant_descriptions"  # {variant name: description}
 _MAGNET_FACTORY = "magnet.model.learner:magnet_variant"  # called with the variant's name, then the config
 _REGISTRY: dict[str, _Entry] = {name: _Entry(path) for name, path in _BUILTIN.items()}
-_REGISTRY.update({name: _Entry(_MAGNET_FACTORY, variant_description(name), (name,)) for name in VARIANTS})
+_variants_loaded = False
 _entry_points_loaded = False
 _REGISTERED: set[str] = set()  # names given to `register` (in this process): what a worker must be told
 
@@ -69,6 +72,7 @@ def register(name: str, factory: Callable[..., Agent] | str | None = None, *, de
     """Register an agent factory under `name`; use as `@register("name")` or call directly."""
 
     def add(target):
+        _load_variants()
         if name in _REGISTRY and _REGISTRY[name].target != target:
             raise ValueError(f"an agent named {name!r} is already registered")
         _REGISTRY[name] = _Entry(target, description)
@@ -113,6 +117,7 @@ def portable_registrations(needed: list[str] | tuple[str, ...] = ()) -> dict[str
 
 def adopt(registrations: dict[str, tuple[Any, str | None]]) -> None:
     """In a worker: add the parent's registrations that this process does not have yet."""
+    _load_variants()
     for name, (target, description) in registrations.items():
         if name not in _REGISTRY:
             _REGISTRY[name] = _Entry(target, description)
@@ -130,8 +135,19 @@ def team_agent_names(*teams: TeamSpec) -> list[str]:
     return found
 
 
+def _load_variants() -> None:
+    """MAGnet's variants, from its variant table: before any other name is added, so none can take theirs."""
+    global _variants_loaded
+    if _variants_loaded:
+        return
+    _variants_loaded = True
+    for name, description in _load(_MAGNET_VARIANTS)().items():
+        _REGISTRY.setdefault(name, _Entry(_MAGNET_FACTORY, description, (name,)))
+
+
 def _load_entry_points() -> None:
     global _entry_points_loaded
+    _load_variants()
     if _entry_points_loaded:
         return
     _entry_points_loaded = True

@@ -20,7 +20,7 @@ import sys
 import time
 from pathlib import Path
 
-from ..harness.backends import Unit, import_ray, run_units
+from ..harness.backends import Unit, import_ray, noop, run_units
 from ..harness.tournament import DEFAULT_BATCH, tournament
 from ..provenance import provenance
 from .tournament import parallel_control
@@ -37,7 +37,7 @@ def _tournament_rate(games: int, backend: str, block: int | None = None) -> dict
 
 
 def _unit_overhead(backend: str, n: int, workers: int) -> dict:
-    units = [Unit(f"noop-{i}", "magnet.harness.backends:noop") for i in range(n)]
+    units = [Unit(f"noop-{i}", noop) for i in range(n)]
     start = time.perf_counter()
     run_units(units, backend, workers=workers, progress=False)
     elapsed = time.perf_counter() - start

@@ -35,7 +35,7 @@ import torch
 from ..agents import Agent, Learner, make
 from ..harness.rounds import LEARNER_SEATS, TrainingRound, round_teams
 from ..harness.seeding import training_seeds
-from ..harness.training import train
+from ..harness.training import TrainSettings, train
 from ..model.config import VARIANTS
 from ..pommerman import BatchedPommerman
 from .heuristic import mid_game
@@ -192,8 +192,8 @@ def _training(trainer: Learner, env: BatchedPommerman, first: int, rounds: int, 
 def _harness(agent: str, batch_games: int, episodes: int, overrides: dict, note: str) -> dict:
     """`train` end to end (evaluation kept to one game, so it hardly counts)."""
     cpu = time.process_time()
-    result = train(agent, episodes=episodes, batch_games=batch_games, eval_games=1, opponent="heuristic",
-                   overrides=overrides)  # fmt: skip
+    result = train(TrainSettings(agent=agent, episodes=episodes, batch_games=batch_games, eval_games=1,
+                                 opponent="heuristic", overrides=overrides))  # fmt: skip
     cpu = time.process_time() - cpu
     return {
         "batch_games": batch_games,

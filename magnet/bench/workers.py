@@ -20,7 +20,7 @@ PROBE = textwrap.dedent(
     import magnet.workers as workers
     if sys.argv[1] == "fork":
         workers.start_method = lambda: "fork"
-    from magnet.harness.backends import Unit, run_units
+    from magnet.harness.backends import Unit, noop, run_units
     from magnet.harness.tournament import tournament
 
     def timed(fn):
@@ -34,7 +34,7 @@ PROBE = textwrap.dedent(
         play = lambda w: tournament(agent, "heuristic", games, 0, workers=w, batch_size=games // 2, progress=False)
         one = timed(lambda: play(1))
         first, later = timed(lambda: play(2)), timed(lambda: play(2))
-        units = [Unit(f"u{i}", "magnet.harness.backends:noop") for i in range(8)]
+        units = [Unit(f"u{i}", noop) for i in range(8)]
         suite_later = timed(lambda: run_units(units, workers=2, progress=False))
         print(json.dumps({"one_worker_s": one, "first_pool_s": first, "later_pool_s": later,
                           "eight_units_s": suite_later}))

@@ -1,19 +1,12 @@
-"""Harness: seeds, the batched game loop, tournaments and the results store.
+"""Harness: seeds, the batched game loop, tournaments, training and the results store.
 
 Imports point downward: the harness uses agents only through the registry
-(`magnet.agents.make`) and the game through `magnet.pommerman`. The agents
-that need the harness, a saved learner's greedy player (`checkpoint`) and the
-kept best PPO run (`ppo-best`), are registered here by import path, so importing
-any part of the harness makes them known. The names below load on first use, so
-importing one light module of the harness (its tasks) loads nothing else.
+(`magnet.agents.make`) and the game through `magnet.pommerman`. Importing it
+registers nothing. The names below load on first use, so importing one light
+module of the harness (its tasks) loads nothing else.
 """
 
 import importlib
-
-from ..agents import register
-
-register("checkpoint", "magnet.harness.training:checkpoint_agent")  # loaded on first use, like the built-in agents
-register("ppo-best", "magnet.harness.training:ppo_best")  # a kept checkpoint (checkpoint.KEPT_AGENTS)
 
 _LAZY = {
     "EVALUATION": "seeding",

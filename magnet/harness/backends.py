@@ -32,8 +32,8 @@ unit should be seconds of work or more.
 from __future__ import annotations
 
 import contextlib
-import importlib
 import os
+import pickle
 import socket
 import sys
 import tempfile
@@ -63,10 +63,13 @@ RETRIES = 3  # further attempts for a unit whose worker died
 
 @dataclass(frozen=True)
 class Unit:
-    """One unit of work: `target(**kwargs)` ("module:function"), its resources and its share of the progress bar."""
+    """One unit of work: `target(**kwargs)`, its resources and its share of the progress bar.
+
+    `target` is a module-level function: it travels to the worker by reference (its module and name), and the
+    worker imports it only once it has the driver's environment and its share of threads."""
 
     key: str  # unique within a run; names the log file (may contain "/" for subfolders)
-    target: str
+    target: Callable[..., Any]
     kwargs: dict = field(default_factory=dict)
     gpus: float = 0.0  # GPUs asked for (Ray: granted when the cluster has them)
     cpus: int = 1  # CPUs it holds, and its torch/OpenMP threads
@@ -86,15 +89,22 @@ class UnitError(Exception):
         self.key = key
 
 
-def resolve(target: str) -> Callable[..., Any]:
-    """The function named "module:function"."""
-    module, sep, name = target.partition(":")
-    if not sep or not module or not name:
-        raise ValueError(f"target {target!r} is not 'module:function'")
-    obj: Any = importlib.import_module(module)
-    for part in name.split("."):
-        obj = getattr(obj, part)
-    return obj
+def reference(unit: Unit) -> bytes:
+    """The unit's function as a worker loads it (`pickle.loads`, in `execute`): by reference, so its module is
+    imported there, after `limit_threads` (a module that loads torch takes its thread count then)."""
+    if not callable(unit.target):
+        raise ValueError(f"unit {unit.key!r}: target {unit.target!r} is not a function")
+    try:
+        return pickle.dumps(unit.target)
+    except Exception as e:  # noqa: BLE001 - any failure to pickle means a worker cannot have it
+        why = f"{type(e).__name__}: {e}"
+        raise ValueError(f"unit {unit.key!r}: target {unit.target!r} cannot be sent to a worker process ({why}); "
+                         "use a function defined at the top of a module") from e  # fmt: skip
+
+
+def job(unit: Unit) -> tuple[str, bytes, dict, int]:
+    """What a worker is sent of a unit: `execute`'s first arguments (key, function by reference, kwargs, cpus)."""
+    return unit.key, reference(unit), unit.kwargs, unit.cpus
 
 
 def log_path(log_dir: Path | None, key: str) -> Path | None:
@@ -112,7 +122,7 @@ def _check_units(units: list[Unit]) -> None:
         seen.add(unit.key)
         if int(unit.cpus) < 1 or unit.gpus < 0:
             raise ValueError(f"unit {unit.key!r}: cpus must be >= 1 and gpus >= 0")
-        resolve(unit.target)  # an unknown target fails here, before anything runs
+        reference(unit)  # a target no worker can load fails here, before anything runs
 
 
 # -- what a worker does with one unit ---------------------------------------------
@@ -155,8 +165,10 @@ def _captured(path: Path | None) -> Iterator[dict]:
         target.close()
 
 
-def execute(key: str, target: str, kwargs: dict, cpus: int, log: str | None, backend: str) -> dict:
-    """Run one unit here with its output captured; its value, or the error it raised, as a dict (never raises)."""
+def execute(key: str, target: bytes, kwargs: dict, cpus: int, log: str | None, backend: str) -> dict:
+    """Run one unit here with its output captured; its value, or the error it raised, as a dict (never raises).
+
+    `target` is the unit's function by reference (`reference`)."""
     limit_threads(int(cpus))
     result: dict[str, Any] = {"ok": False, "value": None, "error": None}
     with _captured(Path(log) if log is not None else None) as out:
@@ -164,7 +176,7 @@ def execute(key: str, target: str, kwargs: dict, cpus: int, log: str | None, bac
         stamp = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
         print(f"== {key}: started {stamp} on {backend}, host {socket.gethostname()}, pid {os.getpid()} ==", flush=True)
         try:
-            result["value"] = resolve(target)(**kwargs)
+            result["value"] = pickle.loads(target)(**kwargs)
             result["ok"] = True
             print(f"== {key}: done in {time.perf_counter() - started:.1f} s ==", flush=True)
         except Exception as e:  # noqa: BLE001 - reported to the driver, which fails the unit
@@ -256,15 +268,15 @@ def run_units(
 # -- local processes ------------------------------------------------------------------
 
 
-def _local_child(conn, unit: Unit, log: str | None, heartbeat: Heartbeat, registrations: dict, environ: dict) -> None:
+def _local_child(conn, work: tuple, log: str | None, heartbeat: Heartbeat, registrations: dict, environ: dict) -> None:
     """A worker (`workers.begin`: the driver's environment, end with it), the driver's agents, its heartbeat; run
-    the unit, send back what came of it."""
+    the unit (`job`), send back what came of it."""
     begin(environ)
     from ..agents.registry import adopt
 
     adopt(registrations)
     attach(heartbeat)
-    result = execute(unit.key, unit.target, unit.kwargs, unit.cpus, log, "local")
+    result = execute(*work, log, "local")
     result["log"] = None  # same machine: already in the log file
     conn.send(result)
     conn.close()
@@ -290,9 +302,9 @@ def _run_local(units, workers, ray_address, log_dir, retries, finished, stall_s=
                 log = log_path(log_dir, unit.key)
                 receive, send = ctx.Pipe(duplex=False)
                 heartbeat = Heartbeat(ctx)
+                where = None if log is None else str(log)
                 process = ctx.Process(
-                    target=_local_child,
-                    args=(send, unit, None if log is None else str(log), heartbeat, registrations, dict(os.environ)),
+                    target=_local_child, args=(send, job(unit), where, heartbeat, registrations, dict(os.environ))
                 )
                 process.start()
                 send.close()
@@ -355,7 +367,7 @@ def import_ray():
     return ray
 
 
-def _ray_task(key: str, target: str, kwargs: dict, cpus: int, log: str | None, driver_node: str) -> dict:
+def _ray_task(key: str, target: bytes, kwargs: dict, cpus: int, log: str | None, driver_node: str) -> dict:
     """A Ray task: on the driver's node the log is written in place; elsewhere it travels back with the result."""
     import ray
 
@@ -406,8 +418,7 @@ def _run_ray(units, workers, ray_address, log_dir, retries, finished) -> None:
                     ref = remote.options(
                         name=unit.key, num_cpus=unit.cpus, num_gpus=gpu_request(unit.gpus, node_gpus),
                         max_retries=retries, retry_exceptions=False,
-                    ).remote(unit.key, unit.target, unit.kwargs, unit.cpus, None if log is None else str(log),
-                             driver_node)  # fmt: skip
+                    ).remote(*job(unit), None if log is None else str(log), driver_node)  # fmt: skip
                     running[ref] = unit
                 ready, _ = ray.wait(list(running), num_returns=1)
                 for ref in ready:

@@ -24,7 +24,7 @@ import re
 import zipfile
 from collections import OrderedDict
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 import torch
@@ -41,23 +41,6 @@ KEEP = 2  # checkpoints kept per run: the newest and the one before it
 
 class CheckpointError(Exception):
     """A checkpoint that cannot be read, or does not belong to the run that wants it."""
-
-
-class KeptAgent(NamedTuple):
-    """A checkpoint a report keeps and the registry plays by name."""
-
-    path: str  # relative to the repository, so the registry finds it from any folder
-    make: str  # the command whose report writes it
-
-
-# The one table of kept agents: the registry's loaders read it, and the reports that write the files name them by it.
-KEPT_AGENTS = {"ppo-best": KeptAgent("results/cpu/ppo-best.pt", "make figure-ppo SCALE=cpu")}
-REPOSITORY = Path(__file__).resolve().parents[2]
-
-
-def kept_path(name: str) -> Path:
-    """Where kept agent `name` (`KEPT_AGENTS`) lies, whatever the working folder."""
-    return REPOSITORY / KEPT_AGENTS[name].path
 
 
 def checkpoint_path(folder: Path, episodes: int) -> Path:

@@ -1,17 +1,20 @@
 """The one batched game loop: two teams, many games, one `BatchedPommerman`, one record per game.
 
-Tournaments use it now and training evaluation later. Games are played on a
-batch of slots without auto-reset; a slot whose game ends is dealt the next
-game of the list (`reset_games` with that game's seed, then `reset` of both
-agents). The engine keeps per-game state and both agents keep per-slot state,
-and agents that draw from the game's own stream are called one seat at a time
-in seat order 0..3 (see `magnet.agents.base`), so every game's record depends
-only on its seed and seat assignment: never on the batch size, the slot it
-ran in or the order slots were refilled.
+Tournaments and evaluations play through `play_games`, training rounds
+through the same `GameLoop` with their learners plugged in
+(`magnet.harness.rounds`). Games are played on a batch of slots without
+auto-reset; a slot whose game ends is dealt the next game of the list
+(`reset_games` with that game's seed, then `reset` of both agents). The
+engine keeps per-game state and both agents keep per-slot state, and agents
+that draw from the game's own stream are called one seat at a time in seat
+order 0..3 (see `magnet.agents.base`), so every game's record depends only on
+its seed and seat assignment: never on the batch size, the slot it ran in or
+the order slots were refilled.
 """
 
 from __future__ import annotations
 
+import contextlib
 import signal
 import threading
 import time
@@ -286,6 +289,234 @@ def warm_up() -> None:
     step_kills(res.events, res.killed_by, owner)
 
 
+_UNTIMED = contextlib.nullcontext()
+
+
+def untimed(phase: str) -> contextlib.AbstractContextManager:
+    """The clock of a loop nobody times."""
+    return _UNTIMED
+
+
+class GameLoop:
+    """Games dealt into the slots of `env` as slots free, two teams, one record per game (`run`).
+
+    Each team's seats are played by its actor (`actors[t]`; None: `before_agents` fills them); `members[t]` are
+    the team's agents to bind to the env and reset when a game is dealt (default: the actor). Actors with their
+    own generators act first, team 0 then 1, for all their seats at once; then actors on the game streams, one
+    seat at a time in seat order. With `forfeit` an agent's fault (an exception, an invalid action array, a call
+    past `limit`) loses the games in progress, as tournaments rule; without, it raises as itself, as training
+    wants. Subclasses plug in around each step: `before_agents` runs before the actors, `after_step` after the
+    engine stepped, before the ended games are recorded and their slots dealt again. `clock(phase)` is entered
+    around the actors ("agents") and the engine ("engine").
+    """
+
+    def __init__(
+        self,
+        env: BatchedPommerman,
+        actors: tuple[Agent | None, Agent | None],
+        games: Iterable[GameSpec],
+        *,
+        members: tuple[tuple[Agent, ...], tuple[Agent, ...]] | None = None,
+        names: tuple[str, str] = ("A", "B"),
+        task: str = "standard",
+        forfeit: bool = True,
+        limit: TimeLimit | None = None,
+        recorder=None,
+        on_game: Callable[[dict], None] | None = None,
+        clock: Callable[[str], contextlib.AbstractContextManager] = untimed,
+    ) -> None:
+        self.env, self.actors, self.queue, self.names, self.task = env, actors, iter(games), names, task
+        self.members = members or tuple((a,) for a in actors)
+        self.forfeit, self.recorder, self.on_game, self.clock = forfeit, recorder, on_game, clock
+        self.limit = limit or TimeLimit(None)
+        self.B = B = env.num_games
+        self.free = [t for t in (0, 1) if actors[t] is not None and not actors[t].uses_game_stream]
+        self.stream = [t for t in (0, 1) if actors[t] is not None and actors[t].uses_game_stream]
+        self.slot_spec: list[GameSpec | None] = [None] * B
+        self.game = np.full(B, -1, dtype=np.int64)  # the index of the game last dealt into each slot, kept after it
+        self.team_seats = np.zeros((2, B, 2), dtype=np.int64)  # team_seats[t, slot] = that team's two seats
+        self.team_seats[0], self.team_seats[1] = SEATS["02"], SEATS["13"]  # a valid pair in slots no game reaches
+        self.owner = np.zeros((B, 4), dtype=np.int64)  # owner[slot, seat] = team 0 (A) or 1 (B)
+        self.owner[:, [1, 3]] = 1
+        self.death_step = np.full((B, 4), -1, dtype=np.int64)
+        self.death_cause, self.bombs, self.kicks, self.powerups, self.kills = (
+            np.zeros((B, 4), dtype=np.int64) for _ in range(5)
+        )
+        self.acts = np.zeros((B, 4, NUM_ACTIONS), dtype=np.int64)  # acts[slot, seat, a]: times the seat chose a
+        self.own_bomb_death = np.zeros((B, 4), dtype=np.bool_)
+        self.records: list[dict] = []
+        for team in self.members:  # model-based agents (MCTSNet) search on copies of the true state
+            for agent in team:
+                agent.bind_env(env)
+
+    def before_agents(self, obs, acted: tuple[np.ndarray, np.ndarray], actions: np.ndarray) -> None:
+        """A step's first calls, before the actors (a training round's learners); `acted[t]` is bool[B, 2]."""
+
+    def after_step(self, res, running: np.ndarray, acted: tuple[np.ndarray, np.ndarray], actions: np.ndarray) -> None:
+        """Right after the engine stepped the `running` games with `actions` (a training round's learning)."""
+
+    def run(self, max_steps: int | None = None) -> list[dict]:
+        """Play every game (or `max_steps` steps of the batch, games left in flight); the records, sorted by game."""
+        if self.recorder is not None:
+            self.recorder.start(self.env, self.actors)
+        played, limit = 0, np.inf if max_steps is None else int(max_steps)
+        with self.limit:  # every call of an agent, from here to the last game, is timed
+            self.fill(range(self.B))
+            while played < limit and not self.env.finished.all():
+                played += 1
+                self.step()
+        self.records.sort(key=lambda r: r["game"])
+        return self.records
+
+    def deal(self, slots: Iterable[int]) -> np.ndarray:
+        """The next games into these slots (as many as are left); the slots dealt."""
+        take, specs = [], []
+        for slot in slots:
+            spec = next(self.queue, None)
+            if spec is None:
+                break
+            if spec.seats_a not in SEATS:
+                raise ValueError(f"game {spec.index}: team A's seats must be '02' or '13', got {spec.seats_a!r}")
+            a, b = SEATS[spec.seats_a], SEATS["13" if spec.seats_a == "02" else "02"]
+            self.slot_spec[slot] = spec
+            self.game[slot] = spec.index
+            self.team_seats[0, slot], self.team_seats[1, slot] = a, b
+            self.owner[slot, list(a)], self.owner[slot, list(b)] = 0, 1
+            take.append(slot)
+            specs.append(spec)
+        idx = np.array(take, dtype=np.int64)
+        if take:
+            self.death_step[idx] = -1
+            for counts in (self.death_cause, self.bombs, self.kicks, self.powerups, self.kills, self.acts):
+                counts[idx] = 0
+            self.own_bomb_death[idx] = False
+            start_games(self.env, idx, [spec.seed for spec in specs], self.task)
+            if self.recorder is not None:
+                self.recorder.dealt(take, specs)
+        return idx
+
+    def fill(self, slots: Iterable[int]) -> None:
+        """Deal the next games into free slots and reset the teams' agents there; a failing reset forfeits them."""
+        idx = self.deal(slots)
+        while idx.size:
+            try:
+                self._reset(idx)
+                return
+            except _AgentError as err:
+                self._forfeit(err, idx, np.zeros(idx.size, dtype=np.int64))
+                idx = self.deal(idx)
+
+    def _reset(self, idx: np.ndarray) -> None:
+        for t, team in enumerate(self.members):
+            for agent in team:
+                try:
+                    with watched("reset", self.names[t]):
+                        self.limit("reset", agent.reset, idx)
+                except Exception as e:  # noqa: BLE001 - any fault of an agent is that agent's loss
+                    if not self.forfeit:
+                        raise
+                    raise _AgentError(t, f"{type(e).__name__} in reset: {e}") from e
+
+    def _forfeit(self, err: _AgentError, slots: np.ndarray, lengths: np.ndarray) -> None:
+        """The competition's rule: the faulty team loses these games, which end here."""
+        for slot, length in zip(slots, lengths, strict=True):
+            self.finish(slot, RESULT_WIN, 1 - err.team, int(length), err.text, err.team)
+        self.env.end_games(slots)
+
+    def step(self) -> None:
+        """One step of every running game: agents act, the engine steps, ended games are recorded and replaced."""
+        env, seats = self.env, self.team_seats
+        obs = env.observations
+        running = ~env.finished
+        may_act = running[:, None] & (obs.alive == 1)  # [B, 4]
+        acted = (np.take_along_axis(may_act, seats[0], axis=1), np.take_along_axis(may_act, seats[1], axis=1))
+        actions = np.zeros((self.B, 4), dtype=np.int64)
+        try:
+            self.before_agents(obs, acted, actions)
+            with self.clock("agents"):
+                self._agents_act(obs, may_act, acted, actions)
+            if self.forfeit:
+                _check_values(actions, self.owner)
+        except _AgentError as err:  # the faulty team loses every game in progress
+            faulty = np.flatnonzero(running)
+            self._forfeit(err, faulty, env.step_count[faulty])
+            self.fill(faulty)
+            return
+        with self.clock("engine"):
+            res = env.step(actions)
+        if self.recorder is not None:
+            self.recorder.stepped(actions, running)
+        tally_events(res.events, res.killed_by, running, may_act, actions, self.owner, env.step_count, self.bombs,
+                     self.kicks, self.powerups, self.death_step, self.death_cause, self.acts, self.own_bomb_death,
+                     self.kills)  # fmt: skip
+        self.after_step(res, running, acted, actions)
+        ended = np.flatnonzero(res.done)
+        if ended.size:
+            for slot in ended:
+                w = int(res.winner[slot])  # the engine's team: 0 = seats 0/2, 1 = seats 1/3
+                winner = None if w == NO_WINNER else int(self.owner[slot, w])
+                self.finish(slot, int(res.result[slot]), winner, res.length[slot])
+            self.fill(ended)
+
+    def _agents_act(self, obs, may_act: np.ndarray, acted: tuple[np.ndarray, np.ndarray], actions: np.ndarray) -> None:
+        for t in self.free:  # agents with their own generators: all their seats at once
+            if acted[t].any():
+                scatter_actions(actions, self._ask(t, obs, self.team_seats[t], acted[t]), acted[t], self.team_seats[t])
+        for s in range(4):  # agents on the games' streams: one seat at a time, in seat order
+            for t in self.stream:
+                acting = np.empty((self.B, 2), dtype=np.bool_)
+                if seat_acting(may_act, self.owner, s, t, acting):
+                    scatter_actions(actions, self._ask(t, obs, self.team_seats[t], acting), acting, self.team_seats[t])
+
+    def _ask(self, t: int, obs, seats: np.ndarray, acting: np.ndarray) -> np.ndarray:
+        """Team t's actor's actions int64[B, 2]: checked and timed when faults forfeit, as they come otherwise."""
+        agent = self.actors[t]
+        if self.forfeit:
+            out = _call(agent, t, obs, seats, acting, self.env.streams, self.limit, self.names[t])
+            return out.astype(np.int64, copy=False)
+        with watched("act", self.names[t]):
+            return np.asarray(agent.act(obs, seats, acting, self.env.streams), dtype=np.int64)
+
+    def finish(self, slot: int, result: int, winner: int | None, length: int, error=None, error_team=None) -> None:
+        """Record the game of `slot`; winner and error_team are team 0 (A), 1 (B) or None."""
+        record = _record(self, slot, result, winner, length, error, error_team)
+        self.records.append(record)
+        self.slot_spec[slot] = None
+        if self.recorder is not None:
+            self.recorder.finished(slot, record)
+        if self.on_game is not None:
+            self.on_game(record)
+
+
+def _record(loop: GameLoop, slot: int, result: int, winner: int | None, length: int, error, error_team) -> dict:
+    spec = loop.slot_spec[slot]
+    record = {
+        "root_seed": None if spec.root is None else int(spec.root),
+        "game": int(spec.index),
+        "game_seed": int(spec.seed),
+        "seats_a": spec.seats_a,
+        "team_a": loop.names[0],
+        "team_b": loop.names[1],
+        "result": "win" if result == RESULT_WIN else "tie",
+        "winner": None if winner is None else TEAMS[winner],
+        "length": int(length),
+    }
+    for s in range(4):
+        record[f"death_step_{s}"] = int(loop.death_step[slot, s])
+        record[f"death_cause_{s}"] = CAUSES.get(int(loop.death_cause[slot, s]))
+        record[f"bombs_{s}"] = int(loop.bombs[slot, s])
+        record[f"kicks_{s}"] = int(loop.kicks[slot, s])
+        record[f"powerups_{s}"] = int(loop.powerups[slot, s])
+    record["error"] = error
+    record["error_team"] = None if error_team is None else TEAMS[error_team]
+    for s in range(4):  # the diagnostics (store.DIAGNOSTIC_COLUMNS)
+        for a in range(NUM_ACTIONS):
+            record[f"act{a}_{s}"] = int(loop.acts[slot, s, a])
+        record[f"own_bomb_death_{s}"] = bool(loop.own_bomb_death[slot, s])
+        record[f"kills_{s}"] = int(loop.kills[slot, s])
+    return record
+
+
 def play_games(
     agent_a: Agent,
     agent_b: Agent,
@@ -321,150 +552,7 @@ def play_games(
         B = min(B, len(games))
     if B == 0:
         return []
-    queue = iter(games)
-    agents = (agent_a, agent_b)
-    limit = TimeLimit(act_timeout_s)
     env = BatchedPommerman(B, auto_reset=False)
-    for agent in agents:  # model-based agents (MCTSNet) search on copies of the true state
-        agent.bind_env(env)
-
-    slot_spec: list[GameSpec | None] = [None] * B
-    team_seats = np.zeros((2, B, 2), dtype=np.int64)  # team_seats[t, slot] = that team's two seats
-    team_seats[0], team_seats[1] = SEATS["02"], SEATS["13"]  # a valid pair in slots no game reaches (a short queue)
-    owner = np.zeros((B, 4), dtype=np.int64)  # owner[slot, seat] = team 0 (A) or 1 (B)
-    death_step = np.full((B, 4), -1, dtype=np.int64)
-    death_cause = np.zeros((B, 4), dtype=np.int64)
-    bombs = np.zeros((B, 4), dtype=np.int64)
-    kicks = np.zeros((B, 4), dtype=np.int64)
-    powerups = np.zeros((B, 4), dtype=np.int64)
-    acts = np.zeros((B, 4, NUM_ACTIONS), dtype=np.int64)  # acts[slot, seat, a]: times the seat chose action a
-    own_bomb_death = np.zeros((B, 4), dtype=np.bool_)
-    kills = np.zeros((B, 4), dtype=np.int64)
-    records: list[dict] = []
-
-    def deal(slots: Iterable[int]) -> np.ndarray:
-        """The next games into these slots (as many as are left); the slots dealt."""
-        take, specs = [], []
-        for slot in slots:
-            spec = next(queue, None)
-            if spec is None:
-                break
-            if spec.seats_a not in SEATS:
-                raise ValueError(f"game {spec.index}: team A's seats must be '02' or '13', got {spec.seats_a!r}")
-            a, b = SEATS[spec.seats_a], SEATS["13" if spec.seats_a == "02" else "02"]
-            slot_spec[slot] = spec
-            team_seats[0, slot], team_seats[1, slot] = a, b
-            owner[slot, list(a)], owner[slot, list(b)] = 0, 1
-            take.append(slot)
-            specs.append(spec)
-        idx = np.array(take, dtype=np.int64)
-        if take:
-            death_step[idx] = -1
-            death_cause[idx] = 0
-            bombs[idx] = kicks[idx] = powerups[idx] = kills[idx] = 0
-            acts[idx] = 0
-            own_bomb_death[idx] = False
-            start_games(env, idx, [spec.seed for spec in specs], task)
-            if recorder is not None:
-                recorder.dealt(take, specs)
-        return idx
-
-    def fill(slots: Iterable[int]) -> None:
-        """Deal the next games into free slots and reset both agents there; a failing reset forfeits those games."""
-        idx = deal(slots)
-        while idx.size:
-            try:
-                for t, agent in enumerate(agents):
-                    try:
-                        with watched("reset", team_names[t]):
-                            limit("reset", agent.reset, idx)
-                    except Exception as e:  # noqa: BLE001 - any fault of an agent is that agent's loss
-                        raise _AgentError(t, f"{type(e).__name__} in reset: {e}") from e
-                return
-            except _AgentError as err:
-                for slot in idx:
-                    finish(slot, RESULT_WIN, 1 - err.team, 0, err.text, err.team)
-                env.end_games(idx)
-                idx = deal(idx)
-
-    def finish(slot: int, result: int, winner: int | None, length: int, error=None, error_team=None) -> None:
-        # winner and error_team: harness team 0 (A) or 1 (B), or None
-        spec = slot_spec[slot]
-        record = {
-            "root_seed": None if spec.root is None else int(spec.root),
-            "game": int(spec.index),
-            "game_seed": int(spec.seed),
-            "seats_a": spec.seats_a,
-            "team_a": team_names[0],
-            "team_b": team_names[1],
-            "result": "win" if result == RESULT_WIN else "tie",
-            "winner": None if winner is None else TEAMS[winner],
-            "length": int(length),
-        }
-        for s in range(4):
-            record[f"death_step_{s}"] = int(death_step[slot, s])
-            record[f"death_cause_{s}"] = CAUSES.get(int(death_cause[slot, s]))
-            record[f"bombs_{s}"] = int(bombs[slot, s])
-            record[f"kicks_{s}"] = int(kicks[slot, s])
-            record[f"powerups_{s}"] = int(powerups[slot, s])
-        record["error"] = error
-        record["error_team"] = None if error_team is None else TEAMS[error_team]
-        for s in range(4):  # the diagnostics (store.DIAGNOSTIC_COLUMNS)
-            for a in range(NUM_ACTIONS):
-                record[f"act{a}_{s}"] = int(acts[slot, s, a])
-            record[f"own_bomb_death_{s}"] = bool(own_bomb_death[slot, s])
-            record[f"kills_{s}"] = int(kills[slot, s])
-        records.append(record)
-        slot_spec[slot] = None
-        if recorder is not None:
-            recorder.finished(slot, record)
-        if on_game is not None:
-            on_game(record)
-
-    if recorder is not None:
-        recorder.start(env, agents)
-    with limit:  # every call of an agent, from here to the last game, is timed
-        fill(range(B))
-        stream_order = [t for t in (0, 1) if agents[t].uses_game_stream]
-        free_order = [t for t in (0, 1) if not agents[t].uses_game_stream]
-        while not env.finished.all():
-            obs = env.observations
-            running = ~env.finished
-            may_act = running[:, None] & (obs.alive == 1)  # [B, 4]
-            actions = np.zeros((B, 4), dtype=np.int64)
-            try:
-                for t in free_order:  # agents with their own generators: all their seats at once
-                    seats = team_seats[t]
-                    acting = np.take_along_axis(may_act, seats, axis=1)
-                    if acting.any():
-                        out = _call(agents[t], t, obs, seats, acting, env.streams, limit, team_names[t])
-                        scatter_actions(actions, out.astype(np.int64, copy=False), acting, seats)
-                for s in range(4):  # agents on the games' streams: one seat at a time, in seat order
-                    for t in stream_order:
-                        acting = np.empty((B, 2), dtype=np.bool_)
-                        if seat_acting(may_act, owner, s, t, acting):
-                            out = _call(agents[t], t, obs, team_seats[t], acting, env.streams, limit, team_names[t])
-                            scatter_actions(actions, out.astype(np.int64, copy=False), acting, team_seats[t])
-                _check_values(actions, owner)
-            except _AgentError as err:
-                # The competition's rule: the faulty team loses every game in progress.
-                faulty = np.flatnonzero(running)
-                for slot in faulty:
-                    finish(slot, RESULT_WIN, 1 - err.team, int(env.step_count[slot]), err.text, err.team)
-                env.end_games(faulty)
-                fill(faulty)
-                continue
-            res = env.step(actions)
-            if recorder is not None:
-                recorder.stepped(actions, running)
-            tally_events(res.events, res.killed_by, running, may_act, actions, owner, env.step_count, bombs, kicks,
-                         powerups, death_step, death_cause, acts, own_bomb_death, kills)  # fmt: skip
-            ended = np.flatnonzero(res.done)
-            if ended.size:
-                for slot in ended:
-                    w = int(res.winner[slot])  # the engine's team: 0 = seats 0/2, 1 = seats 1/3
-                    winner = None if w == NO_WINNER else int(owner[slot, w])
-                    finish(slot, int(res.result[slot]), winner, res.length[slot])
-                fill(ended)
-    records.sort(key=lambda r: r["game"])
-    return records
+    loop = GameLoop(env, (agent_a, agent_b), games, names=team_names, task=task, limit=TimeLimit(act_timeout_s),
+                    recorder=recorder, on_game=on_game)  # fmt: skip
+    return loop.run()

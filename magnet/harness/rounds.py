@@ -4,7 +4,9 @@ Episode e is played with the learners on seats 0 and 2 when e is even and on 1
 and 3 when it is odd. Each step the learner acts for both its seats in every
 game in one call, the fixed team acts, the engine steps, and the learner
 `observe`s the step (with the dead-agent rule applied, `_transitions`) and
-`update`s (docs/PROTOCOL.md#seeds).
+`update`s (docs/PROTOCOL.md#seeds). The games are played by the harness's one
+game loop (`play.GameLoop`), so a training game is the game a tournament
+would play on the same seed and seats with the same agents.
 """
 
 from __future__ import annotations
@@ -19,8 +21,8 @@ from .. import agents as registry
 from ..agents import Agent, Learner, TrainStep
 from ..pommerman import BatchedPommerman
 from ..workers import watched
-from .play import scatter_actions, seat_acting, step_kills
-from .tasks import seat_rewards, start_games
+from .play import GameLoop, GameSpec, scatter_actions, step_kills, untimed
+from .tasks import seat_rewards
 
 LEARNER_SEATS = np.array([[0, 2], [1, 3]], dtype=np.int64)  # by episode parity
 
@@ -81,11 +83,7 @@ def round_teams(
 
 
 PHASES = ("act", "agents", "engine", "observe", "update")  # the parts of a step a `TrainingRound` clock times
-_UNTIMED = contextlib.nullcontext()
-
-
-def _untimed(phase: str) -> contextlib.AbstractContextManager:
-    return _UNTIMED
+OUTCOME = {"A": "win", None: "tie", "B": "loss"}  # a game's winning team, as the learners' team (A) sees it
 
 
 class TrainingRound:
@@ -116,80 +114,58 @@ class TrainingRound:
         copy it: `clock(phase)` is entered around each of the step's `PHASES` (a learner's act, the other
         agents' acts, the engine, a learner's observe and update), and `batch_steps` stops after that many steps
         of the batch, games still in flight."""
-        env, teams = self.env, self.teams
-        phase = _untimed if clock is None else clock
-        limit = np.inf if batch_steps is None else int(batch_steps)
-        B = env.num_games
-        slots = np.arange(n, dtype=np.int64)
-        episode = np.full(B, -1, dtype=np.int64)
-        episode[:n] = first + slots
-        parity = np.maximum(episode, 0) % 2
-        team_seats = (LEARNER_SEATS[parity], LEARNER_SEATS[1 - parity])
-        owner = np.zeros((B, 4), dtype=np.int64)  # 0 = learners, 1 = the other team
-        np.put_along_axis(owner, team_seats[1], 1, axis=1)
-        env.end_games(np.arange(B))
-        start_games(env, slots, seeds, self.task)
+        specs = [GameSpec(e, seeds[e - first], "02" if e % 2 == 0 else "13") for e in range(first, first + n)]
+        self.env.end_games(np.arange(self.env.num_games))
+        loop = _RoundLoop(self, specs, on_step, untimed if clock is None else clock)
+        records = [
+            {"episode": r["game"], "result": OUTCOME[r["winner"]], "length": r["length"], "seats": r["seats_a"]}
+            for r in loop.run(batch_steps)
+        ]
+        return records, loop.steps
+
+
+class _RoundLoop(GameLoop):
+    """The game loop of a round: the learners act for all their seats first, then observe and update each step.
+
+    A learner is asked for every step's actions even where its behaviour policy plays its seats, so that it
+    keeps what it needs (MAGnet's stage 1 learns from the heuristic's games)."""
+
+    def __init__(self, rnd: TrainingRound, specs: list[GameSpec], on_step, clock) -> None:
+        teams = rnd.teams
+        members = tuple(
+            tuple({id(a): a for a in (team.learner, team.actor) if a is not None}.values()) for team in teams
+        )
+        actors = tuple(None if team.actor is team.learner else team.actor for team in teams)
+        names = tuple(type(team.actor).__name__ for team in teams)
+        super().__init__(rnd.env, actors, specs, members=members, names=names, task=rnd.task, forfeit=False,
+                         clock=clock)  # fmt: skip
+        self.learners = [(t, team) for t, team in enumerate(teams) if team.learner is not None]
+        self.learn, self.on_step, self.steps = rnd.learn, on_step, 0
         for team in teams:
-            team.pending = np.zeros((B, 2), dtype=np.bool_)
-            team.died_at = np.zeros((B, 2), dtype=np.int64)
-            agents = {id(a): a for a in (team.learner, team.actor) if a is not None}
-            for agent in agents.values():
-                agent.bind_env(env)
-                with watched("reset", type(agent).__name__):
-                    agent.reset(slots)
-        # seats are played by the learner itself, or by its behaviour policy, or by the fixed team's agent
-        learners = [(t, team) for t, team in enumerate(teams) if team.learner is not None]
-        free = [(t, team.actor) for t, team in enumerate(teams) if team.actor is not team.learner
-                and not team.actor.uses_game_stream]  # fmt: skip
-        stream = [(t, team.actor) for t, team in enumerate(teams) if team.actor is not team.learner
-                  and team.actor.uses_game_stream]  # fmt: skip
-        records: list[dict] = []
-        steps = 0
-        acting_buf = np.empty((B, 2), dtype=np.bool_)
-        played = 0
-        while played < limit and not env.finished.all():
-            played += 1
-            obs = env.observations
-            running = ~env.finished
-            may_act = running[:, None] & (obs.alive == 1)
-            acted = [np.take_along_axis(may_act, team_seats[t], axis=1) for t in (0, 1)]
-            actions = np.zeros((B, 4), dtype=np.int64)
-            for t, team in learners:
-                with phase("act"), watched("act", type(team.learner).__name__):
-                    own = np.asarray(team.learner.act(obs, team_seats[t], acted[t], env.streams), dtype=np.int64)
-                    if team.actor is team.learner:
-                        scatter_actions(actions, own, acted[t], team_seats[t])
-            with phase("agents"), watched("act", "the fixed team"):
-                for t, agent in free:
-                    if acted[t].any():
-                        out = np.asarray(agent.act(obs, team_seats[t], acted[t], env.streams), dtype=np.int64)
-                        scatter_actions(actions, out, acted[t], team_seats[t])
-                for s in range(4):  # agents on the games' streams: one seat at a time, in seat order
-                    for t, agent in stream:
-                        if seat_acting(may_act, owner, s, t, acting_buf):
-                            out = np.asarray(agent.act(obs, team_seats[t], acting_buf, env.streams), dtype=np.int64)
-                            scatter_actions(actions, out, acting_buf, team_seats[t])
-            with phase("engine"):
-                res = env.step(actions)
-            steps += int(running.sum())
-            after = env.observations
-            kills = step_kills(res.events, res.killed_by, owner)
-            for t, team in learners:
-                alive_after = np.take_along_axis(after.alive, team_seats[t], axis=1) == 1
-                step = _transitions(
-                    team, team_seats[t], acted[t], running, actions, res, alive_after, episode, after, kills, self.task
-                )
-                with phase("observe"):
-                    team.learner.observe(step)
-                if self.learn:
-                    with phase("update"), watched("update", type(team.learner).__name__):
-                        team.learner.update()
-            for g in np.flatnonzero(res.done):
-                r = int(res.rewards[g, team_seats[0][g, 0]])
-                outcome = "win" if r > 0 else ("tie" if int(res.winner[g]) < 0 else "loss")
-                records.append({"episode": int(episode[g]), "result": outcome, "length": int(res.length[g]),
-                                "seats": "02" if team_seats[0][g, 0] == 0 else "13"})  # fmt: skip
-            if on_step is not None:
-                on_step(int(running.sum()))
-        records.sort(key=lambda r: r["episode"])
-        return records, steps
+            team.pending = np.zeros((self.B, 2), dtype=np.bool_)
+            team.died_at = np.zeros((self.B, 2), dtype=np.int64)
+
+    def before_agents(self, obs, acted, actions) -> None:
+        for t, team in self.learners:
+            seats = self.team_seats[t]
+            with self.clock("act"), watched("act", type(team.learner).__name__):
+                own = np.asarray(team.learner.act(obs, seats, acted[t], self.env.streams), dtype=np.int64)
+                if team.actor is team.learner:
+                    scatter_actions(actions, own, acted[t], seats)
+
+    def after_step(self, res, running, acted, actions) -> None:
+        self.steps += int(running.sum())
+        after = self.env.observations
+        kills = step_kills(res.events, res.killed_by, self.owner)
+        for t, team in self.learners:
+            seats = self.team_seats[t]
+            alive_after = np.take_along_axis(after.alive, seats, axis=1) == 1
+            step = _transitions(team, seats, acted[t], running, actions, res, alive_after, self.game, after, kills,
+                                self.task)  # fmt: skip
+            with self.clock("observe"):
+                team.learner.observe(step)
+            if self.learn:
+                with self.clock("update"), watched("update", type(team.learner).__name__):
+                    team.learner.update()
+        if self.on_step is not None:
+            self.on_step(int(running.sum()))

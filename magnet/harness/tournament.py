@@ -238,35 +238,67 @@ def tournament(
 ) -> TournamentResult:
     """Play `games` games of team A against team B from root seed `seed` and summarise them for team A.
 
-    `workers` processes (default: every core) each keep one batch of
-    `batch_size` games full from a shared queue of the games to play. With
-    `out` the records go to that results folder in blocks of `commit_every`
-    finished games per worker (default: max(batch_size, 100)), and
-    `resume=True` plays only the games not yet recorded there; without `out`
-    nothing is written. `max_new_games` plays at most that many of the missing
-    games in this call (a long tournament in several sittings). `record=n`
-    keeps replays of games 0..n-1 (those this call plays) in `out`/replays/,
-    one `game-<index>.jsonl.gz` each (`magnet.replay`; local backend only).
+    `workers` processes (default: every core) each keep one batch of `batch_size` games full from a shared queue of
+    the games to play. With `out` the records go to that results folder in blocks of `commit_every` finished games
+    per worker (default: max(batch_size, 100)), and `resume=True` plays only the games not yet recorded there;
+    without `out` nothing is written. `max_new_games` plays at most that many of the missing games in this call (a
+    long tournament in several sittings). `record=n` keeps replays of games 0..n-1 (those this call plays) in
+    `out`/replays/, one `game-<index>.jsonl.gz` each (`magnet.replay`; local backend only).
 
-    `backend="ray"` plays blocks of `commit_every` games (default: two
-    batches, at least 100) as Ray tasks, at most `workers` at a time (default:
-    every CPU of the cluster), on the cluster at `ray_address` or on a local
-    Ray instance; each task's output goes to `out/logs/`.
+    `backend="ray"` plays blocks of `commit_every` games (default: two batches, at least 100) as Ray tasks, at most
+    `workers` at a time (default: every CPU of the cluster), on the cluster at `ray_address` or on a local Ray
+    instance; each task's output goes to `out/logs/`.
 
-    An agent that misbehaves (raises, returns invalid actions, or runs past
-    `act_timeout_s` seconds in one batched call of `act` or `reset`; None: no
-    limit) loses the games in progress in its batch, with the reason in their
-    `error` column (`play_games`); the tournament goes on. The limit is
-    written in the manifest's run entry.
+    An agent that misbehaves (raises, returns invalid actions, or runs past `act_timeout_s` seconds in one batched
+    call of `act` or `reset`; None: no limit) loses the games in progress in its batch, with the reason in their
+    `error` column (`play_games`); the tournament goes on. The limit is written in the manifest's run entry.
 
-    A local pool's worker stuck in one call of an agent (build, reset or act) past the watchdog's limit (the
-    larger of `stall_s` and 10 times the slowest call so far; None: not watched), where the call's own
-    limit cannot reach it (blocked in compiled code or a lock), is stopped with the rest of the pool once
-    the others have finished and recorded their games in play: a StallError names the worker, agent and
-    phase, and says what is recorded (`resume=True` plays the rest).
+    A local pool's worker stuck in one call of an agent (build, reset or act) past the watchdog's limit (the larger
+    of `stall_s` and 10 times the slowest call so far; None: not watched), where the call's own limit cannot reach
+    it (blocked in compiled code or a lock), is stopped with the rest of the pool once the others have finished and
+    recorded their games in play: a StallError names the worker, agent and phase, and says what is recorded
+    (`resume=True` plays the rest).
     """
     team_a, team_b = parse_team(team_a), parse_team(team_b)
     games, seed, pairing = int(games), int(seed), int(pairing)
+    act_timeout_s, workers = _checked(games, seed, seats, batch_size, backend, act_timeout_s, ray_address, stall_s,
+                                      workers, resume, out, record)  # fmt: skip
+    _prepare(team_a, team_b, backend, workers)
+    names = (str(team_a), str(team_b))
+    specs = tournament_games(seed, games, seats, pairing)
+    store, recorded = None, records_frame([])
+    if out is not None:
+        store = TournamentStore(out)
+        run = _run_entry(command, backend, workers, int(batch_size), act_timeout_s, stall_s, record)
+        manifest = _manifest(team_a, team_b, games, seed, seats, pairing, run)
+        recorded = _open_store(store, manifest, run, resume, specs, seed)
+    missing, done = _missing(specs, recorded, max_new_games)
+    if not commit_every:  # a Ray task's block: two batches, so its batch stays full for half of it
+        commit_every = max(int(batch_size) * (2 if backend == "ray" else 1), 100)
+
+    bar = _progress_bar(games, done, progress, f"{names[0]} vs {names[1]}")
+    try:
+        replays = (str(Path(out) / "replays"), int(record)) if record else None  # record: local backend only
+        new = _play(missing, team_a, team_b, int(batch_size), names, workers, store, int(commit_every), bar, backend,
+                    ray_address, act_timeout_s, stall_s, replays, specs, seed)  # fmt: skip
+        records = store.load(specs, seed) if store is not None else records_frame(new)  # on disk is what counts
+        summary = summarize(records)
+        if store is not None and len(records) == games:
+            store.write_summary(summary)
+    finally:
+        bar.close()
+        if store is not None:
+            store.unlock()
+    return TournamentResult(records, summary, store.path if store else None, len(new))
+
+
+def _checked(
+    games: int, seed: int, seats: str, batch_size: int, backend: str, act_timeout_s: float | None,
+    ray_address: str | None, stall_s: float | None, workers: int | None, resume: bool, out: str | Path | None,
+    record: int | None,
+) -> tuple[float | None, int | None]:  # fmt: skip
+    """The per-call limit (a float, as the manifest records it) and the number of workers (every core by default
+    on the local backend), after refusing what cannot run, before anything is built or written."""
     if games < 0:
         raise ValueError(f"games must be >= 0, got {games}")
     if not 0 <= seed <= MAX_ROOT_SEED:
@@ -294,6 +326,12 @@ def tournament(
         raise ValueError("resume needs the results folder (out)")
     if record is not None and (out is None or int(record) < 0 or backend != "local"):
         raise ValueError("record needs the local backend, the results folder (out) and a number of games >= 0")
+    return act_timeout_s, workers
+
+
+def _prepare(team_a: TeamSpec, team_b: TeamSpec, backend: str, workers: int | None) -> None:
+    """Fail early on what would otherwise fail inside a worker or a Ray task, and start the workers' fork server
+    while this process sets up."""
     if backend == "ray":
         import_ray()  # a BackendError now, before anything is written, when Ray is not installed
     for team in (team_a, team_b):  # a bad config fails here, before anything runs or is written
@@ -303,79 +341,58 @@ def tournament(
             raise ValueError(f"team {team}: cannot build the agent ({e})") from e
     if backend == "local" and workers > 1:
         start_server()  # the workers' fork server loads its modules while this process sets up (torch if they need it)
-    names = (str(team_a), str(team_b))
-    specs = tournament_games(seed, games, seats, pairing)
 
-    store = None
-    recorded = records_frame([])
-    if out is not None:
-        store = TournamentStore(out)
-        config = {
-            "team_a": team_a.to_json(),
-            "team_b": team_b.to_json(),
-            "games": games,
-            "seed": seed,
-            "seats": seats,
-            "pairing": pairing,
-            "seed_purpose": TOURNAMENT,
-        }
-        run = {"command": command, "backend": backend, "workers": workers, "batch_size": int(batch_size),
-               "act_timeout_s": act_timeout_s, "stall_s": stall_s, **provenance()}  # fmt: skip
-        if record is not None:
-            run["record"] = int(record)
-        manifest = {
-            "format": FORMAT,
-            "config": config,
-            "seeds": tournament_seed_text(seed, pairing),
-            "runs": [run],
-        }
-        store.lock()
-        try:
-            resuming = resume and store.manifest_path.exists()
-            store.open(manifest, resume)
-            recorded = store.load(specs, seed)  # checks every recorded file before anything is written
-            store.remove_stale_temporaries()
-            if resuming:
-                store.add_run(run)
-        except BaseException:
-            store.unlock()
-            raise
-    done = set(int(g) for g in recorded["game"])
-    missing = [g for g in specs if g.index not in done]  # in game order
-    if max_new_games is not None:
-        missing = missing[: max(0, int(max_new_games))]
-    if not commit_every:  # a Ray task's block: two batches, so its batch stays full for half of it
-        commit_every = max(int(batch_size) * (2 if backend == "ray" else 1), 100)
-    commit_every = int(commit_every)
 
-    bar = _progress_bar(games, len(done), progress, f"{names[0]} vs {names[1]}")
+def _run_entry(
+    command: str | None, backend: str, workers: int | None, batch_size: int, act_timeout_s: float | None,
+    stall_s: float | None, record: int | None,
+) -> dict:  # fmt: skip
+    """This call's entry in the manifest's runs: how the games were played, where and with what limits (a resume
+    adds its own)."""
+    run = {"command": command, "backend": backend, "workers": workers, "batch_size": batch_size,
+           "act_timeout_s": act_timeout_s, "stall_s": stall_s, **provenance()}  # fmt: skip
+    if record is not None:
+        run["record"] = int(record)
+    return run
+
+
+def _manifest(team_a: TeamSpec, team_b: TeamSpec, games: int, seed: int, seats: str, pairing: int, run: dict) -> dict:
+    """The results folder's manifest: the config a resume must match, the seeding rule and this call's run."""
+    config = {
+        "team_a": team_a.to_json(),
+        "team_b": team_b.to_json(),
+        "games": games,
+        "seed": seed,
+        "seats": seats,
+        "pairing": pairing,
+        "seed_purpose": TOURNAMENT,
+    }
+    return {
+        "format": FORMAT,
+        "config": config,
+        "seeds": tournament_seed_text(seed, pairing),
+        "runs": [run],
+    }
+
+
+def _open_store(
+    store: TournamentStore, manifest: dict, run: dict, resume: bool, specs: list[GameSpec], seed: int
+) -> pd.DataFrame:
+    """Lock and open the results folder and read what it holds, checked against this tournament's games before a
+    game is played; the lock stays held for the caller unless opening fails (a different tournament, a damaged
+    file)."""
+    store.lock()
     try:
-        if backend == "local":
-            replays = (str(Path(out) / "replays"), int(record)) if record else None
-            try:
-                new = _run(missing, team_a, team_b, int(batch_size), names, workers, store, commit_every, bar,
-                           replays, act_timeout_s, stall_s)  # fmt: skip
-            except StallError as e:
-                if store is None:
-                    raise StallError(f"{e}; nothing was kept (no results folder)") from None
-                kept = len(store.load(specs, seed))
-                where = f"{kept} of {games} games are recorded in {store.path}: resume to play the rest"
-                raise StallError(f"{e}; {where}") from None
-        else:
-            new = _run_blocks(missing, team_a, team_b, int(batch_size), names, workers, store, commit_every, bar,
-                              backend, ray_address, act_timeout_s)  # fmt: skip
-        if store is not None:
-            records = store.load(specs, seed)  # what is on disk is what counts
-        else:
-            records = records_frame(new)
-        summary = summarize(records)
-        if store is not None and len(records) == games:
-            store.write_summary(summary)
-    finally:
-        bar.close()
-        if store is not None:
-            store.unlock()
-    return TournamentResult(records, summary, store.path if store else None, len(new))
+        resuming = resume and store.manifest_path.exists()
+        store.open(manifest, resume)
+        recorded = store.load(specs, seed)  # checks every recorded file before anything is written
+        store.remove_stale_temporaries()
+        if resuming:
+            store.add_run(run)
+    except BaseException:
+        store.unlock()
+        raise
+    return recorded
 
 
 def _progress_bar(total: int, initial: int, enabled: bool, desc: str):
@@ -387,16 +404,40 @@ def _progress_bar(total: int, initial: int, enabled: bool, desc: str):
     )  # fmt: skip
 
 
+def _missing(specs: list[GameSpec], recorded: pd.DataFrame, max_new_games: int | None) -> tuple[list[GameSpec], int]:
+    """The games still to play in game order (at most `max_new_games` of them) and how many are recorded."""
+    done = set(int(g) for g in recorded["game"])
+    missing = [g for g in specs if g.index not in done]
+    if max_new_games is not None:
+        missing = missing[: max(0, int(max_new_games))]
+    return missing, len(done)
+
+
+def _play(
+    missing, team_a, team_b, batch_size, names, workers, store, commit_every, bar, backend, ray_address,
+    act_timeout_s, stall_s, replays, specs, seed,
+) -> list[dict]:  # fmt: skip
+    """Play the missing games on `backend`. A stall's message says what it left recorded, so the person knows
+    whether a resume can finish the tournament."""
+    if backend != "local":
+        return _run_blocks(missing, team_a, team_b, batch_size, names, workers, store, commit_every, bar, backend,
+                           ray_address, act_timeout_s)  # fmt: skip
+    try:
+        return _run(missing, team_a, team_b, batch_size, names, workers, store, commit_every, bar, replays,
+                    act_timeout_s, stall_s)  # fmt: skip
+    except StallError as e:
+        if store is None:
+            raise StallError(f"{e}; nothing was kept (no results folder)") from None
+        kept = len(store.load(specs, seed))
+        where = f"{kept} of {len(specs)} games are recorded in {store.path}: resume to play the rest"
+        raise StallError(f"{e}; {where}") from None
+
+
 def _run(
     missing, team_a, team_b, batch_size, names, workers, store, commit_every, bar, record=None, act_timeout_s=None,
     stall_s=DEFAULT_STALL_S,
 ) -> list:  # fmt: skip
-    """Play the missing games in-process (one worker) or on a process pool sharing one queue of games.
-
-    The pool's workers are watched (`workers.Watchdog`, floor `stall_s`; None: not watched): when one is stuck,
-    no more games are handed out, the others finish and commit the games in their batches, the pool is stopped
-    and a StallError says where the stuck worker was.
-    """
+    """Play the missing games in-process (one worker) or on a process pool sharing one queue of games."""
     global _shared
     if not missing:
         return []
@@ -407,13 +448,23 @@ def _run(
     shared = _Shared(missing, ctx.Value("q", 0), ctx.Value("q", 0), ctx.Value("b", 0), heartbeats, ctx.Value("q", 0))
     args = (team_a, team_b, batch, names, None if store is None else str(store.path), commit_every, record,
             act_timeout_s)  # fmt: skip
-    base = bar.n
     if workers == 1:
         _shared = shared
         try:
             return _work(*args, tick=bar.update)
         finally:
             _shared = None
+    return _run_pool(ctx, shared, args, workers, team_a, team_b, act_timeout_s, stall_s, bar)
+
+
+def _run_pool(ctx, shared: _Shared, args: tuple, workers: int, team_a, team_b, act_timeout_s, stall_s, bar) -> list:
+    """`workers` processes each run `_work(*args)` on the shared queue, watched.
+
+    The watchdog (`workers.Watchdog`, floor `stall_s`; None: not watched) finds a stuck worker; then no more games
+    are handed out, the others finish and commit the games in their batches, the pool is stopped and a StallError
+    says where the stuck worker was.
+    """
+    base = bar.n
     registrations = portable_registrations(team_agent_names(team_a, team_b))
     _warm_up(team_a, team_b, act_timeout_s)  # fills numba's cache and checks the agents build, before the pool
     executor = ProcessPoolExecutor(
@@ -422,7 +473,7 @@ def _run(
         initializer=_init_worker,
         initargs=(shared, registrations, max(1, available_cores() // workers), dict(os.environ)),
     )
-    watchdog = Watchdog(heartbeats, stall_s)
+    watchdog = Watchdog(shared.heartbeats, stall_s)
     new: list[dict] = []
     stuck: dict[int, Stuck] = {}  # pid -> what the watchdog found
     try:
@@ -471,7 +522,7 @@ def _run_blocks(
     units = [
         Unit(
             key=f"games-{chunk[0].index:09d}-n{len(chunk)}",
-            target="magnet.harness.tournament:play_block",
+            target=play_block,
             kwargs={
                 "team_a": team_a.to_json(),
                 "team_b": team_b.to_json(),

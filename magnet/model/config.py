@@ -109,3 +109,8 @@ def variant_description(name: str) -> str:
     sharing = "shared team graph" if gs else "individual graphs"
     actor = "message-passing actor" if mg else "MLP actor"
     return f"MAGnet: {graph}, {sharing}, {actor}"
+
+
+def variant_descriptions() -> dict[str, str]:
+    """Every variant's one line, in table order: what the agents' registry registers."""
+    return {name: variant_description(name) for name in VARIANTS}

@@ -83,6 +83,7 @@ class MAGnetLearner(TeamActing, Learner):
     """MAGnet (docs/PROTOCOL.md#magnet): relevance graph + decision network, trained in two stages; module doc."""
 
     description = "MAGnet"
+    profiles = PROFILES  # its profile configs, read by the harness before building it (told the run's length)
 
     def __init__(self, profile: str = "cpu", seed: int = 0, device: str = "cpu", **overrides) -> None:
         self.config = c = make_config(PROFILES, profile, overrides)
@@ -603,3 +604,6 @@ def magnet_variant(name: str, profile: str = "cpu", seed: int = 0, device: str =
     if fixed:
         raise ValueError(f"{', '.join(fixed)} is fixed by the variant's name; pick another magnet-* agent instead")
     return MAGnetLearner(profile, seed, device, **VARIANTS[name]._asdict(), **overrides)
+
+
+magnet_variant.profiles = PROFILES  # as MAGnetLearner's: the one factory of all eight variants builds it

@@ -130,10 +130,18 @@ def from_json(state: Any, max_blast: int = 10, where: str = "state") -> StateArr
     """Validate a JSON state and pack it into arrays."""
     _keys(state, STATE_FIELDS, where)
     step_count = _int(state["step_count"], f"{where}.step_count", 0, MAX_STEPS)
-
     board = _board(state["board"], f"{where}.board")
+    agents = _agents(state["agents"], board, max_blast, where)
+    bombs = _bombs(state["bombs"], board, where)
+    flames = _flames(state["flames"], board, where)
+    items = _items(state["items"], board, where)
+    return StateArrays(board, items, flames, agents, bombs, step_count)
 
-    agent_list = _list(state["agents"], f"{where}.agents")
+
+def _agents(value: Any, board: np.ndarray, max_blast: int, where: str) -> np.ndarray:
+    """The four agents, in id order; the engine reads an agent both from its row and from the board, so the living
+    agents and the board's agent codes must agree."""
+    agent_list = _list(value, f"{where}.agents")
     if len(agent_list) != 4:
         raise ValueError(f"{where}.agents: expected 4 agents, got {len(agent_list)}")
     agents = np.zeros((4, AGENT_FIELDS), dtype=np.int8)
@@ -159,8 +167,13 @@ def from_json(state: Any, max_blast: int = 10, where: str = "state") -> StateArr
         i = int(board[r, c]) - AGENT0
         if not agents[i, A_ALIVE] or (agents[i, A_ROW], agents[i, A_COL]) != (r, c):
             raise ValueError(f"{where}.board[{r}][{c}]: shows agent {i}, which is not alive there")
+    return agents
 
-    bomb_list = _list(state["bombs"], f"{where}.bombs")
+
+def _bombs(value: Any, board: np.ndarray, where: str) -> np.ndarray:
+    """The bomb list, kept in order (the engine moves and explodes bombs in list order); a bomb the board does not
+    show, or a bomb code without a bomb, would never explode as the state says."""
+    bomb_list = _list(value, f"{where}.bombs")
     bombs = np.zeros((len(bomb_list), BOMB_FIELDS), dtype=np.int8)
     bomb_cells: set[tuple[int, int]] = set()
     for j, b in enumerate(bomb_list):
@@ -186,8 +199,13 @@ def from_json(state: Any, max_blast: int = 10, where: str = "state") -> StateArr
     for r, c in np.argwhere(board == BOMB):
         if (int(r), int(c)) not in bomb_cells:
             raise ValueError(f"{where}.board[{r}][{c}]: shows a bomb that is not in the bomb list")
+    return bombs
 
-    flame_list = _list(state["flames"], f"{where}.flames")
+
+def _flames(value: Any, board: np.ndarray, where: str) -> np.ndarray:
+    """The flame list: the engine keeps one entry per flame, so a cell may hold flames of different lives but
+    never two of one life."""
+    flame_list = _list(value, f"{where}.flames")
     flames = np.zeros((len(flame_list), FLAME_FIELDS), dtype=np.int8)
     flame_seen: set[tuple[int, int, int]] = set()
     for k, f in enumerate(flame_list):
@@ -205,9 +223,14 @@ def from_json(state: Any, max_blast: int = 10, where: str = "state") -> StateArr
     for r, c in np.argwhere(board == FLAMES):
         if (int(r), int(c)) not in flame_cells:
             raise ValueError(f"{where}.board[{r}][{c}]: shows flames that are not in the flame list")
+    return flames
 
+
+def _items(value: Any, board: np.ndarray, where: str) -> np.ndarray:
+    """Hidden items as a grid, one a cell, only under wood or flames: anywhere else the engine would never reveal
+    them."""
     items = np.zeros((BOARD_SIZE, BOARD_SIZE), dtype=np.int8)
-    for k, entry in enumerate(_list(state["items"], f"{where}.items")):
+    for k, entry in enumerate(_list(value, f"{where}.items")):
         w = f"{where}.items[{k}]"
         if not isinstance(entry, (list, tuple)) or len(entry) != 2:
             raise ValueError(f"{w}: expected [[row, col], code], got {entry!r}")
@@ -218,7 +241,7 @@ def from_json(state: Any, max_blast: int = 10, where: str = "state") -> StateArr
         if items[r, c]:
             raise ValueError(f"{w}: two hidden items on ({r}, {c})")
         items[r, c] = code
-    return StateArrays(board, items, flames, agents, bombs, step_count)
+    return items
 
 
 def to_json(

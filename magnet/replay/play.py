@@ -143,85 +143,135 @@ def play(
     by_seat, names = _build(seat, agents)
     out = outfile or sys.stdout
     fd = infile if isinstance(infile, int) else (infile or sys.stdin).fileno()
-    keys = _Keys(fd)
+    game = _Game(_start(seed, by_seat), seat, by_seat, names, _Keys(fd), out, tick)
+    with _cbreak(fd):
+        outcome = game.run()
+    path = None if record is None else _save(game.log, names, seat, seed, outcome, record)
+    steps = len(game.log.actions)
+    out.write(("quit" if outcome == "quit" else f"result: {outcome}") + f" after {steps} steps\n")
+    if path is not None:
+        out.write(f"replay: {path}\n")
+    out.flush()
+    return {"result": outcome, "steps": steps, "replay": None if path is None else str(path)}
+
+
+def _start(seed: int, by_seat: list) -> BatchedPommerman:
+    """The dealt board, with every agent reset and those that draw graphs recording them for the replay."""
     env = BatchedPommerman(1, auto_reset=False, seeds=[int(seed)])
     env.reset()
     for agent, _ in filter(None, by_seat):
         agent.reset(np.array([0]))
         if hasattr(agent, "take_graphs") and hasattr(agent, "record_graphs"):
             agent.record_graphs(True)
-    log = GameLog.start(env, 0)
-    outcome, note = "quit", "your move"
+    return env
 
-    def draw(text: str) -> None:
-        out.write(_screen(env, seat, names, text))
-        out.flush()
 
-    with _cbreak(fd):
-        out.write("\x1b[?25l")
+class _Game:
+    """One game at the terminal, a step at a time: the screen, the player's key, the agents' moves, the log."""
+
+    def __init__(
+        self, env: BatchedPommerman, seat: int, by_seat: list, names: Sequence[str], keys: _Keys, out: IO, tick: float
+    ) -> None:
+        self.env, self.seat, self.by_seat, self.names = env, seat, by_seat, names
+        self.keys, self.out, self.tick = keys, out, tick
+        self.log = GameLog.start(env, 0)
+        self.note = "your move"
+
+    def run(self) -> str:
+        """Step until the game ends or the player quits (a closed input quits too); the outcome for the player.
+
+        The cursor is hidden while the board is redrawn, and shown again however the game ends."""
+        self.out.write("\x1b[?25l")
         try:
             while True:
-                alive = env.observations.alive[0]
-                draw(note if alive[seat] else "you are out; the others play on (q quits)")
-                mine, note = STOP, "your move"
-                if alive[seat]:
-                    while True:
-                        key = keys.next(tick if tick > 0 else None)
-                        if key is None or key in KEYS or key in QUIT_KEYS:
-                            break
-                    if key in QUIT_KEYS:
-                        break
-                    mine = KEYS[key] if key is not None else STOP
-                    note = f"you played {ACTION_NAMES[mine]}" if key is not None else "no key in time: stop"
-                elif keys.next(AUTO_STEP_S) in QUIT_KEYS:
-                    break
-                actions = np.zeros((1, 4), dtype=np.int64)
-                actions[0, seat] = mine
-                obs = env.observations
-                asked: set[int] = set()
-                for s in range(4):  # seat order, as the reference asks its agents
-                    if s == seat or not alive[s]:
-                        continue
-                    agent, seats = by_seat[s]
-                    if not agent.uses_game_stream and id(agent) in asked:
-                        continue
-                    asked.add(id(agent))
-                    acting = (seats == s) if agent.uses_game_stream else alive[seats].astype(bool)
-                    chosen = np.asarray(agent.act(obs, seats, acting, env.streams))
-                    for j, t in enumerate(seats[0]):
-                        if acting[0, j]:
-                            actions[0, t] = int(chosen[0, j])
-                graphs = []
-                for agent in {id(a): a for a, _ in filter(None, by_seat)}.values():
-                    if hasattr(agent, "take_graphs"):
-                        step = {0: int(env.step_count[0])}
-                        graphs += split_graphs(agent.take_graphs(), [0], step).get(0, [])
-                res = env.step(actions)
-                log.step(env, 0, actions[0], graphs)
-                if res.done[0]:
-                    result, team = int(res.result[0]), int(res.winner[0])
-                    outcome = "tie" if result != RESULT_WIN else ("win" if team == seat % 2 else "loss")
-                    words = {"win": "your team wins", "loss": "your team loses", "tie": "a tie"}[outcome]
-                    draw(f"game over after {int(res.length[0])} steps: {words}")
-                    break
+                outcome = self._turn()
+                if outcome is not None:
+                    return outcome
         except EOFError:
-            outcome = "quit"
+            return "quit"
         finally:
-            out.write("\x1b[?25h")
-            out.flush()
-    path = None
-    if record is not None:
-        result = {"win": RESULT_WIN, "loss": RESULT_WIN, "tie": RESULT_TIE}.get(outcome)
-        winners = []
-        if outcome in ("win", "loss"):
-            team = seat % 2 if outcome == "win" else 1 - seat % 2
-            winners = [team, team + 2]
-        header = make_header(names, result, winners, steps=len(log.actions), game={"game_seed": int(seed),
-                             "human_seat": seat, "ended": outcome})  # fmt: skip
-        path = save(log.replay(header), record)
-    steps = len(log.actions)
-    out.write(("quit" if outcome == "quit" else f"result: {outcome}") + f" after {steps} steps\n")
-    if path is not None:
-        out.write(f"replay: {path}\n")
-    out.flush()
-    return {"result": outcome, "steps": steps, "replay": None if path is None else str(path)}
+            self.out.write("\x1b[?25h")
+            self.out.flush()
+
+    def _draw(self, text: str) -> None:
+        self.out.write(_screen(self.env, self.seat, self.names, text))
+        self.out.flush()
+
+    def _turn(self) -> str | None:
+        """One step; None while the game goes on."""
+        alive = self.env.observations.alive[0]
+        self._draw(self.note if alive[self.seat] else "you are out; the others play on (q quits)")
+        mine, self.note = STOP, "your move"
+        if alive[self.seat]:
+            mine = self._key()
+            if mine is None:
+                return "quit"
+        elif self.keys.next(AUTO_STEP_S) in QUIT_KEYS:
+            return "quit"
+        actions = np.zeros((1, 4), dtype=np.int64)
+        actions[0, self.seat] = mine
+        self._agents_act(actions, alive)
+        graphs = self._graphs()
+        res = self.env.step(actions)
+        self.log.step(self.env, 0, actions[0], graphs)
+        if not res.done[0]:
+            return None
+        result, team = int(res.result[0]), int(res.winner[0])
+        outcome = "tie" if result != RESULT_WIN else ("win" if team == self.seat % 2 else "loss")
+        words = {"win": "your team wins", "loss": "your team loses", "tie": "a tie"}[outcome]
+        self._draw(f"game over after {int(res.length[0])} steps: {words}")
+        return outcome
+
+    def _key(self) -> int | None:
+        """The player's action (Stop when no key comes in time), or None to quit; other keys are ignored."""
+        while True:
+            key = self.keys.next(self.tick if self.tick > 0 else None)
+            if key is None or key in KEYS or key in QUIT_KEYS:
+                break
+        if key in QUIT_KEYS:
+            return None
+        mine = KEYS[key] if key is not None else STOP
+        self.note = f"you played {ACTION_NAMES[mine]}" if key is not None else "no key in time: stop"
+        return mine
+
+    def _agents_act(self, actions: np.ndarray, alive: np.ndarray) -> None:
+        """The living agents' actions into `actions`, asked in seat order as the reference asks its agents.
+
+        A controller of two seats that does not draw from the game's stream is asked once for both; one that
+        draws is asked a seat at a time, so its draws come in the reference's order."""
+        obs = self.env.observations
+        asked: set[int] = set()
+        for s in range(4):
+            if s == self.seat or not alive[s]:
+                continue
+            agent, seats = self.by_seat[s]
+            if not agent.uses_game_stream and id(agent) in asked:
+                continue
+            asked.add(id(agent))
+            acting = (seats == s) if agent.uses_game_stream else alive[seats].astype(bool)
+            chosen = np.asarray(agent.act(obs, seats, acting, self.env.streams))
+            for j, t in enumerate(seats[0]):
+                if acting[0, j]:
+                    actions[0, t] = int(chosen[0, j])
+
+    def _graphs(self) -> list:
+        """The graphs the agents drew for this step, for the replay (each agent once, however many seats)."""
+        graphs = []
+        for agent in {id(a): a for a, _ in filter(None, self.by_seat)}.values():
+            if hasattr(agent, "take_graphs"):
+                step = {0: int(self.env.step_count[0])}
+                graphs += split_graphs(agent.take_graphs(), [0], step).get(0, [])
+        return graphs
+
+
+def _save(log: GameLog, names: Sequence[str], seat: int, seed: int, outcome: str, record: str | Path) -> Path:
+    """The game as a replay; its header says which seat the person played and how the game ended (a quit game
+    has no result)."""
+    result = {"win": RESULT_WIN, "loss": RESULT_WIN, "tie": RESULT_TIE}.get(outcome)
+    winners = []
+    if outcome in ("win", "loss"):
+        team = seat % 2 if outcome == "win" else 1 - seat % 2
+        winners = [team, team + 2]
+    header = make_header(names, result, winners, steps=len(log.actions), game={"game_seed": int(seed),
+                         "human_seat": seat, "ended": outcome})  # fmt: skip
+    return save(log.replay(header), record)

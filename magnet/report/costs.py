@@ -18,7 +18,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from ..products import makes
 from ..suite import SUITES_DIR, load_suite, train_units
+from .inputs import Inputs
 from .runs import Runs
 
 # Mean game lengths on the evaluation seeds (SeedSequence(0)): heuristic vs heuristic 313 steps (500 games, the
@@ -63,25 +65,21 @@ def project(
     suite = load_suite(suite_name)
     if scale not in suite.scales:
         return {"suite": suite_name, "scale": scale, "missing": ["no such scale"]}
-    from ..harness.training import TrainSettings
-
     seconds, missing, longest = 0.0, set(), 0.0
     for unit in train_units(suite, scale, Path("/nonexistent")):
-        learners = [unit["agent"]] + ([unit["opponent"]] if unit.get("opponent_learns") else [])
+        run = unit.settings
+        learners = [run.agent] + ([run.opponent] if run.opponent_learns else [])
         missing |= {a for a in learners if a not in per_agent.index}
         if any(a not in per_agent.index for a in learners):
             continue
-        graph = unit["overrides"].get("stage1_episodes", 0)
+        graph = run.stage1
         s = 0.0
         for agent in learners:  # head to head: both teams learn, each at its own cost
             cost = per_agent.loc[agent]
             s += graph * STAGE1_LENGTH * np.nan_to_num(cost["stage1_ms"]) / 1000
             length = cost["stage2_length"] if stage2_length is None else stage2_length
-            s += (unit["episodes"] - graph) * length * cost["stage2_ms"] / 1000
-        settings = TrainSettings(unit["agent"], unit["episodes"], batch_games=unit["batch_games"],
-                                 eval_every=unit["eval_every"], eval_start=unit["eval_start"])  # fmt: skip
-        points = len(settings.evaluation_points())
-        s += points * unit["eval_games"] * per_agent.loc[unit["agent"], "eval_seconds_per_game"]
+            s += run.episodes * length * cost["stage2_ms"] / 1000
+        s += len(run.evaluation_points()) * run.eval_games * per_agent.loc[run.agent, "eval_seconds_per_game"]
         seconds += s
         longest = max(longest, s)
     return {
@@ -94,8 +92,12 @@ def project(
     }
 
 
-def write_costs(runs: Runs, scale: str, out: Path, stem: str = "costs") -> list[Path]:
-    """<stem>.md and .csv: the runs' measured costs, and every shipped suite priced by them."""
+@makes("costs")
+def write_costs(inputs: Inputs) -> list[Path]:
+    """<stem>.md and .csv: the runs' measured costs, and every shipped suite priced by them. The costs suite's own
+    stem is "costs"; another suite's runs price the suites in <suite>-costs."""
+    runs, scale, out = inputs.runs, inputs.scale, inputs.out
+    stem = "costs" if inputs.suite.name == "costs" else f"{inputs.suite.name}-costs"
     frame = run_costs(runs)
     columns = ["stage1_ms", "stage2_ms", "eval_seconds_per_game", "stage2_length"]
     per_agent = frame.groupby("agent")[columns].mean() if not frame.empty else pd.DataFrame()

@@ -12,10 +12,12 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from ..products import makes  # noqa: E402
 from ..stats import RATE_INTERVAL_METHOD, rate_over_runs, t_interval, wilson  # noqa: E402
 from ..suite import Budget, Suite, load_suite  # noqa: E402
 from .gate import LEVEL_LABELS, learning_gate, rival_curves  # noqa: E402
 from .graphloss import graph_loss_effects, power_sentence  # noqa: E402
+from .inputs import Inputs  # noqa: E402
 from .levels import level, read_levels  # noqa: E402
 from .runs import Runs, load_runs, paper_results  # noqa: E402
 
@@ -131,7 +133,9 @@ def ppo_lines(ax, scale: str, results: Path, suite: Suite | str = "ppo") -> str:
             "runs, which train for more episodes than this figure's axis.")  # fmt: skip
 
 
-def figure_baselines(runs: Runs, budget: Budget, scale: str, out: Path) -> list[Path]:
+@makes("figure-baselines")
+def figure_baselines(inputs: Inputs) -> list[Path]:
+    runs, budget, scale, out = inputs.runs, inputs.budget, inputs.scale, inputs.out
     agents = [a for a in ("magnet-sa-gs-mg", "maddpg", "dqn", "mctsnet") if a in set(runs.curves.get("agent", []))]
     fig, (ours, paper) = plt.subplots(1, 2, figsize=(12, 4.5))
     levels = read_levels(Path(out).parent, scale)
@@ -154,7 +158,9 @@ def figure_baselines(runs: Runs, budget: Budget, scale: str, out: Path) -> list[
     return save_figure(fig, out, "figure-baselines")
 
 
-def figure_modules(runs: Runs, budget: Budget, scale: str, out: Path) -> list[Path]:
+@makes("figure-modules")
+def figure_modules(inputs: Inputs) -> list[Path]:
+    runs, budget, scale, out = inputs.runs, inputs.budget, inputs.scale, inputs.out
     sa = ["magnet-sa-gs-mg", "magnet-sa-gs", "magnet-sa-mg", "magnet-sa"]
     every = sa + ["magnet-gs-mg", "magnet-gs", "magnet-mg", "magnet"]
     levels = read_levels(Path(out).parent, scale)
@@ -185,7 +191,9 @@ def graph_loss_blocks(frame: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def figure_graph_loss(runs: Runs, budget: Budget, scale: str, out: Path) -> list[Path]:
+@makes("figure-graph-loss")
+def figure_graph_loss(inputs: Inputs) -> list[Path]:
+    runs, budget, scale, out = inputs.runs, inputs.budget, inputs.scale, inputs.out
     frame = runs.extra.get("graph_loss")
     fig, (raw, norm, fixed) = plt.subplots(1, 3, figsize=(17, 4.5))
     probe = runs.extra.get("graph_probe")
@@ -257,7 +265,9 @@ def team_levels(curves: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def figure_graph_evaluation(runs: Runs, budget: Budget, scale: str, out: Path) -> list[Path]:
+@makes("figure-graph-evaluation")
+def figure_graph_evaluation(inputs: Inputs) -> list[Path]:
+    runs, budget, scale, out = inputs.runs, inputs.budget, inputs.scale, inputs.out
     fig, (ax, own) = plt.subplots(1, 2, figsize=(12, 4.5), gridspec_kw={"width_ratios": [3, 2]})
     if not runs.episodes.empty:
         blocks = head_to_head_blocks(runs.episodes, budget.block_episodes)

@@ -7,7 +7,8 @@ tested only for agents that pass rung (b), "beats always-stop": the Wilson
 95% lower bound of the agent's pooled final greedy evaluation games (every
 run's last curve point, wins / games) lies above the upper bound of the
 `static` reference level. Without measured levels the gate is undecided
-(None), and so is every claim behind it.
+(None), and so is every claim behind it. The gate itself is `magnet.rungs.learning_gate`
+(a gated suite's runner judges rung (b) with it); this module adds what the reports show beside it.
 
 Intervals over runs are logit-scale t intervals (`magnet.stats.rate_over_runs`),
 which stay inside [0, 100] where a Student-t interval over three runs need not.
@@ -17,10 +18,9 @@ from __future__ import annotations
 
 import pandas as pd
 
-from ..stats import wilson
+from ..rungs import learning_gate as learning_gate
 from ..suite import Suite
-from .levels import level
-from .runs import Runs, final_points
+from .runs import Runs
 
 LEVEL_LABELS = {
     "static": "always stop (static)",
@@ -70,34 +70,6 @@ def rival_curves(curves: pd.DataFrame) -> pd.DataFrame:
         "wins": found["rival_wins"].astype(int), "games": found["rival_games"].astype(int),
         "win_rate": found["rival_win_rate"], "win_lo": found["rival_win_lo"], "win_hi": found["rival_win_hi"],
     })  # fmt: skip
-
-
-def learning_gate(curves: pd.DataFrame, levels: pd.DataFrame | None, at: int | None = None) -> pd.DataFrame:
-    """Rung (b) per (agent, training opponent) of `curves` (greedy evaluations against the heuristic team).
-
-    Columns: agent, opponent, runs, wins, games (pooled over every run's last point, or its point at `at`), win,
-    win_lo, win_hi (pooled win % with its Wilson 95% interval), per_run (each run's win %), static_hi (the
-    `static` level's Wilson upper bound, %; None without levels) and passed (win_lo > static_hi; None without
-    levels)."""
-    static = level(levels, "static")
-    rows = []
-    if curves.empty:
-        return pd.DataFrame(rows, columns=["agent", "opponent", "runs", "wins", "games", "win", "win_lo", "win_hi",
-                                           "per_run", "static_hi", "passed"])  # fmt: skip
-    for (agent, opponent), group in curves.groupby(["agent", "opponent"], sort=False):
-        points = final_points(group, agent, at).sort_values("seed")
-        if points.empty:
-            continue
-        wins, games = int(points["wins"].sum()), int(points["games"].sum())
-        lo, hi = wilson(wins, games)
-        static_hi = None if static is None else float(static["win_hi"])
-        rows.append({
-            "agent": agent, "opponent": opponent, "runs": len(points), "wins": wins, "games": games,
-            "win": 100 * wins / games, "win_lo": 100 * lo, "win_hi": 100 * hi,
-            "per_run": [float(v) for v in 100 * points["wins"] / points["games"]], "static_hi": static_hi,
-            "passed": None if static_hi is None else bool(100 * lo > static_hi),
-        })  # fmt: skip
-    return pd.DataFrame(rows)
 
 
 def gate_row(gate: pd.DataFrame, agent: str, opponent: str = "heuristic") -> dict | None:

@@ -21,9 +21,11 @@ import networkx as nx  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ..pommerman.render import render_rgb  # noqa: E402
+from ..products import makes  # noqa: E402
 from ..replay import load  # noqa: E402
-from ..suite import Budget, Suite, first_run_seed, graph_game_replay, graph_game_units  # noqa: E402
+from ..suite import Suite, first_run_seed, graph_game_replay, graph_game_units  # noqa: E402
 from .figures import caption_title, save_figure  # noqa: E402
+from .inputs import Inputs  # noqa: E402
 
 # vertex type -> colour (docs/PROTOCOL.md#figures: own team red, opponents purple, walls green, bombs black)
 TYPE_COLOURS = {0: "red", 1: "purple", 2: "black", 3: "orange", 4: "deepskyblue", 5: "gold", 6: "green"}
@@ -80,7 +82,9 @@ def stored_games(suite: Suite, scale: str, results: Path) -> dict:
     return replays
 
 
-def figure_graph_vis(suite: Suite, budget: Budget, scale: str, out: Path, results: Path) -> list[Path]:
+@makes("figure-graph-vis")
+def figure_graph_vis(inputs: Inputs) -> list[Path]:
+    suite, budget, scale, out, results = inputs.suite, inputs.budget, inputs.scale, inputs.out, inputs.results
     replays = stored_games(suite, scale, results)
     agents = list(replays)
     steps = list(budget.vis_steps)

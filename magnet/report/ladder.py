@@ -1,13 +1,7 @@
-"""The learning ladder: which rung each learner reaches at a budget, the rungs taken in order.
+"""The learning ladder's table: which rung each learner reaches at a budget, the rungs taken in order.
 
-(a) escape: the learning check on the escape task passes and its negative
-control fails (`magnet.report.checks`); (b) against the heuristic team, the
-pooled final greedy win %'s Wilson lower bound lies above the always-stop
-level's upper bound (the reports' learning gate, `magnet.report.gate`);
-(c) the same above the dodger level's upper bound; (d) above 50%: the learner
-beats the heuristic team. A ladder suite is gated: a group's learners train
-only where they passed every earlier group, so a learner that fails a rung
-costs nothing more. The levels come from the ladder suite's own fixed matches.
+The rungs are decided in `magnet.rungs`, below the reports, because a gated suite's runner asks the same
+question between groups; this module only lays the answers out per learner, with what is not run yet.
 """
 
 from __future__ import annotations
@@ -16,57 +10,13 @@ from pathlib import Path
 
 import pandas as pd
 
-from ..suite import Budget, Suite, TrainGroup
-from .checks import learning_check_frame, verdicts
-from .gate import learning_gate
-from .levels import level, levels_frame
+from ..products import makes
+from ..rungs import RUNG_NAMES, RUNGS, group_results
+from ..suite import Suite
+from .inputs import Inputs
 from .runs import Runs
 
-RUNGS = ("a", "b", "c", "d")
 NOT_RUN = "not run"  # a rung the learner may take whose runs have no results yet
-RUNG_NAMES = {
-    "a": "escape the opening bomb (learning check with negative control)",
-    "b": "beat always stop against the heuristic team",
-    "c": "beat the dodger level",
-    "d": "beat the heuristic team (> 50% wins)",
-}
-
-
-def _heuristic_levels(suite: Suite, runs: Runs) -> pd.DataFrame:
-    """The suite's fixed agents against the heuristic team in the reference game (the levels a rung is above)."""
-    standard = [m.label for m in suite.tournaments if m.team_b == "heuristic" and m.task == "standard"]
-    only = Runs(runs.curves, runs.extra, {k: v for k, v in runs.matches.items() if k in standard}, runs.missing,
-                runs.seconds, runs.episodes, runs.controls)  # fmt: skip
-    return levels_frame(suite, only)
-
-
-def group_results(suite: Suite, runs: Runs, group: TrainGroup) -> dict[str, dict]:
-    """Per agent of `group`: the rungs it decides ({"a": bool} or {"b", "c", "d": bool}) and its figures."""
-    out: dict[str, dict] = {}
-    if group.task != "standard":  # rung (a): the learning check on its task (rungs (b)-(d) may have controls too)
-        checked = learning_check_frame(suite, runs)
-        if checked.empty:
-            return out
-        for v in verdicts(checked[checked["task"] == group.task]).to_dict("records"):
-            if v["agent"] in group.agents:
-                out[v["agent"]] = {"rungs": {"a": bool(v["passes"] and v["control_fails"])}, "runs": v["seeds"]}
-        return out
-    levels = _heuristic_levels(suite, runs)
-    curves = runs.curves[runs.curves["agent"].isin(group.agents) & (runs.curves["opponent"] == group.opponent)]
-    gate = learning_gate(curves, levels)
-    dodger = level(levels, "dodger")
-    for r in gate.to_dict("records"):
-        if r["passed"] is None or dodger is None:
-            continue
-        lo = r["win_lo"]
-        rungs = {"b": bool(r["passed"]), "c": bool(lo > dodger["win_hi"]), "d": bool(lo > 50)}
-        out[r["agent"]] = {"rungs": rungs, "runs": r["runs"], "win": r["win"], "win_lo": lo, "win_hi": r["win_hi"]}
-    return out
-
-
-def passed_group(suite: Suite, runs: Runs, group: TrainGroup) -> set[str]:
-    """The agents of `group` that passed its first rung (the one the next group needs)."""
-    return {a for a, r in group_results(suite, runs, group).items() if r["rungs"][min(r["rungs"])]}
 
 
 def ladder_frame(suite: Suite, runs: Runs) -> pd.DataFrame:
@@ -103,7 +53,9 @@ def ladder_frame(suite: Suite, runs: Runs) -> pd.DataFrame:
     return pd.DataFrame(out)
 
 
-def write_ladder(suite: Suite, runs: Runs, budget: Budget, scale: str, out: Path) -> list[Path]:
+@makes("ladder")
+def write_ladder(inputs: Inputs) -> list[Path]:
+    suite, runs, scale, out = inputs.suite, inputs.runs, inputs.scale, inputs.out
     frame = ladder_frame(suite, runs)
     marks = {True: "passed", False: "failed", None: "not reached", NOT_RUN: "not run yet"}
     lines = [

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from ..products import PRODUCTS
 from ..provenance import provenance
 from ..stats import binomial_vs_half, two_proportions, verdict, welch
 from ..suite import RESULTS_DIR, SUITES_DIR, Suite, load_suite
@@ -208,8 +209,9 @@ def write_report(scale: str, results: Path = RESULTS_DIR, suites: list[Suite] | 
         lines.append(f"| {name} | not run at this scale | - | - | - | - | all | - |")
     lines += [""] + _levels_lines(levels, scale) + _gate_lines(gates, levels)
     lines += ["## Tables and figures", ""]
+    own = {"REPORT.md", *(f"{p.name}.md" for p in PRODUCTS.values() if not p.listed)}  # sections of their own
     for path in sorted(out.glob("*.md")):
-        if path.name not in ("REPORT.md", "levels.md"):  # the levels are their own section above
+        if path.name not in own:
             lines += [f"### {path.stem}", "", path.read_text(), ""]
     for path in sorted(out.glob("*.png")):
         lines += [f"![{path.stem}]({path.name})", ""]

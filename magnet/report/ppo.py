@@ -19,9 +19,11 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from ..products import makes  # noqa: E402
 from ..stats import t_interval, wilson  # noqa: E402
 from ..suite import Budget, Suite, group_units  # noqa: E402
 from .figures import caption_title, default_line, figure_caption, level_lines, levels_caption, save_figure  # noqa: E402
+from .inputs import Inputs  # noqa: E402
 from .levels import level, read_levels  # noqa: E402
 from .runs import Runs  # noqa: E402
 
@@ -116,7 +118,8 @@ def write_table(rows: pd.DataFrame, levels: pd.DataFrame | None, budget: Budget,
 def keep_best(suite: Suite, rows: pd.DataFrame, scale: str, results: Path, out: Path) -> tuple[str, Path | None]:
     """Copy the newest checkpoint of the run with the highest final win % into `out` under its name in the table
     of kept agents (ppo-best.pt): what was kept, in words, and the copy's path (None when none was)."""
-    from ..harness.checkpoint import KEPT_AGENTS, list_checkpoints
+    from ..harness.checkpoint import list_checkpoints
+    from .kept import KEPT_AGENTS
 
     kept = KEPT_AGENTS["ppo-best"]
     name = Path(kept.path).name
@@ -128,8 +131,8 @@ def keep_best(suite: Suite, rows: pd.DataFrame, scale: str, results: Path, out: 
         if group.label != best["group"]:
             continue
         for unit in group_units(suite, group, scale, results):
-            if unit["seed"] == best["seed"] and unit.get("learn", True):
-                found = list_checkpoints(Path(unit["out"]) / "checkpoints")
+            if unit.settings.seed == best["seed"] and unit.settings.learn:
+                found = list_checkpoints(Path(unit.out) / "checkpoints")
                 if found:
                     shutil.copyfile(found[-1], out / name)
                     text = (f"`ppo-best` (`results/{scale}/{name}`, e.g. `magnet-bench tournament ppo-best "
@@ -139,8 +142,11 @@ def keep_best(suite: Suite, rows: pd.DataFrame, scale: str, results: Path, out: 
     return "The best run's checkpoint was not found: `ppo-best` not written.", None
 
 
-def figure_ppo(suite: Suite, runs: Runs, budget: Budget, scale: str, out: Path, results: Path) -> list[Path]:
+@makes("figure-ppo")
+def figure_ppo(inputs: Inputs) -> list[Path]:
     """figure-ppo.png/pdf (one panel per [[train]] group), ppo.md, ppo.csv and the kept best agent."""
+    suite, runs, budget, scale, out = inputs.suite, inputs.runs, inputs.budget, inputs.scale, inputs.out
+    results = Path(inputs.results)
     levels = read_levels(Path(out).parent, scale)
     groups = [g.label for g in suite.train]
     fig, axes = plt.subplots(1, len(groups), figsize=(6.5 * len(groups), 4.5), squeeze=False)

@@ -44,21 +44,21 @@ def snapshot(suite: Suite, scale: str, results: Path = RESULTS_DIR) -> dict:
         exact[f"match {label}"] = {k: summary[k] for k in ("games", "wins", "ties", "losses", "mean_length")}
     statistical: dict = {}
     for unit in train_units(suite, scale, results):
-        episodes = pd.read_parquet(Path(unit["out"]) / "episodes.parquet").sort_values("episode")
-        first = episodes.head(unit["batch_games"])
-        exact[f"first round {unit['key']}"] = {"results": list(first["result"]), "lengths": list(first["length"])}
-        kept = runs.curves if unit.get("learn", True) else runs.controls
-        curve = kept[(kept["agent"] == unit["agent"]) & (kept["seed"] == unit["seed"])
-                     & (kept["opponent"] == unit["opponent"])]  # fmt: skip
-        measure = MEASURES[unit.get("task", "standard")]
+        run = unit.settings
+        episodes = pd.read_parquet(Path(unit.out) / "episodes.parquet").sort_values("episode")
+        first = episodes.head(run.batch_games)
+        exact[f"first round {unit.key}"] = {"results": list(first["result"]), "lengths": list(first["length"])}
+        kept = runs.curves if run.learn else runs.controls
+        curve = kept[(kept["agent"] == run.agent) & (kept["seed"] == run.seed) & (kept["opponent"] == run.opponent)]
+        measure = MEASURES[run.task]
         count = "wins" if measure == "win" else measure
         q = max(1, len(episodes) // 4)
         for name, part in (("first", episodes.head(q)), ("last", episodes.tail(q))):
             wins = int((part["result"] == "win").sum())
-            statistical[f"training games, {name} quarter, {unit['key']}"] = {"wins": wins, "games": len(part)}
+            statistical[f"training games, {name} quarter, {unit.key}"] = {"wins": wins, "games": len(part)}
         for name, row in (("untrained", curve.loc[curve["episodes"].idxmin()]),
                           ("trained", curve.loc[curve["episodes"].idxmax()])):  # fmt: skip
-            statistical[f"{name} {measure} rate {unit['key']}"] = {"wins": int(row[count]), "games": int(row["games"])}
+            statistical[f"{name} {measure} rate {unit.key}"] = {"wins": int(row[count]), "games": int(row["games"])}
     holds = {}
     graph = graph_loss_check_frame(runs)
     for r in graph.to_dict("records"):

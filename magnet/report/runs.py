@@ -1,87 +1,20 @@
-"""Reading a suite's finished runs back from disk: curves, episodes and match summaries per run."""
+"""The stored runs as the reports read them (`magnet.runs`), and the paper's digitised results beside them."""
 
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
 from pathlib import Path
 
-import pandas as pd
-
-from ..suite import Suite, graph_game_done, graph_game_units, group_units, suite_dir, tournament_units
+from ..runs import Runs as Runs
+from ..runs import final_points as final_points
+from ..runs import load_runs as load_runs
+from ..suite import Suite, suite_dir
 
 PAPER_RESULTS = Path(__file__).resolve().parent.parent.parent / "results" / "paper" / "paper-results.json"
 
 
 def paper_results() -> dict:
     return json.loads(PAPER_RESULTS.read_text())
-
-
-@dataclass
-class Runs:
-    """Every evaluation point of every finished run: one row per (agent, seed, point)."""
-
-    curves: pd.DataFrame  # agent, opponent, seed, group (its [[train]] label), episodes (from the curve's start), ...
-    extra: dict[str, pd.DataFrame]  # the learners' own curves (e.g. graph_loss), with agent, opponent, seed, group
-    # and run (the unit's key: two groups of one agent share seeds, so only the key tells their runs apart)
-    matches: dict[str, dict]  # fixed match-ups: label -> tournament summary
-    missing: list[str]  # units with no results yet
-    seconds: float  # training wall time summed over runs
-    episodes: pd.DataFrame  # every training episode: agent, opponent, seed, episode (from the curve's start), result
-    controls: pd.DataFrame  # the negative controls' curves (same runs, no update), kept apart from `curves`
-
-
-def load_runs(suite: Suite, scale: str, results: Path) -> Runs:
-    frames, extra, missing, seconds, played, controls = [], {}, [], 0.0, [], []
-    grouped = [(group.label, unit) for group in suite.train for unit in group_units(suite, group, scale, results)]
-    for label, unit in grouped:
-        out = Path(unit["out"])
-        if not (out / "curve.parquet").is_file():
-            missing.append(unit["key"])
-            continue
-        curve = pd.read_parquet(out / "curve.parquet")
-        if curve.empty:
-            missing.append(unit["key"])
-            continue
-        curve = curve.assign(
-            agent=unit["agent"], opponent=unit["opponent"], seed=unit["seed"], group=label,
-            episodes=curve["episodes"] - unit["eval_start"],
-        )  # fmt: skip
-        seconds += float(curve["train_seconds"].max())
-        if not unit.get("learn", True):
-            controls.append(curve)
-            continue
-        frames.append(curve)
-        if (out / "episodes.parquet").is_file():
-            ep = pd.read_parquet(out / "episodes.parquet")
-            played.append(ep.assign(agent=unit["agent"], opponent=unit["opponent"], seed=unit["seed"], group=label,
-                                    episode=ep["episode"] - unit["eval_start"]))  # fmt: skip
-        for path in sorted(out.glob("curve_*.parquet")):
-            name = path.stem.removeprefix("curve_")
-            tags = {"agent": unit["agent"], "opponent": unit["opponent"], "seed": unit["seed"], "group": label,
-                    "run": unit["key"]}  # fmt: skip
-            extra.setdefault(name, []).append(pd.read_parquet(path).assign(**tags))
-    matches = {}
-    for unit in tournament_units(suite, scale, results):
-        path = Path(unit["out"]) / "summary.json"
-        if path.is_file():
-            matches[unit["label"]] = json.loads(path.read_text())
-        else:
-            missing.append(unit["key"])
-    missing += [unit["key"] for unit in graph_game_units(suite, scale, results) if not graph_game_done(unit)]
-    curves = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
-    extra_frames = {k: pd.concat(v, ignore_index=True) for k, v in extra.items()}
-    episodes = pd.concat(played, ignore_index=True) if played else pd.DataFrame()
-    control_curves = pd.concat(controls, ignore_index=True) if controls else pd.DataFrame()
-    return Runs(curves, extra_frames, matches, missing, seconds, episodes, control_curves)
-
-
-def final_points(curves: pd.DataFrame, agent: str, at: int | None = None) -> pd.DataFrame:
-    """Each run's curve point at `at` episodes (default: its last point)."""
-    df = curves[curves["agent"] == agent]
-    if at is None:
-        return df.loc[df.groupby("seed")["episodes"].idxmax()]
-    return df[df["episodes"] == at]
 
 
 def suite_results(suite: Suite, scale: str, results: Path) -> Path:

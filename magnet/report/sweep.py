@@ -19,8 +19,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from ..harness.tasks import MEASURES  # noqa: E402
+from ..products import makes  # noqa: E402
 from ..stats import wilson  # noqa: E402
-from ..suite import Budget, Suite  # noqa: E402
+from ..suite import Suite  # noqa: E402
+from .inputs import Inputs  # noqa: E402
 from .runs import Runs  # noqa: E402
 
 COLUMNS = ["group", "setting", "seed", "episodes", "core_seconds", "count", "games", "rate", "lo", "hi"]
@@ -79,7 +81,9 @@ def summary(frame: pd.DataFrame) -> tuple[pd.DataFrame, float]:
     return pd.DataFrame(rows), budget
 
 
-def write_update_ratio(suite: Suite, runs: Runs, budget: Budget, scale: str, out: Path) -> list[Path]:
+@makes("update-ratio")
+def write_update_ratio(inputs: Inputs) -> list[Path]:
+    suite, runs, budget, scale, out = inputs.suite, inputs.runs, inputs.budget, inputs.scale, inputs.out
     frame = sweep_frame(suite, runs)
     name = suite.name
     md, csv = out / f"{name}.md", out / f"{name}.csv"

@@ -7,9 +7,10 @@ from pathlib import Path
 import pandas as pd
 
 from ..model.config import SWITCH_LABELS, VARIANTS
+from ..products import makes
 from ..stats import RATE_INTERVAL_METHOD, rate_over_runs
-from ..suite import Budget
 from .gate import LEVEL_LABELS, gate_row, learning_gate, runs_text
+from .inputs import Inputs
 from .levels import read_levels
 from .runs import Runs, final_points, paper_results
 
@@ -119,7 +120,9 @@ def _latex(frame: pd.DataFrame, caption: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_table1(runs: Runs, agents: list[str], budget: Budget, scale: str, out: Path) -> list[Path]:
+@makes("table1")
+def write_table1(inputs: Inputs) -> list[Path]:
+    runs, agents, budget, scale, out = inputs.runs, inputs.suite.agents(), inputs.budget, inputs.scale, inputs.out
     levels = read_levels(Path(out).parent, scale)
     where = (
         f" Levels: fixed agents as team A against the heuristic team on the same evaluation seeds (the levels "

@@ -1,0 +1,232 @@
+"""What a training run is: one dataclass, the only definition of a run's settings.
+
+`train(settings)` takes it, `magnet-bench train`'s flags are made from its
+fields (`add_arguments`, `from_arguments`), a suite's training unit is one
+(suites write only what differs), and the run's manifest and checkpoints store
+it. With the same settings a run gives the same weights, curve and records.
+Episode counts are named by stage: `episodes` are the decision stage's (every
+episode of a learner without a graph stage), `graph_episodes` MAGnet's graph
+pre-training (stage 1) before them (docs/training.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from typing import Any
+
+from .seeding import EVALUATION_ROOT
+from .tasks import TASKS, check_task
+
+PROFILES = ("paper", "cpu")
+CURRICULUM = ("static", "mover", "random", "heuristic")  # the default curriculum: stand, move, bomb, play
+# Promotion above 80% wins against the stage: four games in five, well clear of chance even on 100 evaluation
+# games (Wilson lower bound 71%), yet short of 100% so a stage's own randomness cannot hold training back.
+PROMOTE_AT = 0.8
+
+
+def _option(default: Any = dataclasses.MISSING, help: str = "", **cli: Any) -> Any:
+    """A field with its command-line help (and how the flag reads it, where not plain `--name VALUE`)."""
+    kwargs = {"default_factory": dict} if default == {} else {"default": default}
+    if default is dataclasses.MISSING:
+        kwargs = {}
+    return field(**kwargs, metadata={"help": help, **cli})
+
+
+def _key_values(pairs: list[str]) -> dict:
+    """KEY=VALUE (repeatable) -> {key: JSON value or raw text}."""
+    out = {}
+    for pair in pairs:
+        key, sep, text = pair.partition("=")
+        if not sep or not key:
+            raise ValueError(f"takes key=value, got {pair!r}")
+        try:
+            out[key] = json.loads(text)
+        except json.JSONDecodeError:
+            out[key] = text
+    return out
+
+
+def _names(text: str) -> tuple[str, ...]:
+    return tuple(text.split(","))
+
+
+@dataclass(frozen=True)
+class TrainSettings:
+    """One training run: the learner, its budget by stage, its opponents, its evaluation and its seeds."""
+
+    agent: str = _option(help="a registered learner (see `magnet-bench agents`)", positional=True)
+    episodes: int = _option(help="decision-stage training episodes (for a learner without a graph stage: all)")
+    graph_episodes: int | None = _option(
+        None, "graph pre-training (stage 1) episodes before the decision stage, MAGnet's only (default: the "
+        "learner's profile; 0 for every other learner)"
+    )  # fmt: skip
+    profile: str = _option("cpu", "hyper-parameter profile", choices=PROFILES)
+    seed: int = _option(0, "root seed of the run")
+    batch_games: int = _option(16, "games played side by side")
+    eval_every: int | None = _option(None, "episodes between evaluations (default: all episodes / 20, at least one "
+                                     "round)")  # fmt: skip
+    eval_games: int = _option(100, "greedy games per evaluation")
+    eval_seed: int = _option(EVALUATION_ROOT, "root of the fixed evaluation seeds")
+    eval_batch: int = _option(64, "evaluation games per batch")
+    eval_start: int | None = _option(None, "first evaluation, in episodes (default: the start of the decision stage)")
+    opponent: str = _option("heuristic", "the fixed team, or the other learner with --opponent-learns")
+    overrides: dict = _option({}, "override a config value of the learner", flag="--set", parse=_key_values)
+    opponent_learns: bool = _option(False, "the opponent is a learner training at the same time (head to head)")
+    opponent_overrides: dict = _option({}, "override a config value of the learning opponent", flag="--opponent-set",
+                                       parse=_key_values)  # fmt: skip
+    eval_opponent: str | None = _option(None, "the evaluation curve's team (default: the fixed team, or the "
+                                        "curriculum's last; the heuristic team head to head)")  # fmt: skip
+    task: str = _option("standard", "how games start (escape: all four agents on a fresh bomb, a learning check)",
+                        choices=TASKS)  # fmt: skip
+    learn: bool = _option(True, "the negative control: play the same run, never update", flag="--no-learning")
+    curriculum: tuple[str, ...] | None = _option(
+        None, f"fixed teams in order, replacing --opponent; the next from the round after an evaluation won above "
+        f"--promote-at against the current one (bare flag: {','.join(CURRICULUM)})", const=CURRICULUM,
+        parse=_names, metavar="A,B,...",
+    )  # fmt: skip
+    promote_at: float = _option(PROMOTE_AT, "the curriculum's promotion threshold, a win rate", metavar="RATE")
+
+    def __post_init__(self) -> None:
+        if self.curriculum is not None:  # JSON and checkpoints give a list back
+            object.__setattr__(self, "curriculum", tuple(self.curriculum))
+
+    @property
+    def stage1(self) -> int:
+        """Graph pre-training episodes (0 until `resolved` has read the learner's profile)."""
+        return int(self.graph_episodes or 0)
+
+    @property
+    def total_episodes(self) -> int:
+        """Every episode the run plays: graph pre-training, then the decision stage."""
+        return self.stage1 + int(self.episodes)
+
+    @property
+    def first_evaluation(self) -> int:
+        return self.stage1 if self.eval_start is None else int(self.eval_start)
+
+    def check(self) -> TrainSettings:
+        from .. import agents as registry
+
+        if self.profile not in PROFILES:
+            raise ValueError(f"unknown profile {self.profile!r}; use one of {', '.join(PROFILES)}")
+        for name in ("batch_games", "eval_games", "eval_batch"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+        for name in ("episodes", "graph_episodes"):
+            if getattr(self, name) is not None and int(getattr(self, name)) < 0:
+                raise ValueError(f"{name} must be at least 0, got {getattr(self, name)}")
+        if self.total_episodes < 1:
+            raise ValueError(f"a run needs at least one episode, got {self.episodes} (and {self.stage1} graph)")
+        if self.eval_every is not None and int(self.eval_every) < 1:
+            raise ValueError(f"eval_every must be at least 1, got {self.eval_every}")
+        if not 0 <= self.first_evaluation <= self.total_episodes:
+            raise ValueError(f"eval_start must be in 0..{self.total_episodes} (all episodes), got {self.eval_start}")
+        check_task(self.task)
+        if self.curriculum is not None:
+            if not self.curriculum:
+                raise ValueError("the curriculum needs at least one opponent")
+            if self.opponent_learns:
+                raise ValueError("a curriculum is a list of fixed teams; it cannot train against a learning opponent")
+            unknown = [name for name in self.curriculum if name not in registry.names()]
+            if unknown:
+                raise ValueError(f"unknown agent(s) in the curriculum: {', '.join(map(repr, unknown))}; known "
+                                 f"agents: {', '.join(registry.names())}")  # fmt: skip
+        if not float(self.promote_at) >= 0:
+            raise ValueError(f"promote_at must be a win rate of at least 0 (above 1: never promote), got "
+                             f"{self.promote_at}")  # fmt: skip
+        return self
+
+    def evaluation_points(self) -> list[int]:
+        """Episode counts (of all episodes) at which the greedy agent is evaluated and a checkpoint is taken."""
+        total, start = self.total_episodes, self.first_evaluation
+        every = int(self.eval_every) if self.eval_every is not None else max(self.batch_games, total // 20)
+        points = set(range(start, total + 1, every)) | {total}
+        return sorted(p for p in points if p > 0 or start == 0)
+
+    def to_json(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_json(cls, data: dict) -> TrainSettings:
+        """Settings stored by a run (its manifest or a checkpoint); unknown keys are an error naming them."""
+        if "graph_episodes" not in data:  # stored before the stages had names: episodes counted both
+            data = _named_stages(data)
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"unknown run setting(s) {', '.join(unknown)}")
+        return cls(**data)
+
+
+def _named_stages(data: dict) -> dict:
+    """Settings stored when `episodes` counted every episode and MAGnet's stage 1 was a config override."""
+    overrides = dict(data.get("overrides") or {})
+    rival = {k: v for k, v in (data.get("opponent_overrides") or {}).items() if k != "stage1_episodes"}
+    graph = overrides.pop("stage1_episodes", None)
+    stage1, start = int(graph or 0), data.get("eval_start")
+    return {
+        **data,
+        "overrides": overrides,
+        "opponent_overrides": rival,
+        "graph_episodes": graph,
+        "episodes": int(data["episodes"]) - stage1,
+        "eval_start": None if start == stage1 else start,
+    }
+
+
+# -- the command line, made from the fields ---------------------------------------------------------
+
+
+def _flag(f: dataclasses.Field) -> str:
+    return f.metadata.get("flag", "--" + f.name.replace("_", "-"))
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """One option per field of `TrainSettings`, with its help and default (`magnet-bench train`)."""
+    for f in dataclasses.fields(TrainSettings):
+        meta, default = f.metadata, f.default
+        help_text = meta["help"]
+        if meta.get("positional"):
+            parser.add_argument(f.name, help=help_text)
+            continue
+        kwargs: dict[str, Any] = {"dest": f.name}
+        if f.type == "bool":
+            kwargs["action"] = "store_false" if default else "store_true"
+        elif "parse" in meta and f.default_factory is dict:
+            kwargs.update(action="append", default=[], metavar="KEY=VALUE")
+        else:
+            kwargs["type"] = meta.get("parse") or _value_type(f.type)
+            if "const" in meta:
+                kwargs.update(nargs="?", const=meta["const"])
+            if "choices" in meta:
+                kwargs["choices"] = meta["choices"]
+            if "metavar" in meta:
+                kwargs["metavar"] = meta["metavar"]
+            if default is dataclasses.MISSING:
+                kwargs["required"] = True
+            else:
+                kwargs["default"] = default
+                if default is not None:
+                    help_text += f" (default {default:g})" if isinstance(default, float) else f" (default {default})"
+        parser.add_argument(_flag(f), help=help_text, **kwargs)
+
+
+def _value_type(annotation: str):
+    return int if annotation.startswith("int") else float if annotation.startswith("float") else str
+
+
+def from_arguments(args: argparse.Namespace) -> TrainSettings:
+    """The settings the parsed flags of `add_arguments` give; a malformed KEY=VALUE is a ValueError naming it."""
+    values = {}
+    for f in dataclasses.fields(TrainSettings):
+        value = getattr(args, f.name)
+        if f.default_factory is dict:
+            try:
+                value = f.metadata["parse"](value)
+            except ValueError as e:
+                raise ValueError(f"{_flag(f)} {e}") from None
+        values[f.name] = value
+    return TrainSettings(**values)
