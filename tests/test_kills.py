@@ -33,8 +33,8 @@ import torch
 
 from magnet.harness.checkpoint import list_checkpoints, load_checkpoint
 from magnet.harness.store import FAULT_ENV, TournamentStore, WriteError, atomic_write_bytes, atomic_write_json
-from magnet.harness.training import TIMING_COLUMNS
-from magnet.suite import unit_done
+from magnet.harness.training import TIMING_COLUMNS, TrainSettings
+from magnet.suite import TrainUnit, unit_done
 
 ROOT = Path(__file__).resolve().parent.parent
 KILLS = int(os.environ.get("MAGNET_KILLS", "3"))
@@ -314,7 +314,7 @@ def test_killed_after_the_last_checkpoint_before_its_tables(references, tmp_path
     """Killed just after the final checkpoint took its name (the sixth: every 4 of 24 episodes), before its
     tables: the run is at its budget, yet a suite must not count it done, and the resume must leave the tables."""
     ref = references("train")[0]
-    unit = {"out": str(tmp_path / "r"), "episodes": 24}
+    unit = TrainUnit("r", TrainSettings("dqn", 24), str(tmp_path / "r"))  # the run of TRAIN, as a suite sees it
     killed, what, _ = _attempt(JOBS["train"], tmp_path, None, 0.0, fault="checkpoint-renamed:6")
     assert killed == 1, what
     assert (

@@ -113,6 +113,6 @@ def test_a_learner_that_passes_the_first_rung_is_graded_on_the_next_with_its_con
     row = pd.read_csv(results / "smoke" / "ladder.csv").set_index("agent").loc["ppo"]
     assert row["a"] == True and row["b"] in (True, False)  # noqa: E712 - stored bools
     assert not pd.isna(row["heuristic_win"])  # rung (b)'s pooled win rate against the heuristic team
-    shutil.rmtree(second[0]["out"])  # as if the ladder had been stopped before this run
+    shutil.rmtree(second[0].out)  # as if the ladder had been stopped before this run
     frame = ladder_frame(suite, load_runs(suite, "smoke", results)).set_index("agent")
     assert frame.loc["ppo", "a"] == True and frame.loc["ppo", "b"] == NOT_RUN  # noqa: E712

@@ -268,7 +268,7 @@ def test_greedy_player_plays_whole_games_deterministically():
 def test_trains_through_the_harness(tmp_path):
     small = {"graph_batch": 4, "batch_size": 4, "warmup_steps": 2, "graph_update_every": 16, "ddpg_update_every": 4}
     settings = TrainSettings("magnet", episodes=1, graph_episodes=1, batch_games=1, eval_games=2, eval_every=2,
-                             opponent="random", overrides=small)  # fmt: skip
+                             eval_start=0, opponent="random", overrides=small)  # fmt: skip
     result = train(settings, out=tmp_path / "run")
     assert isinstance(result.learner, MAGnetLearner)
     assert result.learner.counters["graph_updates"] > 0 and result.learner.counters["ddpg_updates"] > 0

@@ -45,7 +45,8 @@ def test_event_targets_set_the_event_part():
 
 
 def test_stage_one_probes_at_block_ends_survive_resume_and_leave_training_alone(tmp_path):
-    kwargs = dict(episodes=0, graph_episodes=8, batch_games=4, eval_every=4, eval_games=4, opponent="random", seed=3)
+    kwargs = dict(episodes=0, graph_episodes=8, eval_start=0, batch_games=4, eval_every=4, eval_games=4,
+                  opponent="random", seed=3)  # fmt: skip
     full = train(TrainSettings("magnet", overrides=STAGE1, **kwargs), out=tmp_path / "full")
     probes = full.learner.curves()["graph_probe"]
     assert [p["episodes"] for p in probes] == [0, 4, 8]
@@ -68,8 +69,8 @@ def test_stage_one_probes_at_block_ends_survive_resume_and_leave_training_alone(
 def test_probes_and_evaluations_against_the_heuristic_team_keep_apart():
     """The probe plays the evaluation's opponent on another batch size: it needs its own heuristic agent (whose
     memory is sized to one batch), or every evaluation game would end at step 0 on the opponent's error."""
-    settings = TrainSettings("magnet", episodes=0, graph_episodes=4, batch_games=2, eval_every=4, eval_games=6,
-                             opponent="heuristic", seed=0, overrides=STAGE1)  # fmt: skip
+    settings = TrainSettings("magnet", episodes=0, graph_episodes=4, eval_start=0, batch_games=2, eval_every=4,
+                             eval_games=6, opponent="heuristic", seed=0, overrides=STAGE1)  # fmt: skip
     result = train(settings)
     assert result.curve["games"].tolist() == [6, 6] and (result.curve["mean_length"] > 0).all()
     assert [p["episodes"] for p in result.learner.curves()["graph_probe"]] == [0, 4]

@@ -13,7 +13,8 @@ import torch
 from baselines.ppo import PPOLearner, gae
 from magnet.agents import describe, make, register
 from magnet.harness.checkpoint import list_checkpoints, load_checkpoint
-from magnet.harness.training import TIMING_COLUMNS, TrainSettings, load_learner, train
+from magnet.harness.learners import load_learner
+from magnet.harness.training import TIMING_COLUMNS, TrainSettings, train
 from magnet.pommerman import BatchedPommerman
 
 RUN = dict(episodes=32, batch_games=8, eval_every=16, eval_games=8, opponent="static", task="escape", seed=3)
