@@ -19,7 +19,7 @@ help:
 	@echo "make table1 | figure-baselines | figure-modules | figure-graph-evaluation | figure-graph-loss | figure-graph-vis | paper  [SCALE=...] [WORKERS=N]"
 	@echo "make figure-ppo [SCALE=...]   PPO against the heuristic team (an addition to the paper's agents)"
 	@echo "make update-ratio [SCALE=...] DQN's learning per core-second at four update-to-data ratios"
-	@echo "make levels  reference levels: static, mover, random, dodger, heuristic vs the heuristic team [SCALE=...]"
+	@echo "make levels  reference levels: static, mover, random, dodger, heuristic, filtered and not, vs the heuristic team [SCALE=...]"
 	@echo "make ladder  the learning ladder: which rung each learner reaches (escape, > always stop, > dodger, > 50%) [SCALE=cpu]"
 	@echo "make smoke   the CI regression suite against results/reference/smoke/ (smoke-update rewrites it)"
 

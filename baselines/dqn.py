@@ -12,6 +12,12 @@ The replay holds the seat's three int8 maps (board, bomb blast strength, bomb
 life), its position, seat and previous action, not encoded planes, so a
 paper-sized buffer fits in memory; sampled entries are encoded with the same
 `encode_e4` that acting uses.
+
+`action_filter` (off by default, a departure from the paper; on, the run's config and the descriptions say so)
+masks Q with the action filter (magnet.agents.action_filter): the greedy argmax, theta_fixed's included, and the
+exploring random action range over the actions that do not lead to certain death, and the TD target's max runs
+over the next state's safe actions, whose mask each transition keeps in the replay (`next_safe`, a column only
+with the filter on, so a run with it off draws, stores and learns exactly as before).
 """
 
 from __future__ import annotations
@@ -25,13 +31,17 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from magnet.agents.action_filter import safe_actions
 from magnet.agents.base import Agent, Learner, TrainStep
 from magnet.agents.blocks import Tower
 from magnet.agents.encodings import encode_e4
 from magnet.agents.learning import (
     ReplayBuffer,
+    acting_safe,
+    check_switch,
     checkpoint_parts,
     make_config,
+    masked,
     numpy_generator,
     resolve_device,
     restore_parts,
@@ -59,6 +69,7 @@ class DQNConfig:
     eps_fraction: float = 0.1
     total_episodes: int = 2_000  # the run's training budget (the harness passes its own)
     huber_delta: float = 1.0
+    action_filter: bool = False  # mask Q with the action filter, acting and in the target (module docstring)
 
 
 PROFILES = {
@@ -100,12 +111,24 @@ class QNetwork(Tower):
 
 
 @torch.no_grad()
-def greedy_actions(net: QNetwork, planes: np.ndarray, prev_action: np.ndarray, device: torch.device) -> np.ndarray:
-    """argmax_a Q(s, a) of the rows given (the network in eval mode: running BN statistics)."""
+def greedy_actions(
+    net: QNetwork, planes: np.ndarray, prev_action: np.ndarray, device: torch.device, safe: np.ndarray | None = None
+) -> np.ndarray:
+    """argmax_a Q(s, a) of the rows given (the network in eval mode: running BN statistics), over the actions
+    `safe` (bool[rows, 6], the action filter's) keeps, or over all six without it."""
     if len(planes) == 0:
         return np.zeros(0, dtype=np.int64)
     q = net(torch.from_numpy(planes).to(device), torch.from_numpy(prev_action).to(device))
-    return q.argmax(dim=1).cpu().numpy()
+    return masked(q, None if safe is None else torch.from_numpy(safe).to(device)).argmax(dim=1).cpu().numpy()
+
+
+def random_safe(rng: np.random.Generator, safe: np.ndarray | None, n: int) -> np.ndarray:
+    """n uniform random actions, each among its row's safe actions (bool[n, 6]; all six without a mask): the
+    unmasked draw is the one exploration always made, so a run without the filter draws as before."""
+    if safe is None:
+        return rng.integers(0, NUM_ACTIONS, size=n)
+    pick = rng.integers(0, safe.sum(axis=1))  # the pick-th safe action of each row (safe is never all False)
+    return np.argmax(np.cumsum(safe, axis=1) > pick[:, None], axis=1)
 
 
 def encode_stored(maps: np.ndarray, position: np.ndarray, seat: np.ndarray, prev: np.ndarray):
@@ -171,6 +194,9 @@ class DQNLearner(Learner):
 
     def __init__(self, profile: str = "cpu", seed: int = 0, device: str = "cpu", **overrides) -> None:
         self.config: DQNConfig = make_config(PROFILES, profile, overrides)
+        check_switch("action_filter", self.config.action_filter)
+        if self.config.action_filter:
+            self.description = f"{self.description}; with the action filter"
         self.seed = int(seed)
         self.device = resolve_device(device)
         with seeded_init(self.seed, INIT_KEY):
@@ -180,20 +206,20 @@ class DQNLearner(Learner):
         self.fixed = copy.deepcopy(self.q).requires_grad_(False)  # theta_fixed: the teammate's policy
         self.optimizer = torch.optim.Adam(self.q.parameters(), lr=self.config.learning_rate)
         cells = (MAPS_KEPT, BOARD, BOARD)
-        self.replay = ReplayBuffer(
-            self.config.replay_capacity,
-            {
-                "maps": (cells, np.int8),
-                "position": ((2,), np.int8),
-                "seat": ((), np.int8),
-                "prev": ((), np.int8),
-                "action": ((), np.int8),
-                "reward": ((), np.float32),
-                "done": ((), np.bool_),
-                "next_maps": (cells, np.int8),
-                "next_position": ((2,), np.int8),
-            },
-        )
+        fields = {
+            "maps": (cells, np.int8),
+            "position": ((2,), np.int8),
+            "seat": ((), np.int8),
+            "prev": ((), np.int8),
+            "action": ((), np.int8),
+            "reward": ((), np.float32),
+            "done": ((), np.bool_),
+            "next_maps": (cells, np.int8),
+            "next_position": ((2,), np.int8),
+        }
+        if self.config.action_filter:  # the next state's safe actions, for the target's max
+            fields["next_safe"] = ((NUM_ACTIONS,), np.bool_)
+        self.replay = ReplayBuffer(self.config.replay_capacity, fields)
         self.explore_rng = numpy_generator(self.seed, EXPLORE_KEY)
         self.replay_rng = numpy_generator(self.seed, REPLAY_KEY)
         self.gradient_steps = 0
@@ -261,7 +287,8 @@ class DQNLearner(Learner):
             self.fixed_round = latest
 
     def act(self, obs: Observations, seats: np.ndarray, acting: np.ndarray, streams: GameStreams) -> np.ndarray:
-        """Trainee eps-greedy with theta, teammate greedy with theta_fixed (greedy theta for both in eval mode)."""
+        """Trainee eps-greedy with theta, teammate greedy with theta_fixed (greedy theta for both in eval mode);
+        with the action filter every choice, greedy or random, is among the seat's safe actions."""
         seats = np.asarray(seats, dtype=np.int64)
         acting = np.asarray(acting, dtype=np.bool_)
         B = seats.shape[0]
@@ -272,17 +299,20 @@ class DQNLearner(Learner):
             return out
         planes, one_hot = encode_e4(obs, seats, s.prev[:B])
         if not self.training:
-            out[acting] = greedy_actions(self.q, planes[acting], one_hot[acting], self.device)
+            safe = acting_safe(obs, seats, acting, self.config.action_filter)
+            out[acting] = greedy_actions(self.q, planes[acting], one_hot[acting], self.device, safe)
             return out
+        safe_all = safe_actions(obs, seats) if self.config.action_filter else None  # bool[B, 2, 6]
+        safe = lambda rows: None if safe_all is None else safe_all[rows]  # noqa: E731
         episode = s.episode[:B]
         trainee = acting & (np.arange(2)[None, :] == self.trainee_column(episode)[:, None])
         mate = acting & ~trainee
-        out[mate] = greedy_actions(self.fixed, planes[mate], one_hot[mate], self.device)
-        greedy = greedy_actions(self.q, planes[trainee], one_hot[trainee], self.device)
+        out[mate] = greedy_actions(self.fixed, planes[mate], one_hot[mate], self.device, safe(mate))
+        greedy = greedy_actions(self.q, planes[trainee], one_hot[trainee], self.device, safe(trainee))
         g, j = np.nonzero(trainee)
         n = len(g)
         explore = self.explore_rng.random(n) < self.epsilon(episode[g])
-        random_action = self.explore_rng.integers(0, NUM_ACTIONS, size=n)
+        random_action = random_safe(self.explore_rng, safe(trainee), n)
         out[g, j] = np.where(explore, random_action, greedy)
         # remember where each trainee transition starts
         sg = seats[g, j]
@@ -294,7 +324,9 @@ class DQNLearner(Learner):
         return out
 
     def observe(self, step: TrainStep) -> None:
-        """Store the trainee transitions that completed; remember every seat's executed action."""
+        """Store the trainee transitions that completed; remember every seat's executed action. With the action
+        filter each keeps its next state's safe actions; a terminal one's are stored too but never read (the
+        target's 1 - done zeroes them), and a dead seat's are all six (the filter keeps them for the dead)."""
         B = step.seats.shape[0]
         self.slots.grow(B)
         s = self.slots
@@ -305,6 +337,9 @@ class DQNLearner(Learner):
         g, j = np.nonzero(step.complete & s.open[:B])
         if len(g):
             seat = s.seat[g, j].astype(np.int64)
+            columns = {}
+            if self.config.action_filter:
+                columns["next_safe"] = safe_actions(step.obs, step.seats)[g, j]
             self.replay.add(
                 maps=s.maps[g, j],
                 position=s.position[g, j],
@@ -315,6 +350,7 @@ class DQNLearner(Learner):
                 done=step.terminal[g, j],
                 next_maps=step.obs.maps[g, seat, :MAPS_KEPT],
                 next_position=step.obs.position[g, seat],
+                **columns,
             )
             s.open[g, j] = False
         s.open[:B][step.game_done] = False
@@ -353,8 +389,11 @@ class DQNLearner(Learner):
         return float(loss.detach()), float(q_sa.detach().mean())
 
     def loss(self, batch: dict[str, np.ndarray], train: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
-        """The Huber loss on a batch of replay entries and Q(s, a); batch statistics when train, else running."""
+        """The Huber loss on a batch of replay entries and Q(s, a); batch statistics when train, else running.
+        With the action filter the target's max is over the next state's safe actions (the batch's `next_safe`)."""
         c, dev = self.config, self.device
+        if c.action_filter and "next_safe" not in batch:
+            raise ValueError("with the action filter on, the DQN loss needs each transition's next mask ('next_safe')")
         planes, one_hot = encode_stored(batch["maps"], batch["position"], batch["seat"], batch["prev"])
         next_planes, next_one_hot = encode_stored(
             batch["next_maps"], batch["next_position"], batch["seat"], batch["action"]
@@ -364,6 +403,8 @@ class DQNLearner(Learner):
         not_done = torch.from_numpy(~batch["done"]).to(dev, torch.float32)
         with torch.no_grad():
             next_q = self.target(torch.from_numpy(next_planes).to(dev), torch.from_numpy(next_one_hot).to(dev))
+            if c.action_filter:
+                next_q = masked(next_q, torch.from_numpy(batch["next_safe"]).to(dev))
             y = reward + c.gamma * not_done * next_q.max(dim=1).values
         self.q.train(train)
         try:
@@ -384,7 +425,7 @@ class DQNLearner(Learner):
         return {"loss": rows}
 
     def greedy_agent(self) -> Agent:
-        return DQNGreedyAgent(copy.deepcopy(self.q).eval(), self.device)
+        return DQNGreedyAgent(copy.deepcopy(self.q).eval(), self.device, self.config.action_filter)
 
     # -- checkpoints -------------------------------------------------------------
 
@@ -415,13 +456,17 @@ class DQNLearner(Learner):
 
 
 class DQNGreedyAgent(Agent):
-    """Both seats greedy with a snapshot of theta (running BN statistics); its own previous actions per slot."""
+    """Both seats greedy with a snapshot of theta (running BN statistics), over the safe actions when the learner
+    has the action filter on; its own previous actions per slot."""
 
     description = "DQN, greedy with a snapshot of the learner's Q-network"
 
-    def __init__(self, net: QNetwork, device: torch.device | str = "cpu") -> None:
+    def __init__(self, net: QNetwork, device: torch.device | str = "cpu", action_filter: bool = False) -> None:
         self.net = net
         self.device = torch.device(device)
+        self.action_filter = bool(action_filter)
+        if self.action_filter:
+            self.description = f"{self.description}; with the action filter"
         self.prev = np.full((0, 4), -1, dtype=np.int8)  # [slot, column]
 
     def _grow(self, num_slots: int) -> None:
@@ -444,6 +489,7 @@ class DQNGreedyAgent(Agent):
         out = np.zeros((B, k), dtype=np.int64)
         if acting.any():
             planes, one_hot = encode_e4(obs, seats, self.prev[:B, :k])
-            out[acting] = greedy_actions(self.net, planes[acting], one_hot[acting], self.device)
+            safe = acting_safe(obs, seats, acting, self.action_filter)
+            out[acting] = greedy_actions(self.net, planes[acting], one_hot[acting], self.device, safe)
             self.prev[:B, :k][acting] = out[acting]
         return out

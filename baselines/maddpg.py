@@ -16,6 +16,14 @@ so this is exactly two separate learners with two separate optimisers.
 
 Replay holds joint team steps. See `MADDPGLearner` for how per-learner
 terminal flags (the dead-agent rule) live inside those joint entries.
+
+`action_filter` (off by default, a departure from the paper; on, the run's config and the descriptions say so)
+masks each actor's logits with the action filter (magnet.agents.action_filter) before the Gumbel-softmax or the
+argmax: the actions that lead to certain death get a relaxed sample of 0, so they are never executed, in training
+or by the greedy player. Each joint entry then keeps both learners' masks (`safe`), so the update's actor step
+samples under the mask its state was played with and the target actors act under the next entry's (a column only
+with the filter on: a run with it off draws, stores and learns exactly as before). The logit penalty reads the
+unmasked logits, which stay the actor's own output.
 """
 
 from __future__ import annotations
@@ -29,13 +37,16 @@ import torch
 from torch import nn
 
 from magnet.agents import Agent, GameStreams, Learner, TrainStep
+from magnet.agents.action_filter import safe_actions
 from magnet.agents.encodings import FLAT_DIVISOR, FLAT_SIZE, encode_flat, flat_numerators
 from magnet.agents.learning import (
     ReplayBuffer,
+    check_switch,
     checkpoint_parts,
     frozen,
     gumbel_softmax,
     make_config,
+    masked,
     numpy_generator,
     polyak,
     resolve_device,
@@ -66,6 +77,7 @@ class MADDPGConfig:
     grad_clip: float = 0.5  # clip-by-norm of each gradient tensor, per learner (the reference's minimize_and_clip)
     logit_penalty: float = 1e-3  # weight of mean(l^2) in the actor loss
     gumbel_tau: float = 1.0
+    action_filter: bool = False  # mask the actors' logits with the action filter (module docstring)
 
 
 PROFILES = {
@@ -141,19 +153,32 @@ def _one_hot(actions: torch.Tensor) -> torch.Tensor:
     return torch.nn.functional.one_hot(actions.clamp_min(0), NUM_ACTIONS).float() * (actions >= 0)[..., None]
 
 
+def member_safe(obs: Observations, seats: np.ndarray, on: bool, device: torch.device) -> torch.Tensor | None:
+    """The action filter's bool[2, B, 6] for the learners' seats (member k: column k), laid out as the actors'
+    logits; None when the filter is off."""
+    if not on:
+        return None
+    return torch.from_numpy(np.ascontiguousarray(safe_actions(obs, seats).transpose(1, 0, 2))).to(device)
+
+
 class MADDPGGreedy(Agent):
-    """The evaluation player: argmax of each learner's actor logits, on a copy of the weights; draws nothing."""
+    """The evaluation player: argmax of each learner's actor logits (masked by the action filter when the
+    learner's is on), on a copy of the weights; draws nothing."""
 
     description = "MADDPG greedy player (argmax of the actors' logits)"
 
-    def __init__(self, actor: EnsembleMLP, device: torch.device) -> None:
+    def __init__(self, actor: EnsembleMLP, device: torch.device, action_filter: bool = False) -> None:
         self.actor = actor
         self.device = device
+        self.action_filter = bool(action_filter)
+        if self.action_filter:
+            self.description = f"{self.description}; with the action filter"
 
     @torch.no_grad()
     def act(self, obs: Observations, seats: np.ndarray, acting: np.ndarray, streams: GameStreams) -> np.ndarray:
         x = torch.from_numpy(encode_flat(obs, seats)).to(self.device).transpose(0, 1)  # [2, B, 372]
-        actions = self.actor(x).argmax(-1).T.cpu().numpy()
+        safe = member_safe(obs, seats, self.action_filter, self.device)
+        actions = masked(self.actor(x), safe).argmax(-1).T.cpu().numpy()
         return np.where(acting, actions, 0).astype(np.int64)
 
 
@@ -202,6 +227,9 @@ class MADDPGLearner(Learner):
         self.config = cfg = make_config(PROFILES, profile, overrides)
         if cfg.critic_scope not in CRITIC_SCOPES:
             raise ValueError(f"unknown critic_scope {cfg.critic_scope!r}; use one of {', '.join(CRITIC_SCOPES)}")
+        check_switch("action_filter", cfg.action_filter)
+        if cfg.action_filter:
+            self.description = f"{self.description}; with the action filter"
         self.seed = int(seed)
         self.device = resolve_device(device)
         views = {"all": 4, "team": 2, "paper": 1}[cfg.critic_scope]  # observations the critic reads
@@ -217,19 +245,19 @@ class MADDPGLearner(Learner):
         self.sample_rng = numpy_generator(self.seed, 3)
         self.act_gen = torch_generator(self.seed, 4, device=self.device)
         self.update_gen = torch_generator(self.seed, 5, device=self.device)
-        self.replay = ReplayBuffer(
-            cfg.replay_capacity,
-            {
-                "obs": ((4, FLAT_SIZE), np.int8),
-                "y": ((2, NUM_ACTIONS), np.float32),
-                "actions": ((4,), np.int8),
-                "seats": ((2,), np.int8),
-                "reward": ((2,), np.float32),
-                "done": ((2,), np.bool_),
-                "ready": ((2,), np.bool_),
-                "next": ((), np.int64),
-            },
-        )
+        fields = {
+            "obs": ((4, FLAT_SIZE), np.int8),
+            "y": ((2, NUM_ACTIONS), np.float32),
+            "actions": ((4,), np.int8),
+            "seats": ((2,), np.int8),
+            "reward": ((2,), np.float32),
+            "done": ((2,), np.bool_),
+            "ready": ((2,), np.bool_),
+            "next": ((), np.int64),
+        }
+        if cfg.action_filter:  # the learners' safe actions at the entry's state, as they acted on it
+            fields["safe"] = ((2, NUM_ACTIONS), np.bool_)
+        self.replay = ReplayBuffer(cfg.replay_capacity, fields)
         self.env_steps = 0  # team steps of running games observed
         self.ticks = 0  # env_steps // update_every already accounted for
         self.updates = 0
@@ -245,6 +273,7 @@ class MADDPGLearner(Learner):
         self.last_obs = np.zeros((slots, 4, FLAT_SIZE), np.int8)  # each seat's last observation while alive
         self.x = np.zeros((slots, 4, FLAT_SIZE), np.int8)  # x_t of the step being played
         self.y = np.zeros((slots, 2, NUM_ACTIONS), np.float32)  # learners' relaxed samples at t
+        self.safe = np.ones((slots, 2, NUM_ACTIONS), np.bool_)  # with the action filter: learners' masks at t
         self.alive = np.zeros((slots, 4), np.bool_)  # who was alive at t
         self.prev_pos = np.full(slots, -1, np.int64)  # ring position / serial of the slot's previous entry
         self.prev_serial = np.full(slots, -1, np.int64)
@@ -282,11 +311,13 @@ class MADDPGLearner(Learner):
 
     @torch.no_grad()
     def act(self, obs: Observations, seats: np.ndarray, acting: np.ndarray, streams: GameStreams) -> np.ndarray:
-        """Training: argmax of a Gumbel-softmax sample per acting seat (noise drawn only for those); eval: argmax."""
+        """Training: argmax of a Gumbel-softmax sample per acting seat (noise drawn only for those); eval: argmax;
+        with the action filter both over the logits masked to the seat's safe actions."""
         B = seats.shape[0]
         num = flat_numerators(obs, np.broadcast_to(_ALL_SEATS, (B, 4)))  # all four seats, for the critics
         own = self._decode(num[np.arange(B)[None, :], seats.T])  # [2, B, 372], member k's rows in one block
-        logits = self.actor(own)  # [2, B, 6]
+        safe = member_safe(obs, seats, self.config.action_filter, self.device)
+        logits = masked(self.actor(own), safe)  # [2, B, 6]
         if not self.training:
             return np.where(acting, logits.argmax(-1).T.cpu().numpy(), 0).astype(np.int64)
         if acting.all():  # the same draws in the same order as the masked form below, without its copies
@@ -301,6 +332,8 @@ class MADDPGLearner(Learner):
         self.last_obs[:B][alive] = num[alive]
         self.x[:B] = self.last_obs[:B]
         self.y[:B] = y
+        if safe is not None:
+            self.safe[:B] = safe.transpose(0, 1).cpu().numpy()
         self.alive[:B] = alive
         return np.where(acting, y.argmax(-1), 0).astype(np.int64)
 
@@ -318,10 +351,11 @@ class MADDPGLearner(Learner):
             actions = np.where(self.alive[g], step.actions[g], -1).astype(np.int8)  # alive at t = acted at t
             y = self.y[g] * step.acted[g][:, :, None]
             serial = self.replay.added + np.arange(g.size)
+            columns = {"safe": self.safe[g]} if self.config.action_filter else {}
             pos = self.replay.add(
                 obs=self.x[g], y=y, actions=actions, seats=step.seats[g].astype(np.int8),
                 reward=np.zeros((g.size, 2), np.float32), done=np.zeros((g.size, 2), np.bool_),
-                ready=np.zeros((g.size, 2), np.bool_), next=np.full(g.size, -1, np.int64),
+                ready=np.zeros((g.size, 2), np.bool_), next=np.full(g.size, -1, np.int64), **columns,
             )  # fmt: skip
             self.env_steps += int(g.size)
             # link the previous team step of these games to this one; its completed transitions become ready
@@ -381,7 +415,8 @@ class MADDPGLearner(Learner):
         return obs[np.arange(M)[:, None], np.arange(N), seats[[0, 1], :, [0, 1]]]  # member i: learner i's own
 
     def _batch(self, ready: np.ndarray) -> dict[str, torch.Tensor]:
-        """Learner i's minibatch in member i (leading axis 2): its own ready entries and their next entries."""
+        """Learner i's minibatch in member i (leading axis 2): its own ready entries and their next entries; with
+        the action filter also the masks its actor and the target actors sample under (`safe`, `safe_next`)."""
         n = self.config.minibatch
         idx = np.empty((2, n), np.int64)
         for i in range(2):
@@ -399,7 +434,12 @@ class MADDPGLearner(Learner):
         seat_mask = torch.nn.functional.one_hot(seats, 4).float()  # [2, N, learner column, seat]
         opponent_seat = 1 - seat_mask.sum(2)[..., None]  # [2, N, 4, 1]
         next_actions = t(nxt["actions"], torch.int64)
-        return {
+        masks = {}
+        if self.config.action_filter:
+            masks["safe"] = t(now["safe"][[0, 1], :, [0, 1]])  # member i: learner i's own mask at t
+            safe_next = np.stack([nxt["safe"][:, :, m] for m in range(2)])  # [m, i, N, 6], as own_next
+            masks["safe_next"] = t(safe_next.reshape(2, 2 * n, NUM_ACTIONS))
+        return masks | {
             "critic_obs": self._decode(self._critic_views(now["obs"], seats_np)),
             "critic_obs_next": self._decode(self._critic_views(nxt["obs"], seats_np)),
             "own": self._decode(own),
@@ -430,6 +470,7 @@ class MADDPGLearner(Learner):
         """r + gamma (1 - done) Q'(x', y'): learners' y' sampled from the target actors, opponents' y' logged."""
         cfg = self.config
         logits_next = self.target_actor(b["own_next"])  # member m: learner m's next observations, both batches
+        logits_next = masked(logits_next, b["safe_next"] if cfg.action_filter else None)
         y_next = gumbel_softmax(logits_next, self.update_gen, cfg.gumbel_tau).reshape(2, 2, -1, NUM_ACTIONS)
         y_next = y_next * b["learners_next"].permute(2, 0, 1)[..., None]  # a dead learner's y' is zero
         acts = self._actions(b, b["opp_next"], y_next[0], y_next[1])
@@ -452,7 +493,8 @@ class MADDPGLearner(Learner):
         self.critic_opt.step()
 
         logits = self.actor(b["own"])
-        y_new = gumbel_softmax(logits, self.update_gen, cfg.gumbel_tau)  # reparameterised
+        safe = b["safe"] if cfg.action_filter else None
+        y_new = gumbel_softmax(masked(logits, safe), self.update_gen, cfg.gumbel_tau)  # reparameterised
         y0 = torch.stack([y_new[0], y[1, :, 0]])  # learner i's own batch takes its fresh sample, the other's stored y
         y1 = torch.stack([y[0, :, 1], y_new[1]])
         with frozen(self.critic):  # the actor loss differentiates through the critic, not into it
@@ -476,7 +518,8 @@ class MADDPGLearner(Learner):
     # -- evaluation, curves and checkpoints -------------------------------------
 
     def greedy_agent(self) -> Agent:
-        return MADDPGGreedy(copy.deepcopy(self.actor).requires_grad_(False).eval(), self.device)
+        actor = copy.deepcopy(self.actor).requires_grad_(False).eval()
+        return MADDPGGreedy(actor, self.device, self.config.action_filter)
 
     def curves(self) -> dict[str, list[dict]]:
         return {"losses": list(self.history)}

@@ -51,12 +51,13 @@ import torch
 from torch import nn
 
 from magnet.agents import Agent, GameStreams, Learner, TrainStep
-from magnet.agents.action_filter import safe_actions
 from magnet.agents.encodings import FLAT_SIZE, encode_flat
 from magnet.agents.learning import (
+    acting_safe,
     check_switch,
     checkpoint_parts,
     make_config,
+    masked,
     resolve_device,
     restore_parts,
     seeded_init,
@@ -116,17 +117,6 @@ def mlp(sizes: tuple[int, ...], out_std: float) -> nn.Sequential:
         nn.init.zeros_(layer.bias)
         layers += [layer] if last else [layer, nn.Tanh()]
     return nn.Sequential(*layers)
-
-
-def masked(logits: torch.Tensor, safe: torch.Tensor | None) -> torch.Tensor:
-    """`logits` with the filter's removed actions (`safe` False) at the dtype's lowest finite value: probability
-    0, yet log-probabilities, entropy and gradients stay finite (at -inf, p log p would be 0 * -inf = NaN)."""
-    return logits if safe is None else logits.masked_fill(~safe, torch.finfo(logits.dtype).min)
-
-
-def acting_safe(obs: Observations, seats: np.ndarray, acting: np.ndarray, on: bool) -> np.ndarray | None:
-    """bool[acting seats, 6] of the action filter, in np.nonzero order (None when the filter is off)."""
-    return safe_actions(obs, seats)[acting] if on else None
 
 
 def gae(

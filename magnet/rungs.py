@@ -9,11 +9,20 @@ two. A control must fail the same test (against the untrained policy and the ran
 passes means something other than learning moved the measure. The measure is the task's
 (`magnet.harness.tasks.MEASURES`: both agents alive on the escape task, the win in the reference game).
 
+(f) fight: the same learning check on a fight task (`magnet.harness.tasks`: each agent starts a few cells
+from an opponent of the always-stop team; a game is won only by killing both, a tie after a short cap), judged
+on the win; between (a) and (b), a learner shows it can kill before it is asked to beat the heuristic team.
+
 (b) against the heuristic team, the pooled final greedy win %'s Wilson lower bound lies above the always-stop
 level's upper bound: the learning gate, which the reports also ask of every learner a claim compares (a
 learner that never beats standing still has learned nothing a win rate can show). (c) the same above the
 dodger level's upper bound; (d) above 50%: the learner beats the heuristic team. The levels are fixed agents'
 matches against the heuristic team on the same evaluation games.
+
+A learner that plays through the action filter (`action_filter = true`) is judged against the filtered levels
+(`filtered:agent=static`, `filtered:agent=dodger`, `filtered:agent=random`: the same fixed agents through the same
+filter): what the filter gives for free is not counted as learned. Its rung is not judged where the suite did
+not play the filtered level. The ladder names it "<agent> + filter" and gates it apart from the unfiltered one.
 
 A ladder suite is gated: a group's learners train only where they passed every earlier group, so a learner
 that fails a rung costs nothing more. The runner reads that decision from here, below the reports, which
@@ -24,7 +33,7 @@ from __future__ import annotations
 
 import pandas as pd
 
-from .harness.tasks import MEASURES
+from .harness.tasks import FIGHT_DISTANCES, MEASURES
 from .runs import Runs, final_points
 from .stats import wilson
 from .suite import Suite, TrainGroup
@@ -34,13 +43,14 @@ MIN_SEEDS = 2
 RANDOM_TEAM = "random"
 COMPARED = ("untrained", "trained", "random", "control")
 CHECK_COLUMNS = [
-    *("agent", "opponent", "task", "measure", "seed", "episodes"),
+    *("agent", "learner", "filtered", "opponent", "task", "measure", "seed", "episodes"),
     *(f"{name}_{k}" for name in COMPARED for k in ("count", "games", "rate", "lo", "hi")),
     *("passes", "control_passes"),
 ]
-RUNGS = ("a", "b", "c", "d")
+RUNGS = ("a", "f", "b", "c", "d")  # in the order a learner takes them
 RUNG_NAMES = {
     "a": "escape the opening bomb (learning check with negative control)",
+    "f": "fight: kill the always-stop team from a near start (learning check with negative control)",
     "b": "beat always stop against the heuristic team",
     "c": "beat the dodger level",
     "d": "beat the heuristic team (> 50% wins)",
@@ -66,6 +76,11 @@ def levels_frame(suite: Suite, runs: Runs) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=LEVEL_COLUMNS)
 
 
+def level_name(agent: str, filtered: bool) -> str:
+    """The level a learner is judged against: the fixed agent, or the same agent through the action filter."""
+    return f"filtered:agent={agent}" if filtered else agent
+
+
 def level(frame: pd.DataFrame | None, agent: str) -> dict | None:
     """The levels row of `agent` (team A's name) as a dict; None when it is not in the table."""
     if frame is None:
@@ -86,9 +101,11 @@ def _point(row: pd.Series, measure: str) -> dict:
 
 
 def _random_level(suite: Suite, runs: Runs, group: TrainGroup, measure: str) -> dict | None:
-    """The uniformly random team's summary against the group's opponent on its task, if the suite plays it."""
+    """The uniformly random team's summary (through the filter, for a filtered group) against the group's
+    opponent on its task, if the suite plays it."""
+    team = level_name(RANDOM_TEAM, group.filtered)
     for match in suite.tournaments:
-        if (match.team_a, match.team_b, match.task) == (RANDOM_TEAM, group.opponent, group.task):
+        if (match.team_a, match.team_b, match.task) == (team, group.opponent, group.task):
             summary = runs.matches.get(match.label)
             if summary is None:
                 return None
@@ -97,6 +114,16 @@ def _random_level(suite: Suite, runs: Runs, group: TrainGroup, measure: str) -> 
             return {"count": int(summary[key]), "games": int(summary["games"]),
                     "rate": 100 * summary[f"{measure}_rate"], "lo": 100 * lo, "hi": 100 * hi}  # fmt: skip
     return None
+
+
+def _of_group(curves: pd.DataFrame, group: TrainGroup, *agents: str) -> pd.DataFrame:
+    """The rows of `curves` that `agents` of `group` trained (its label keeps two groups of one agent apart)."""
+    if curves.empty:
+        return curves
+    mine = curves["agent"].isin(agents) & (curves["opponent"] == group.opponent)
+    if "group" in curves:
+        mine &= curves["group"] == group.label
+    return curves[mine]
 
 
 def learning_check_frame(suite: Suite, runs: Runs) -> pd.DataFrame:
@@ -108,19 +135,20 @@ def learning_check_frame(suite: Suite, runs: Runs) -> pd.DataFrame:
         measure = MEASURES[group.task]
         rand = _random_level(suite, runs, group, measure)
         for agent in group.agents:
-            mine = runs.curves[(runs.curves["agent"] == agent) & (runs.curves["opponent"] == group.opponent)]
+            mine = _of_group(runs.curves, group, agent)
             for seed, curve in mine.groupby("seed"):
                 untrained = _point(curve.loc[curve["episodes"].idxmin()], measure)
                 trained = _point(curve.loc[curve["episodes"].idxmax()], measure)
                 control = None
                 if not runs.controls.empty:
-                    c = runs.controls[(runs.controls["agent"] == agent) & (runs.controls["seed"] == seed)
-                                      & (runs.controls["opponent"] == group.opponent)]  # fmt: skip
+                    c = _of_group(runs.controls, group, agent)
+                    c = c[c["seed"] == seed]
                     if len(c):
                         control = _point(c.loc[c["episodes"].idxmax()], measure)
                 bars = [p["hi"] for p in (untrained, rand) if p is not None]
-                row = {"agent": agent, "opponent": group.opponent, "task": group.task, "measure": measure,
-                       "seed": int(seed), "episodes": int(curve["episodes"].max())}  # fmt: skip
+                row = {"agent": agent, "learner": group.learner(agent), "filtered": group.filtered,
+                       "opponent": group.opponent, "task": group.task, "measure": measure, "seed": int(seed),
+                       "episodes": int(curve["episodes"].max())}  # fmt: skip
                 for name, p in zip(COMPARED, (untrained, trained, rand, control), strict=True):
                     for k in ("count", "games", "rate", "lo", "hi"):
                         row[f"{name}_{k}"] = None if p is None else p[k]
@@ -134,9 +162,9 @@ def learning_check_frame(suite: Suite, runs: Runs) -> pd.DataFrame:
 def verdicts(frame: pd.DataFrame) -> pd.DataFrame:
     """Per learner: the check passes (every run, at least MIN_SEEDS) and its control fails (every run)."""
     rows = []
-    for (agent, task), g in frame.groupby(["agent", "task"], sort=False):
+    for (agent, learner, task), g in frame.groupby(["agent", "learner", "task"], sort=False):
         controls = g["control_passes"]
-        rows.append({"agent": agent, "task": task, "seeds": len(g),
+        rows.append({"agent": agent, "learner": learner, "task": task, "seeds": len(g),
                      "passes": bool(len(g) >= MIN_SEEDS and g["passes"].all()),
                      "control_fails": bool(controls.notna().all() and not controls.fillna(False).any())})  # fmt: skip
     return pd.DataFrame(rows)
@@ -148,24 +176,28 @@ def verdicts(frame: pd.DataFrame) -> pd.DataFrame:
 def learning_gate(curves: pd.DataFrame, levels: pd.DataFrame | None, at: int | None = None) -> pd.DataFrame:
     """Rung (b) per (agent, training opponent) of `curves` (greedy evaluations against the heuristic team).
 
-    Columns: agent, opponent, runs, wins, games (pooled over every run's last point, or its point at `at`), win,
-    win_lo, win_hi (pooled win % with its Wilson 95% interval), per_run (each run's win %), static_hi (the
-    `static` level's Wilson upper bound, %; None without levels) and passed (win_lo > static_hi; None without
-    levels)."""
-    static = level(levels, "static")
+    Columns: agent, opponent, filtered (the learner plays through the action filter), runs, wins, games (pooled
+    over every run's last point, or its point at `at`), win, win_lo, win_hi (pooled win % with its Wilson 95%
+    interval), per_run (each run's win %), static_hi (the Wilson upper bound of the `static` level, %, or of
+    `filtered:agent=static` for a filtered learner; None without that level) and passed (win_lo > static_hi; None
+    without the level)."""
     rows = []
     if curves.empty:
-        return pd.DataFrame(rows, columns=["agent", "opponent", "runs", "wins", "games", "win", "win_lo", "win_hi",
-                                           "per_run", "static_hi", "passed"])  # fmt: skip
-    for (agent, opponent), group in curves.groupby(["agent", "opponent"], sort=False):
+        return pd.DataFrame(rows, columns=["agent", "opponent", "filtered", "runs", "wins", "games", "win", "win_lo",
+                                           "win_hi", "per_run", "static_hi", "passed"])  # fmt: skip
+    # curves made elsewhere (a rival's, an older table's) may not say: unfiltered
+    curves = curves.assign(filtered=curves["filtered"].fillna(False).astype(bool) if "filtered" in curves else False)
+    for (agent, opponent, filtered), group in curves.groupby(["agent", "opponent", "filtered"], sort=False):
         points = final_points(group, agent, at).sort_values("seed")
         if points.empty:
             continue
         wins, games = int(points["wins"].sum()), int(points["games"].sum())
         lo, hi = wilson(wins, games)
+        static = level(levels, level_name("static", bool(filtered)))
         static_hi = None if static is None else float(static["win_hi"])
         rows.append({
-            "agent": agent, "opponent": opponent, "runs": len(points), "wins": wins, "games": games,
+            "agent": agent, "opponent": opponent, "filtered": bool(filtered), "runs": len(points), "wins": wins,
+            "games": games,
             "win": 100 * wins / games, "win_lo": 100 * lo, "win_hi": 100 * hi,
             "per_run": [float(v) for v in 100 * points["wins"] / points["games"]], "static_hi": static_hi,
             "passed": None if static_hi is None else bool(100 * lo > static_hi),
@@ -184,21 +216,40 @@ def _heuristic_levels(suite: Suite, runs: Runs) -> pd.DataFrame:
     return levels_frame(suite, only)
 
 
+def _fighting(curves: pd.DataFrame) -> dict:
+    """How the final greedy policies fought, averaged over runs: opponents killed per game, deaths by the agent's
+    own bomb per agent (so a win rate is read beside whether it kills and whether it kills itself)."""
+    points = curves.loc[curves.groupby("seed")["episodes"].idxmax()] if not curves.empty else curves
+    if points.empty:
+        return {}
+    return {"kills": float(points["opponent_kills"].mean()), "own_bomb_deaths": float(points["own_bomb_deaths"].mean())}
+
+
+def rungs_of(group: TrainGroup) -> tuple[str, ...]:
+    """The rungs a group decides: (a) on the escape task, (f) on a fight task, (b)-(d) in the reference game."""
+    if group.task == "standard":
+        return ("b", "c", "d")
+    return ("f",) if group.task in FIGHT_DISTANCES else ("a",)
+
+
 def group_results(suite: Suite, runs: Runs, group: TrainGroup) -> dict[str, dict]:
-    """Per agent of `group`: the rungs it decides ({"a": bool} or {"b", "c", "d": bool}) and its figures."""
+    """Per agent of `group`: the rungs it decides ({"a": bool}, {"f": bool} or {"b", "c", "d": bool}) and its
+    figures."""
     out: dict[str, dict] = {}
-    if group.task != "standard":  # rung (a): the learning check on its task (rungs (b)-(d) may have controls too)
+    if group.task != "standard":  # rung (a) or (f): the learning check on its task
+        (rung,) = rungs_of(group)
         checked = learning_check_frame(suite, runs)
         if checked.empty:
             return out
-        for v in verdicts(checked[checked["task"] == group.task]).to_dict("records"):
-            if v["agent"] in group.agents:
-                out[v["agent"]] = {"rungs": {"a": bool(v["passes"] and v["control_fails"])}, "runs": v["seeds"]}
+        mine = checked[(checked["task"] == group.task) & (checked["learner"].isin(map(group.learner, group.agents)))]
+        for v in verdicts(mine).to_dict("records"):
+            out[v["agent"]] = {"rungs": {rung: bool(v["passes"] and v["control_fails"])}, "runs": v["seeds"],
+                               **_fighting(_of_group(runs.curves, group, v["agent"]))}  # fmt: skip
         return out
     levels = _heuristic_levels(suite, runs)
-    curves = runs.curves[runs.curves["agent"].isin(group.agents) & (runs.curves["opponent"] == group.opponent)]
+    curves = _of_group(runs.curves, group, *group.agents)
     gate = learning_gate(curves, levels)
-    dodger = level(levels, "dodger")
+    dodger = level(levels, level_name("dodger", group.filtered))
     for r in gate.to_dict("records"):
         if r["passed"] is None or dodger is None:
             continue

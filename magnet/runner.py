@@ -67,8 +67,9 @@ def run_suite(
         run([], tournament_units(suite, scale, results))
         failed: set[str] = set()
         for group in suite.train:
-            taking = [a for a in group.agents if a not in failed]
+            taking = [a for a in group.agents if group.learner(a) not in failed]  # filtered and not: apart
             run(group_units(suite, group, scale, results, taking), [])
-            failed |= set(taking) - passed_group(suite, load_runs(suite, scale, results), group)
+            passed = passed_group(suite, load_runs(suite, scale, results), group)
+            failed |= {group.learner(a) for a in taking if a not in passed}
     run([], [], graph_game_units(suite, scale, results))  # Fig. 4's games: played by runs trained above
     return write_products(suite, scale, results)

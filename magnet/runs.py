@@ -19,7 +19,9 @@ from .suite import Suite, graph_game_done, graph_game_units, group_units, tourna
 class Runs:
     """Every evaluation point of every finished run: one row per (agent, seed, point)."""
 
-    curves: pd.DataFrame  # agent, opponent, seed, group (its [[train]] label), episodes (from the curve's start), ...
+    # agent, opponent, seed, group (its [[train]] label), filtered (through the action filter), task, episodes (from
+    # the curve's start), ...
+    curves: pd.DataFrame
     extra: dict[str, pd.DataFrame]  # the learners' own curves (e.g. graph_loss), with agent, opponent, seed, group
     # and run (the unit's key: two groups of one agent share seeds, so only the key tells their runs apart)
     matches: dict[str, dict]  # fixed match-ups: label -> tournament summary
@@ -44,7 +46,10 @@ def load_runs(suite: Suite, scale: str, results: Path) -> Runs:
             missing.append(unit.key)
             continue
         # curves and episodes are counted in decision-stage episodes: the graph pre-training stage comes before 0
-        curve = curve.assign(agent=s.agent, opponent=s.opponent, seed=s.seed, group=label,
+        filtered = bool(s.overrides.get("action_filter", False))  # the learner plays through the action filter
+        rival_filtered = bool(s.opponent_overrides.get("action_filter", False))  # head to head: the other learner
+        curve = curve.assign(agent=s.agent, opponent=s.opponent, seed=s.seed, group=label, filtered=filtered,
+                             rival_filtered=rival_filtered, task=s.task,
                              episodes=curve["episodes"] - s.stage1)  # fmt: skip
         seconds += float(curve["train_seconds"].max())
         if not s.learn:
@@ -53,7 +58,7 @@ def load_runs(suite: Suite, scale: str, results: Path) -> Runs:
         frames.append(curve)
         if (out / "episodes.parquet").is_file():
             ep = pd.read_parquet(out / "episodes.parquet")
-            played.append(ep.assign(agent=s.agent, opponent=s.opponent, seed=s.seed, group=label,
+            played.append(ep.assign(agent=s.agent, opponent=s.opponent, seed=s.seed, group=label, filtered=filtered,
                                     episode=ep["episode"] - s.stage1))  # fmt: skip
         for path in sorted(out.glob("curve_*.parquet")):
             name = path.stem.removeprefix("curve_")

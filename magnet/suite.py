@@ -101,6 +101,15 @@ class TrainGroup:
     task: str = "standard"  # how its games start (magnet.harness.tasks)
     controls: bool = False  # also train each run's negative control: the same run with no update at all
 
+    @property
+    def filtered(self) -> bool:
+        """The learners play through the action filter (a departure from the paper, docs/PROTOCOL.md#ppo)."""
+        return bool(self.config.get("action_filter", False))
+
+    def learner(self, agent: str) -> str:
+        """How the ladder and its gate name `agent` of this group: with " + filter" where it plays filtered."""
+        return f"{agent} + filter" if self.filtered else agent
+
     def overrides(self, scale: str) -> tuple[dict, dict]:
         """The learner's and the learning opponent's config overrides at `scale`."""
         at_scale = self.scale_config.get(scale, {})
@@ -235,7 +244,7 @@ def _train_group(file: _SuiteFile, group: dict, known_agents: set[str]) -> Train
     if not isinstance(names, list) or not names:
         raise file.fail("agents", "[[train]] needs a non-empty list of agents", "train")
     for name in [*names, group.get("opponent", "heuristic")]:
-        if not isinstance(name, str) or name not in known_agents:
+        if not isinstance(name, str) or name.split(":")[0] not in known_agents:
             raise file.fail(
                 "agents" if name in names else "opponent",
                 f"unknown agent {name!r}; known: {', '.join(sorted(known_agents))}", "train",
@@ -379,7 +388,7 @@ def slug(label: str) -> str:
     return re.sub(r"[^A-Za-z0-9]+", "-", label).strip("-").lower()
 
 
-def _group_tag(suite: Suite, group: TrainGroup, agent: str) -> str:
+def group_tag(suite: Suite, group: TrainGroup, agent: str) -> str:
     """The run key's group tag: empty for the only group training `agent` against its opponent, else "-<label
     slug>", so that two groups of one agent (e.g. with and without the action filter) keep their runs apart."""
     twins = [g for g in suite.train if agent in g.agents and g.opponent == group.opponent]
@@ -410,7 +419,7 @@ def group_units(
                 overrides=overrides, opponent_learns=group.opponent_learns,
                 opponent_overrides=rival_overrides if group.opponent_learns else {}, task=group.task,
             )  # fmt: skip
-            key = f"{agent}-vs-{group.opponent}{_group_tag(suite, group, agent)}-seed{k}"
+            key = f"{agent}-vs-{group.opponent}{group_tag(suite, group, agent)}-seed{k}"
             runs = [(key, settings)] + ([(f"{key}-control", replace(settings, learn=False))] if group.controls else [])
             units += [TrainUnit(key, s, str(run_dir(key, s, scale, results).resolve())) for key, s in runs]
     return units

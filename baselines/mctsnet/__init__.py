@@ -29,6 +29,9 @@ streams, the executed-action draw) comes from one SeedSequence keyed by the
 run seed, the episode, the step and the seat, so results do not depend on
 batch size or slot.
 
+`action_filter` (off by default, a departure from the paper) masks the searcher's actions of certain death at
+the root and at every simulated node, exploring and greedy (the learner's module docstring says how).
+
 The package, one module per part:
 
 - `config`: `MCTSNetConfig`, its two profiles and the keys of the run's seed (torch-free);

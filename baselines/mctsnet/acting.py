@@ -9,6 +9,7 @@ import numpy as np
 import torch
 
 from magnet.agents.base import Agent
+from magnet.agents.learning import acting_safe
 from magnet.pommerman import BatchedPommerman, GameStreams, Observations
 
 from .network import MCTSNet
@@ -51,14 +52,24 @@ class Acting:
 
 
 class MCTSNetPlayer(Agent):
-    """The greedy MCTSNet: argmax of the readout after M simulations (the simulation policy still samples)."""
+    """The greedy MCTSNet: argmax of the readout after M simulations (the simulation policy still samples); with
+    the action filter, the search is masked as the learner's (its root's readout and every node's policy)."""
 
     description = "MCTSNet greedy player: model-based, full-state search (docs/PROTOCOL.md#mctsnet)"
 
     def __init__(
-        self, net: MCTSNet, simulations: int, seed: int, device: torch.device, own_outcome: bool = False
+        self,
+        net: MCTSNet,
+        simulations: int,
+        seed: int,
+        device: torch.device,
+        own_outcome: bool = False,
+        action_filter: bool = False,
     ) -> None:
         self.net, self.seed, self.device = net, int(seed), device
+        self.action_filter = bool(action_filter)
+        if self.action_filter:
+            self.description = f"{self.description}; with the action filter"
         self.M = int(simulations)
         self.acting = Acting(Search(net, simulations, device))
         self.acting.search.own_outcome = bool(own_outcome)
@@ -81,7 +92,8 @@ class MCTSNetPlayer(Agent):
         if len(g):
             s = seats[g, j]
             uniforms, stream_seeds, _ = search_draws(self.seed, eval_keys(env, g, s), self.M)
-            res = self.acting.search.run(env, g, s, self.acting.prev[g, j], (uniforms, stream_seeds))
+            safe = acting_safe(obs, seats, acting, self.action_filter)
+            res = self.acting.search.run(env, g, s, self.acting.prev[g, j], (uniforms, stream_seeds), safe)
             out[g, j] = choose(res.logits, None)
             self.acting.prev[g, j] = out[g, j]
         return out

@@ -30,6 +30,9 @@ class MCTSNetConfig:
     readout_hidden: int = 128
     readout_layers: int = 2
     replay_trees: int = 256  # trees per recomputation chunk (gradients accumulate over chunks; memory only)
+    # A departure from the paper, off in every profile: mask the searcher's actions of certain death (the action
+    # filter, magnet.agents.action_filter) at the root and at every simulated node (learner module docstring).
+    action_filter: bool = False
 
 
 PROFILES = {

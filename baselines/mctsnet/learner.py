@@ -1,6 +1,16 @@
 """MCTSNet as a learner (docs/PROTOCOL.md#mctsnet-training): search to act, on-policy policy gradient to learn.
 
 After B complete episodes every stored tree is replayed with gradients, end to end; checkpoints hold the store.
+
+Action filter (`action_filter`, off by default and in every profile: a departure from the paper, whose searcher
+chooses among all six actions; on, the run's config and the descriptions say so). The searcher's actions are
+masked with the action filter (magnet.agents.action_filter), exploring and greedy: the root's readout, from
+which the executed action is sampled (training) or its argmax taken (evaluation, and the greedy player), with
+the mask of the game's own observation, and inside the search every node's simulation policy with the filter
+on that node's simulated state, so no simulation expands a removed action (`search`'s module docstring). Each
+stored tree keeps its masks (the decision store's `safe`, node 0 the root's), and the update's replay masks
+the readouts and the simulation policies with them, so its policy gradient, entropy and anytime credit are
+those of the masked distributions the search drew from. With the filter off every number of a run is as before.
 """
 
 from __future__ import annotations
@@ -11,7 +21,15 @@ import numpy as np
 import torch
 
 from magnet.agents.base import Agent, Learner, TrainStep
-from magnet.agents.learning import checkpoint_parts, make_config, resolve_device, restore_parts, seeded_init
+from magnet.agents.learning import (
+    acting_safe,
+    check_switch,
+    checkpoint_parts,
+    make_config,
+    resolve_device,
+    restore_parts,
+    seeded_init,
+)
 from magnet.pommerman import BatchedPommerman, GameStreams, Observations
 
 from .acting import Acting, MCTSNetPlayer
@@ -37,6 +55,9 @@ class MCTSNetLearner(Learner):
         c = self.config
         if c.simulations < 1:
             raise ValueError(f"simulations must be at least 1, got {c.simulations}")
+        check_switch("action_filter", c.action_filter)
+        if c.action_filter:
+            self.description = f"{self.description}; with the action filter"
         self.seed = int(seed)
         self.device = resolve_device(device)
         with seeded_init(self.seed, INIT_KEY):
@@ -44,7 +65,7 @@ class MCTSNetLearner(Learner):
         self.net.to(self.device).eval()
         self.optimizer = torch.optim.Adam(self.net.parameters(), lr=c.learning_rate)
         self.acting = Acting(Search(self.net, c.simulations, self.device))
-        self.store = DecisionStore(c.simulations)
+        self.store = DecisionStore(c.simulations, c.action_filter)
         self.training = True
         self.slot_episode = np.zeros(0, np.int64)
         self.pending = np.full((0, 2), -1, np.int64)  # stored decision awaiting its reward, per slot and column
@@ -108,7 +129,8 @@ class MCTSNetLearner(Learner):
         else:
             keys = eval_keys(env, g, s)
         uniforms, stream_seeds, u_act = search_draws(self.seed, keys, M)
-        res = self.acting.search.run(env, g, s, self.acting.prev[g, j], (uniforms, stream_seeds))
+        safe = acting_safe(obs, seats, acting, self.config.action_filter)  # the roots' masks, in (g, j) order
+        res = self.acting.search.run(env, g, s, self.acting.prev[g, j], (uniforms, stream_seeds), safe)
         a = choose(res.logits, u_act if self.training else None)
         if self.training:
             ids = self.store.add(**res.tree, executed=a, episode=e, column=j, step_reward=np.zeros(len(g), np.float32))
@@ -188,6 +210,7 @@ class MCTSNetLearner(Learner):
         c = self.config
         N = len(G)
         tree_keys = ("maps", "position", "action", "reward", "terminal", "n_nodes", "paths", "path_len")
+        tree_keys += ("safe",) if "safe" in batch else ()  # the action filter's masks
         self.optimizer.zero_grad(set_to_none=True)
         totals: dict[str, float] = {}
         self.net.train()
@@ -209,7 +232,8 @@ class MCTSNetLearner(Learner):
 
     def greedy_agent(self) -> Agent:
         net = copy.deepcopy(self.net).eval()
-        return MCTSNetPlayer(net, self.config.simulations, self.seed, self.device, self.own_outcome)
+        c = self.config
+        return MCTSNetPlayer(net, c.simulations, self.seed, self.device, self.own_outcome, c.action_filter)
 
     def curves(self) -> dict[str, list[dict]]:
         """Per-update losses and statistics (written by the harness next to the win-rate curve)."""

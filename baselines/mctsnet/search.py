@@ -2,12 +2,18 @@
 
 Also here: the recomputation of stored trees from their node inputs (what training replays) and the
 search's random draws, which fix a decision's randomness whatever the batch.
+
+With the action filter (`run`'s `safe`, the root's mask) every node's simulation policy is masked with the
+filter's answer for the searcher on that node's state, as the searcher sees it (the root's from the game's
+own observation, a new node's from the private engine's observation after its simulated step), so a
+simulation never expands an action the filter removes; the readout's logits are masked with the root's mask.
+The tree keeps the masks (`safe` bool[K, 6]) and the replay masks the same logits with them.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 import torch
@@ -15,8 +21,9 @@ import torch.nn.functional as F
 from numba import njit
 
 from baselines.heuristic import HeuristicAgent
-from magnet.agents.learning import seed_sequence
-from magnet.pommerman import BatchedPommerman
+from magnet.agents.action_filter import safe_actions
+from magnet.agents.learning import masked, seed_sequence
+from magnet.pommerman import BatchedPommerman, Observations
 from magnet.pommerman.constants import A_ALIVE, NUM_ACTIONS
 
 from .config import EVAL_SEARCH_KEY
@@ -166,11 +173,19 @@ def backup_paths(net: MCTSNet, H: torch.Tensor, path: np.ndarray, length: np.nda
     return H
 
 
+def node_safe(env: BatchedPommerman, slots: np.ndarray, seats: np.ndarray) -> np.ndarray:
+    """bool[n, 6]: the action filter of seat seats[i] on game slots[i] of `env`, from that game's observation
+    (the filter runs on these games only, not on the private engine's every slot)."""
+    obs = env.observations
+    rows = Observations(**{f.name: getattr(obs, f.name)[slots] for f in fields(obs)})
+    return safe_actions(rows, np.asarray(seats, np.int64)[:, None])[:, 0]
+
+
 @dataclass
 class SearchResult:
     """The readout of each tree after M simulations and the tree itself, as stored for training."""
 
-    logits: torch.Tensor  # [T, 6] pi_M logits
+    logits: torch.Tensor  # [T, 6] pi_M logits (with the action filter, masked with the root's mask)
     value: torch.Tensor  # [T]
     tree: dict  # numpy arrays, one row per tree (see _new_tree)
     children: np.ndarray  # int[T, K, 6]: child node per (node, action), -1 where none
@@ -219,19 +234,32 @@ class Search:
         self._model_seats = np.tile(np.array([1, 2, 3], dtype=np.int64), (slots, 1))
 
     @torch.inference_mode()
-    def _new_nodes(self, maps: np.ndarray, position: np.ndarray, action: np.ndarray) -> tuple[torch.Tensor, np.ndarray]:
-        """Memories and simulation-policy probabilities of new nodes (networks in eval mode)."""
+    def _new_nodes(
+        self, maps: np.ndarray, position: np.ndarray, action: np.ndarray, safe: np.ndarray | None = None
+    ) -> tuple[torch.Tensor, np.ndarray]:
+        """Memories and simulation-policy probabilities of new nodes (networks in eval mode; the policy masked
+        with the action filter's `safe` when given: a removed action has probability 0, never drawn)."""
         planes, one_hot = node_tensors(maps, position, action, self.device)
         h = self.net.embed(planes, one_hot)
-        p = torch.softmax(self.net.sim_logits(planes, one_hot), dim=1)
+        mask = None if safe is None else torch.from_numpy(safe).to(self.device)
+        p = torch.softmax(masked(self.net.sim_logits(planes, one_hot), mask), dim=1)
         return h, p.double().cpu().numpy()
 
     @torch.inference_mode()
-    def run(self, env: BatchedPommerman, games: np.ndarray, seats: np.ndarray, prev: np.ndarray, draws) -> SearchResult:
+    def run(
+        self,
+        env: BatchedPommerman,
+        games: np.ndarray,
+        seats: np.ndarray,
+        prev: np.ndarray,
+        draws,
+        safe: np.ndarray | None = None,
+    ) -> SearchResult:
         """Search M simulations from games[t] of `env` for the searcher on seats[t] (previous action prev[t]).
 
         `draws` = (uniforms float[T, M, M], stream seeds uint64[T, M]): the
-        simulation-policy draws and the heuristic models' stream seeds.
+        simulation-policy draws and the heuristic models' stream seeds. `safe` bool[T, 6], the action filter's
+        mask of each root (None: no filter), turns the filter on for the whole search (module docstring).
         """
         clock = self.clock
         t_start = clock()
@@ -243,7 +271,7 @@ class Search:
         games = np.asarray(games, dtype=np.int64)
         seats = np.asarray(seats, dtype=np.int64)
         self._ensure(T, env.full_observability)
-        trees = self._plant(env, games, seats, prev)
+        trees = self._plant(env, games, seats, prev, safe)
         tree = trees.tree
         for m in range(self.M):
             n = _descend(m, uniforms, trees.probs, trees.children, tree["terminal"], tree["n_nodes"], tree["action"],
@@ -256,13 +284,17 @@ class Search:
             self.timing["network"] += clock() - t0
         t0 = clock()
         logits, value = net.readout(trees.H[:, 0])
+        logits = masked(logits, None if safe is None else torch.from_numpy(safe).to(self.device))
         self.timing["network"] += clock() - t0
         self.timing["search"] += clock() - t_start
         self.timing["trees"] += T
         return SearchResult(logits, value, tree, trees.children, trees.H)
 
-    def _plant(self, env: BatchedPommerman, games: np.ndarray, seats: np.ndarray, prev: np.ndarray) -> _Trees:
-        """Each tree's root: a copy of its game in the first of the tree's K slots, seen as the searcher sees it."""
+    def _plant(
+        self, env: BatchedPommerman, games: np.ndarray, seats: np.ndarray, prev: np.ndarray, safe: np.ndarray | None
+    ) -> _Trees:
+        """Each tree's root: a copy of its game in the first of the tree's K slots, seen as the searcher sees it
+        (with the action filter, the root's mask `safe` masks its simulation policy and is the tree's node 0's)."""
         clock, K, dev = self.clock, self.K, self.device
         T = len(games)
         te, heur = self.env, self.heuristic
@@ -275,12 +307,14 @@ class Search:
         for name in ("recent", "nrecent", "prev_dir"):  # heuristic models start with empty memory at the root
             getattr(heur, name)[root] = 0
         self._model_seats[: T * K] = np.repeat(_OTHERS[seats], K, axis=0)  # the three seats the models play, per slot
-        tree = _new_tree(T, self.M)
+        tree = _new_tree(T, self.M, safe is not None)
         tree["action"][:, 0] = prev
         maps, position = node_inputs(te, root, seats)
         tree["maps"][:, 0], tree["position"][:, 0] = maps, position
+        if safe is not None:
+            tree["safe"][:, 0] = safe
         t0 = clock()
-        h, p = self._new_nodes(maps, position, tree["action"][:, 0])
+        h, p = self._new_nodes(maps, position, tree["action"][:, 0], safe)
         H = torch.zeros((T, K, h.shape[1]), dtype=h.dtype, device=dev)
         H[:, 0] = h
         probs = np.zeros((T, K, NUM_ACTIONS), np.float64)
@@ -324,8 +358,11 @@ class Search:
         tree["terminal"][t, new] = terminal
         maps, position = node_inputs(te, dst, s)
         tree["maps"][t, new], tree["position"][t, new] = maps, position
+        safe = node_safe(te, dst, s) if "safe" in tree else None  # on the simulated state (engine's time)
+        if safe is not None:
+            tree["safe"][t, new] = safe
         t3 = clock()
-        h, p = self._new_nodes(maps, position, a)
+        h, p = self._new_nodes(maps, position, a, safe)
         tt, nn_ = torch.from_numpy(t).to(dev), torch.from_numpy(new).to(dev)
         trees.H[tt, nn_] = h
         trees.probs[t, new] = p
@@ -337,10 +374,11 @@ class Search:
         self.timing["network"] += clock() - t3
 
 
-def _new_tree(T: int, M: int) -> dict:
-    """The stored form of T trees of M simulations (K = M + 1 nodes at most), before the root is set."""
+def _new_tree(T: int, M: int, filtered: bool = False) -> dict:
+    """The stored form of T trees of M simulations (K = M + 1 nodes at most), before the root is set; `filtered`:
+    with the action filter's mask per node (True where no node is)."""
     K = M + 1
-    return {
+    tree = {
         "maps": np.zeros((T, K, MAPS_KEPT, BOARD, BOARD), np.int8),
         "position": np.zeros((T, K, 2), np.int8),
         "action": np.full((T, K), -1, np.int8),  # edge action into the node; the root's previous action
@@ -350,6 +388,9 @@ def _new_tree(T: int, M: int) -> dict:
         "paths": np.full((T, M, K), -1, np.int8),
         "path_len": np.zeros((T, M), np.int64),
     }
+    if filtered:
+        tree["safe"] = np.ones((T, K, NUM_ACTIONS), np.bool_)
+    return tree
 
 
 def replay_trees(net: MCTSNet, tree: dict, device: torch.device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -357,23 +398,27 @@ def replay_trees(net: MCTSNet, tree: dict, device: torch.device) -> tuple[torch.
 
     Returns (readout logits [N, M+1, 6] after 0..M simulations, value [N] of the
     final root memory, summed log pi_sim of each simulation's descent [N, M]).
-    The networks' mode (train: batch statistics) is the caller's."""
+    With the action filter's masks in the tree (`safe`), the readouts and every node's simulation policy are
+    masked as in the search. The networks' mode (train: batch statistics) is the caller's."""
     n_nodes = tree["n_nodes"]
     N, K = tree["action"].shape
     M = K - 1
     ti, ki = np.nonzero(np.arange(K)[None, :] < n_nodes[:, None])
     planes, one_hot = node_tensors(tree["maps"][ti, ki], tree["position"][ti, ki], tree["action"][ti, ki], device)
     h0 = net.embed(planes, one_hot)
-    log_sim = torch.log_softmax(net.sim_logits(planes, one_hot), dim=1)
+    safe = tree.get("safe")  # the action filter's masks per node (none without the filter)
+    node_mask = None if safe is None else torch.from_numpy(safe[ti, ki]).to(device)
+    root_mask = None if safe is None else torch.from_numpy(np.ascontiguousarray(safe[:, 0])).to(device)
+    log_sim = torch.log_softmax(masked(net.sim_logits(planes, one_hot), node_mask), dim=1)
     index = (torch.from_numpy(ti).to(device), torch.from_numpy(ki).to(device))
     H = torch.zeros((N, K, h0.shape[1]), dtype=h0.dtype, device=device).index_put(index, h0)
     S = torch.zeros((N, K, NUM_ACTIONS), dtype=log_sim.dtype, device=device).index_put(index, log_sim)
     edge_action = torch.from_numpy(tree["action"].astype(np.int64)).to(device)
     edge_reward = torch.from_numpy(tree["reward"].astype(np.float32)).to(device)
-    logits = [net.readout(H[:, 0])[0]]
+    logits = [masked(net.readout(H[:, 0])[0], root_mask)]
     for m in range(M):
         H = backup_paths(net, H, tree["paths"][:, m], tree["path_len"][:, m], edge_action, edge_reward)
-        logits.append(net.readout(H[:, 0])[0])
+        logits.append(masked(net.readout(H[:, 0])[0], root_mask))
     value = net.readout(H[:, 0])[1]
     # each simulation's policy decisions: (path[i], action into path[i + 1]) along its descent
     paths = tree["paths"].astype(np.int64)

@@ -1,6 +1,8 @@
 """The learner's stored decisions (docs/PROTOCOL.md#mctsnet-training) and their discounted returns.
 
 Training replays every stored tree of B complete episodes, so the store keeps each decision's tree in time order.
+With the action filter the tree's masks (`safe`, per node) are a column of their own, there only with the filter
+on, so a store saved without the filter keeps its form.
 """
 
 from __future__ import annotations
@@ -8,13 +10,15 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from magnet.pommerman.constants import NUM_ACTIONS
+
 from .features import BOARD, MAPS_KEPT
 
 
 class DecisionStore:
     """Every stored learner decision: its tree, executed action, seat column, episode and reward, in time order."""
 
-    def __init__(self, simulations: int) -> None:
+    def __init__(self, simulations: int, action_filter: bool = False) -> None:
         M, K = int(simulations), int(simulations) + 1
         self.fields = {
             "maps": ((K, MAPS_KEPT, BOARD, BOARD), np.int8),
@@ -30,6 +34,8 @@ class DecisionStore:
             "column": ((), np.int64),
             "step_reward": ((), np.float32),
         }
+        if action_filter:
+            self.fields["safe"] = ((K, NUM_ACTIONS), np.bool_)  # the filter's mask per node (the root's: node 0)
         self.size = 0
         self.data = {k: np.zeros((64, *shape), dtype) for k, (shape, dtype) in self.fields.items()}
 
@@ -63,6 +69,12 @@ class DecisionStore:
         return {k: v[: self.size].copy() for k, v in self.data.items()}
 
     def load_state_dict(self, state: dict) -> None:
+        if set(state) != set(self.fields):
+            missing, extra = sorted(set(self.fields) - set(state)), sorted(set(state) - set(self.fields))
+            raise ValueError(
+                f"MCTSNet decision store mismatch: the checkpoint lacks {missing} and has {extra} beyond this "
+                "learner's columns (the action filter's masks, `safe`, are stored only with the filter on)"
+            )
         self.size = 0
         self.data = {k: np.zeros((64, *shape), dtype) for k, (shape, dtype) in self.fields.items()}
         if len(state["executed"]):

@@ -1,7 +1,7 @@
 """Agents: one batched interface (`Agent`) and a registry of names (`make`)."""
 
 from .base import Agent, GameStreams, Learner, TrainStep
-from .registry import TeamSpec, describe, factory, make, names, parse_team, register
+from .registry import TeamSpec, build, describe, factory, make, names, parse_team, register
 
 __all__ = [
     "Agent",
@@ -9,6 +9,7 @@ __all__ = [
     "Learner",
     "TeamSpec",
     "TrainStep",
+    "build",
     "describe",
     "factory",
     "make",

@@ -19,6 +19,9 @@ from typing import Any
 import numpy as np
 import torch
 
+from ..pommerman import Observations
+from .action_filter import safe_actions
+
 # The seed tree's purpose for a learner's own generators (magnet.harness.seeding names it LEARNER beside the
 # other purposes; never renumber it).
 LEARNER_STREAM = 10
@@ -45,6 +48,17 @@ def check_switch(name: str, value: Any) -> None:
     would pass as the switch's value while the run's records said a number."""
     if not isinstance(value, bool):
         raise ValueError(f"{name} must be true or false, got {value!r}")
+
+
+def masked(logits: torch.Tensor, safe: torch.Tensor | None) -> torch.Tensor:
+    """`logits` with the filter's removed actions (`safe` False) at the dtype's lowest finite value: probability
+    0, yet log-probabilities, entropy and gradients stay finite (at -inf, p log p would be 0 * -inf = NaN)."""
+    return logits if safe is None else logits.masked_fill(~safe, torch.finfo(logits.dtype).min)
+
+
+def acting_safe(obs: Observations, seats: np.ndarray, acting: np.ndarray, on: bool) -> np.ndarray | None:
+    """bool[acting seats, 6] of the action filter, in np.nonzero order (None when the filter is off)."""
+    return safe_actions(obs, seats)[acting] if on else None
 
 
 def seed_sequence(seed: int, *key: int) -> np.random.SeedSequence:

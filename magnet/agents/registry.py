@@ -240,3 +240,9 @@ def parse_team(spec: str | TeamSpec | dict) -> TeamSpec:
     if name not in known:
         raise ValueError(f"unknown agent {name!r}; known agents: {', '.join(known)}")
     return TeamSpec(name, tuple(sorted(config.items())))
+
+
+def build(spec: str) -> Agent:
+    """A new agent from a team spec (`name` or `name:key=value,...`, e.g. `filtered:agent=dodger`): fixed teams,
+    training opponents and curricula are named as tournaments name them."""
+    return parse_team(spec).build()

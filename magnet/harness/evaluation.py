@@ -20,6 +20,7 @@ from ..stats import summarize
 from .play import GameSpec, play_games
 from .seeding import EVALUATION_ROOT, evaluation_seeds
 from .settings import TrainSettings
+from .tasks import stage_parts
 
 TIMING_COLUMNS = ["train_seconds", "eval_seconds"]  # a curve's wall-clock columns; the rest is reproducible
 
@@ -74,10 +75,10 @@ def curve_row(episodes: int, summary: dict, seconds: float) -> dict:
 
 
 def named(cache: dict[str, Agent], name: str) -> Agent:
-    """The registry agent `name`, made on first use and kept in `cache` (agents keep per-slot state sized to
+    """The team spec `name`'s agent, made on first use and kept in `cache` (agents keep per-slot state sized to
     one batch: one instance per use)."""
     if name not in cache:
-        cache[name] = registry.make(name)
+        cache[name] = registry.build(name)
     return cache[name]
 
 
@@ -85,20 +86,27 @@ class Curriculum:
     """Which fixed team training plays: the stages in order, the next after an evaluation won above `promote_at`."""
 
     def __init__(self, settings: TrainSettings, stage: int = 0) -> None:
-        self.stages = settings.curriculum or (settings.opponent,)  # without a curriculum, one stage
+        # without a curriculum, one stage; a stage "TEAM@TASK" also names how its games start
+        self.stages = tuple(stage_parts(name, settings.task) for name in settings.curriculum or (settings.opponent,))
         self.staged = settings.curriculum is not None
         self.promote_at = float(settings.promote_at)
         self.stage = stage
 
     @property
     def current(self) -> str:
-        return self.stages[self.stage]
+        """The current stage's team."""
+        return self.stages[self.stage][0]
+
+    @property
+    def current_task(self) -> str:
+        return self.stages[self.stage][1]
 
     def judge(self, summary: dict) -> dict:
         """The curve columns of this evaluation against the current stage; promotes past a win rate above the bar."""
         promoted = self.stage + 1 < len(self.stages) and summary["win_rate"] > self.promote_at
         lo, hi = summary["win_ci"]
-        row = {"stage": self.stage, "stage_opponent": self.current, "stage_win_rate": summary["win_rate"],
+        row = {"stage": self.stage, "stage_opponent": self.current, "stage_task": self.current_task,
+               "stage_win_rate": summary["win_rate"],
                "stage_win_lo": lo, "stage_win_hi": hi, "promoted": promoted}  # fmt: skip
         self.stage += int(promoted)
         return row
@@ -109,13 +117,13 @@ class Evaluator:
 
     def __init__(self, settings: TrainSettings, curriculum: Curriculum, rival: Learner | None) -> None:
         self.settings, self.curriculum, self.rival = settings, curriculum, rival
-        self.against = settings.eval_opponent or ("heuristic" if rival is not None else curriculum.stages[-1])
-        self.opponent = registry.make(self.against)
+        self.against = settings.eval_opponent or ("heuristic" if rival is not None else curriculum.stages[-1][0])
+        self.opponent = registry.build(self.against)
         self.stage_opponents: dict[str, Agent] = {}
 
-    def _summary(self, agent: Agent, opponent: Agent) -> dict:
+    def _summary(self, agent: Agent, opponent: Agent, task: str | None = None) -> dict:
         s = self.settings
-        return evaluate_agent(agent, opponent, s.eval_games, s.eval_seed, s.eval_batch, s.task)
+        return evaluate_agent(agent, opponent, s.eval_games, s.eval_seed, s.eval_batch, task or s.task)
 
     def row(self, learner: Learner, at: int, seconds: float) -> dict:
         """Evaluate `learner` greedily at episode `at` (`seconds` of training so far); the curve row."""
@@ -125,9 +133,10 @@ class Evaluator:
         summary = self._summary(greedy, self.opponent)
         row = curve_row(at, summary, seconds)
         if self.curriculum.staged:  # the same games against the current stage decide promotion
-            name = self.curriculum.current
-            same = name == self.against
-            row |= self.curriculum.judge(summary if same else self._summary(greedy, named(self.stage_opponents, name)))
+            name, task = self.curriculum.current, self.curriculum.current_task
+            same = (name, task) == (self.against, self.settings.task)
+            stage_games = summary if same else self._summary(greedy, named(self.stage_opponents, name), task)
+            row |= self.curriculum.judge(stage_games)
         if self.rival is not None:  # head to head: the other team's greedy policy on the same games shows if it learned
             self.rival.eval()
             theirs = self._summary(self.rival.greedy_agent(), self.opponent)

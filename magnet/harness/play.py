@@ -40,7 +40,7 @@ from ..pommerman.constants import (
     RESULT_WIN,
 )
 from ..workers import watched
-from .tasks import check_task, start_games
+from .tasks import check_task, end_at_limit, start_games
 
 SEATS = {"02": (0, 2), "13": (1, 3)}
 TEAMS = ("A", "B")
@@ -444,6 +444,7 @@ class GameLoop:
             return
         with self.clock("engine"):
             res = env.step(actions)
+            end_at_limit(self.task, env, res, running)
         if self.recorder is not None:
             self.recorder.stepped(actions, running)
         tally_events(res.events, res.killed_by, running, may_act, actions, self.owner, env.step_count, self.bombs,

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from .seeding import EVALUATION_ROOT
-from .tasks import TASKS, check_task
+from .tasks import OWN_OUTCOME, TASKS, check_task, stage_parts
 
 PROFILES = ("paper", "cpu")
 CURRICULUM = ("static", "mover", "random", "heuristic")  # the default curriculum: stand, move, bomb, play
@@ -84,7 +84,8 @@ class TrainSettings:
     learn: bool = _option(True, "the negative control: play the same run, never update", flag="--no-learning")
     curriculum: tuple[str, ...] | None = _option(
         None, f"fixed teams in order, replacing --opponent; the next from the round after an evaluation won above "
-        f"--promote-at against the current one (bare flag: {','.join(CURRICULUM)})", const=CURRICULUM,
+        f"--promote-at against the current one; TEAM@TASK also sets how its games start (e.g. static@fight) "
+        f"(bare flag: {','.join(CURRICULUM)})", const=CURRICULUM,
         parse=_names, metavar="A,B,...",
     )  # fmt: skip
     promote_at: float = _option(PROMOTE_AT, "the curriculum's promotion threshold, a win rate", metavar="RATE")
@@ -130,10 +131,16 @@ class TrainSettings:
                 raise ValueError("the curriculum needs at least one opponent")
             if self.opponent_learns:
                 raise ValueError("a curriculum is a list of fixed teams; it cannot train against a learning opponent")
-            unknown = [name for name in self.curriculum if name not in registry.names()]
+            stages = [stage_parts(name, self.task) for name in self.curriculum]  # unknown tasks raise here
+            unknown = [team for team, _ in stages if team.partition(":")[0] not in registry.names()]
             if unknown:
                 raise ValueError(f"unknown agent(s) in the curriculum: {', '.join(map(repr, unknown))}; known "
                                  f"agents: {', '.join(registry.names())}")  # fmt: skip
+            for team, task in stages:
+                registry.parse_team(team)  # its config items are well formed
+                if (task in OWN_OUTCOME) != (self.task in OWN_OUTCOME):
+                    raise ValueError(f"the curriculum's stage {team}@{task}: a learner's reward rule is set once per "
+                                     "run, so the escape task cannot share a curriculum with other tasks")  # fmt: skip
         if not float(self.promote_at) >= 0:
             raise ValueError(f"promote_at must be a win rate of at least 0 (above 1: never promote), got "
                              f"{self.promote_at}")  # fmt: skip

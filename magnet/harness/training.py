@@ -167,7 +167,7 @@ def train(
     rival = learner_for(rival_settings(settings), str(torch_device)) if settings.opponent_learns else None
     curriculum = Curriculum(settings)
     evaluator = Evaluator(settings, curriculum, rival)
-    probe_opponent = registry.make(evaluator.against)  # its own instance: agents keep per-slot state sized to a batch
+    probe_opponent = registry.build(evaluator.against)  # its own instance: agents keep per-slot state sized to a batch
     folder = RunFolder(out)
     state = RunState.resume(folder.checkpoints, settings, learner, rival) if resume and out is not None else RunState()
     config = run_config(learner, rival)
@@ -220,7 +220,8 @@ class _RunLoop:
         opponent = self.rival if self.rival is not None else named(self.opponents, against)
         teams = round_teams((self.learner, opponent), state.done, n, self.behaviours)
         seeds = training_seeds(s.seed, range(state.done, state.done + n))
-        records, steps = TrainingRound(self.env, teams, s.task, s.learn).play(state.done, n, seeds)
+        task = self.curriculum.current_task
+        records, steps = TrainingRound(self.env, teams, task, s.learn).play(state.done, n, seeds)
         self.steps += steps
         state.episode_records.extend(r | {"opponent": against} for r in records)
         state.done += n

@@ -11,6 +11,10 @@ record per game and slot: {"slot", "episode" (training episode, or None),
 "weights" float32[T, 2, 125], "types" int8[T, 2, 125] (vertex type per column
 as that row's graph saw it, -1 inactive)}. Rows are the learners in seat
 order; with GS- row j is learner j's own graph (column 0 = itself).
+
+Action filter. With `config.action_filter` the actor's logits are masked (`masked`) with the filter's answer
+for both learners of each acting team before any choice: the greedy argmax here, the Gumbel-softmax sample
+and the random actions in the learner (`random_safe`).
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ import torch
 from torch import nn
 
 from ..agents.base import Agent
-from ..agents.learning import seed_sequence
+from ..agents.learning import acting_safe, masked, seed_sequence
 from ..pommerman import GameStreams, Observations
 from ..pommerman.constants import NUM_ACTIONS
 from .config import MAGnetConfig
@@ -41,6 +45,13 @@ def check_team(seats: np.ndarray) -> np.ndarray:
     if seats.ndim != 2 or seats.shape[1] != 2 or not np.all(seats[:, 1] == seats[:, 0] + 2):
         raise ValueError(f"MAGnet is a team controller: seats must be [B, 2] rows (0, 2) or (1, 3), got {seats}")
     return seats
+
+
+def random_safe(rng: np.random.Generator, safe: np.ndarray) -> np.ndarray:
+    """int64[...]: an action drawn uniformly among the safe ones of each row of `safe` bool[..., 6] (one draw
+    per row; the filter never leaves a row without a safe action)."""
+    k = rng.integers(0, safe.sum(axis=-1))  # which of the row's safe actions
+    return np.argmax(np.cumsum(safe, axis=-1) > k[..., None], axis=-1)
 
 
 class TeamActing:
@@ -88,6 +99,17 @@ class TeamActing:
         if self._recording:
             self._record(obs, s, idx, maps, scal, w)
         return maps, scal, planes, w
+
+    def _safe(self, obs: Observations, seats: np.ndarray, idx: np.ndarray) -> np.ndarray | None:
+        """bool[len(idx), 2, 6]: the action filter's mask of both learners of the teams in slots idx (sorted, as
+        np.flatnonzero gives them); None when the filter is off."""
+        slots = np.zeros(obs.board.shape[0], np.bool_)
+        slots[idx] = True
+        return acting_safe(obs, seats, slots, self.config.action_filter)
+
+    def _masked(self, logits: torch.Tensor, safe: np.ndarray | None) -> torch.Tensor:
+        """`logits` with the filter's removed actions at the dtype's lowest value (unchanged without a mask)."""
+        return masked(logits, None if safe is None else self._tensor(safe, torch.bool))
 
     def _logits(self, actor, maps, scal, seats, planes, w, learners=None) -> torch.Tensor:
         """Actor logits: [N, 2, 6] for both learners of N team steps, or [N, 6] for learners[n] of step n.
@@ -175,7 +197,8 @@ class TeamActing:
 
 
 class MAGnetPlayer(TeamActing, Agent):
-    """A MAGnet team playing greedily (graph in eval mode, argmax of the actor's logits) with fixed weights.
+    """A MAGnet team playing greedily (graph in eval mode, argmax of the actor's logits, masked by the action
+    filter when the learner's config has it on) with fixed weights.
 
     Its initial graph W_{-1} per game is drawn from the learner's seed and the game's first observations, so
     a game's play depends on nothing but the game (not on the slot, batch or order of dealing)."""
@@ -186,6 +209,8 @@ class MAGnetPlayer(TeamActing, Agent):
         self.config, self.seed, self.device = config, int(seed), device
         self.graph, self.actor = graph.eval(), actor.eval()
         self.num_slots = None
+        if config.action_filter:
+            self.description = f"{self.description}; with the action filter"
 
     def reset(self, games: np.ndarray) -> None:
         if self.num_slots is None:
@@ -234,7 +259,7 @@ class MAGnetPlayer(TeamActing, Agent):
         _, (maps, scal, planes, w) = self.graphs(obs, seats, idx)
         self.actor.eval()
         logits = self._logits(self.actor, maps, scal, seats[idx], self._tensor(planes), self._tensor(w))
-        a = logits.argmax(dim=-1).cpu().numpy()
+        a = self._masked(logits, self._safe(obs, seats, idx)).argmax(dim=-1).cpu().numpy()
         out[idx] = np.where(acting[idx], a, 0)
         self.prev_action[idx] = out[idx]
         return out

@@ -60,6 +60,9 @@ class MAGnetConfig:
     ddpg_update_every: int = 1  # team steps per gradient step
     gumbel_tau: float = 1.0
     logit_penalty: float = 1e-3
+    # A departure from the paper, off in every profile: mask the actor's actions of certain death (the action
+    # filter, magnet.agents.action_filter) when acting, exploring and in the DDPG update (learner module docstring).
+    action_filter: bool = False
 
 
 PROFILES = {

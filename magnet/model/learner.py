@@ -16,6 +16,17 @@ learners' frames at t, their previous actions, W_{t-1} and W_t, the step's
 events, and for stage 2 the relaxed actions, rewards and terminal flags. Graph
 samples reach back to t-1 and t-2 and DDPG transitions forward to t+1 through
 links to the neighbouring entries of the same game.
+
+Action filter (`action_filter`, off by default and in every profile: a departure from the paper, whose actors
+choose among all six actions; on, the run's config and the descriptions say so). The actor's logits are masked
+with the action filter (magnet.agents.action_filter) wherever stage 2 picks an action: the Gumbel-softmax
+sample and the greedy argmax, and the eps and warm-up random actions are drawn uniformly among the safe
+actions. Each team step's mask of both learners is stored with its entry (the ring's `safe` column, there only
+with the filter on, so checkpoints without the filter keep their form); the DDPG update masks the actor's
+logits of the sampled state with its mask (the actor loss) and the target actor's logits of the next state
+with the next state's (the critic's target), so the update scores the actions the filter lets the actor take.
+The logit penalty is on the unmasked logits (the masked ones sit at the dtype's lowest value). Stage 1, where
+the heuristic agent plays, is unchanged; so, with the filter off, is every number of a run.
 """
 
 from __future__ import annotations
@@ -31,6 +42,7 @@ from torch import nn
 from ..agents.base import Agent, Learner, TrainStep
 from ..agents.learning import (
     ReplayBuffer,
+    check_switch,
     checkpoint_parts,
     frozen,
     gumbel_softmax,
@@ -54,6 +66,7 @@ from .acting import (
     MAGnetPlayer,
     TeamActing,
     check_team,
+    random_safe,
 )
 from .config import PROFILES, SWITCHES, VARIANTS, MAGnetConfig
 from .decision import Critic, MessagePassingActor, MLPActor, graph_input
@@ -89,6 +102,9 @@ class MAGnetLearner(TeamActing, Learner):
         self.config = c = make_config(PROFILES, profile, overrides)
         if c.kill_target_sign not in (1, -1):
             raise ValueError(f"kill_target_sign must be 1 or -1, got {c.kill_target_sign}")
+        check_switch("action_filter", c.action_filter)
+        if c.action_filter:
+            self.description = f"{self.description}; with the action filter"
         self.seed = int(seed)
         self.device = resolve_device(device)
         with seeded_init(self.seed, KEY_INIT):
@@ -99,29 +115,7 @@ class MAGnetLearner(TeamActing, Learner):
         self.graph_opt = torch.optim.Adam(self.graph.parameters(), lr=c.graph_lr, fused=True)
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=c.actor_lr, fused=True)
         self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=c.critic_lr, fused=True)
-        self.store = ReplayBuffer(
-            max(c.replay_capacity, c.graph_window),
-            {
-                "serial": ((), np.int64),
-                "prev": ((), np.int64),  # entry of t-1 (_NONE at t = 0)
-                "prev2": ((), np.int64),  # entry of t-2 (_NONE at t <= 1)
-                "next": ((), np.int64),  # entry of t+1 (_NONE until it exists)
-                "seat0": ((), np.int8),  # the team's lower seat
-                "maps": ((2, 5, 11, 11), np.int8),
-                "scalars": ((2, FRAME_SCALARS), np.int8),
-                "prev_action": ((2,), np.int8),  # a(t-1), -1 = none
-                "w_prev": ((2, NUM_COLS), np.float16),  # W_{t-1}
-                "w": ((2, NUM_COLS), np.float16),  # W_t, as used for acting
-                "w_ready": ((), np.bool_),
-                "events": ((2, NUM_COLS), np.int8),  # the events of t (targets for W_t)
-                "rows": ((2,), np.bool_),  # the row agent was alive at t-1: the graph sample has that row
-                "y": ((2, NUM_ACTIONS), np.float16),  # relaxed actions (stage 2)
-                "acted": ((2,), np.bool_),  # the learner acted at t in stage 2: a transition starts here
-                "done": ((2,), np.bool_),  # that transition has completed
-                "terminal": ((2,), np.bool_),
-                "reward": ((2,), np.float32),
-            },
-        )
+        self.store = ReplayBuffer(max(c.replay_capacity, c.graph_window), self._store_fields())
         self.rng = numpy_generator(self.seed, KEY_TRAIN)
         self.gumbel = torch_generator(self.seed, KEY_GUMBEL, device=self.device)
         self._dropout_state = self._seeded_global_state(int(seed_sequence(self.seed, KEY_DROPOUT).generate_state(1)[0]))
@@ -139,6 +133,32 @@ class MAGnetLearner(TeamActing, Learner):
         self.training = True
         self.num_slots = None
         self.first_episode = self.round_size = 0
+
+    def _store_fields(self) -> dict:
+        """The ring's columns (module docstring): the action filter's masks only with the filter on."""
+        fields = {
+            "serial": ((), np.int64),
+            "prev": ((), np.int64),  # entry of t-1 (_NONE at t = 0)
+            "prev2": ((), np.int64),  # entry of t-2 (_NONE at t <= 1)
+            "next": ((), np.int64),  # entry of t+1 (_NONE until it exists)
+            "seat0": ((), np.int8),  # the team's lower seat
+            "maps": ((2, 5, 11, 11), np.int8),
+            "scalars": ((2, FRAME_SCALARS), np.int8),
+            "prev_action": ((2,), np.int8),  # a(t-1), -1 = none
+            "w_prev": ((2, NUM_COLS), np.float16),  # W_{t-1}
+            "w": ((2, NUM_COLS), np.float16),  # W_t, as used for acting
+            "w_ready": ((), np.bool_),
+            "events": ((2, NUM_COLS), np.int8),  # the events of t (targets for W_t)
+            "rows": ((2,), np.bool_),  # the row agent was alive at t-1: the graph sample has that row
+            "y": ((2, NUM_ACTIONS), np.float16),  # relaxed actions (stage 2)
+            "acted": ((2,), np.bool_),  # the learner acted at t in stage 2: a transition starts here
+            "done": ((2,), np.bool_),  # that transition has completed
+            "terminal": ((2,), np.bool_),
+            "reward": ((2,), np.float32),
+        }
+        if self.config.action_filter:
+            fields["safe"] = ((2, NUM_ACTIONS), np.bool_)  # the filter's mask of both learners at t (stage 2)
+        return fields
 
     # -- generators -----------------------------------------------------------------------------
 
@@ -229,11 +249,13 @@ class MAGnetLearner(TeamActing, Learner):
         n = len(seats)
         serial = self.store.added + np.arange(n, dtype=np.int64)
         z2 = np.zeros((n, 2), np.bool_)
+        # the filter's mask is set when the step's actor acts (stage 2); until then nothing is removed
+        masks = {"safe": np.ones((n, 2, NUM_ACTIONS), np.bool_)} if self.config.action_filter else {}
         self.store.add(
             serial=serial, prev=prev, prev2=prev2, next=np.full(n, _NONE, np.int64), seat0=seats[:, 0],
             maps=maps, scalars=scal, prev_action=prev_action, w_prev=w_prev, w=np.zeros((n, 2, NUM_COLS)),
             w_ready=np.zeros(n, np.bool_), events=events, rows=rows, y=np.zeros((n, 2, NUM_ACTIONS)),
-            acted=z2, done=z2, terminal=z2, reward=np.zeros((n, 2), np.float32),
+            acted=z2, done=z2, terminal=z2, reward=np.zeros((n, 2), np.float32), **masks,
         )  # fmt: skip
         return serial
 
@@ -268,9 +290,11 @@ class MAGnetLearner(TeamActing, Learner):
         self._graph_made(pos, w_prev, w)
         if self.stage == 1:
             return out  # the heuristic agent plays; its actions reach us through observe
+        safe = self._safe(obs, seats, idx)
         with torch.no_grad():
             self.actor.eval()
             logits = self._logits(self.actor, maps, scal, seats[idx], self._tensor(planes), self._tensor(w))
+            logits = self._masked(logits, safe)
             if not self.training:
                 a = logits.argmax(dim=-1).cpu().numpy()
                 out[idx] = np.where(acting[idx], a, 0)
@@ -278,7 +302,10 @@ class MAGnetLearner(TeamActing, Learner):
             y = gumbel_softmax(logits, self.gumbel, self.config.gumbel_tau).cpu().numpy()
         n = idx.size
         u = self.rng.random((n, 2))
-        random_action = self.rng.integers(0, NUM_ACTIONS, size=(n, 2))
+        if safe is None:
+            random_action = self.rng.integers(0, NUM_ACTIONS, size=(n, 2))
+        else:
+            random_action = random_safe(self.rng, safe)
         warm = self.counters["stage2_team_steps"] < self.config.warmup_steps
         eps = np.array([1.0 if warm else self.epsilon(int(e)) for e in self._episodes()[idx]])
         explore = u < eps[:, None]
@@ -287,6 +314,8 @@ class MAGnetLearner(TeamActing, Learner):
         out[idx] = np.where(acting[idx], a, 0)
         self.store.data["y"][pos] = y
         self.store.data["acted"][pos] = acting[idx]
+        if safe is not None:
+            self.store.data["safe"][pos] = safe
         return out
 
     # -- observing ------------------------------------------------------------------------------
@@ -466,9 +495,10 @@ class MAGnetLearner(TeamActing, Learner):
         y = self._tensor(d["y"][pos, j])
         r = self._tensor(d["reward"][pos, j])
         notdone = self._tensor(~terminal)
+        safe, safe2 = (d["safe"][pos, j], d["safe"][nxt, j]) if c.action_filter else (None, None)
         with torch.no_grad():
             logits2 = self._logits(self.target_actor, maps2, scal2, seats2, planes2, w2, j)
-            y2 = gumbel_softmax(logits2, self.gumbel, c.gumbel_tau)
+            y2 = gumbel_softmax(self._masked(logits2, safe2), self.gumbel, c.gumbel_tau)
             target = r + c.gamma * notdone * self.target_critic(planes2[rows, jt], g2, y2)
         with self._dropout_rng():
             self.critic.train()
@@ -480,10 +510,10 @@ class MAGnetLearner(TeamActing, Learner):
         self.critic.eval()
         self.actor.train()
         logits = self._logits(self.actor, maps, scal, seats, planes, w, j)
-        y_pi = gumbel_softmax(logits, self.gumbel, c.gumbel_tau)
+        y_pi = gumbel_softmax(self._masked(logits, safe), self.gumbel, c.gumbel_tau)
         with frozen(self.critic):  # the actor loss differentiates through the critic, not into it
             q_pi = self.critic(planes[rows, jt], g, y_pi)
-            actor_loss = -q_pi.mean() + c.logit_penalty * (logits**2).mean()
+            actor_loss = -q_pi.mean() + c.logit_penalty * (logits**2).mean()  # unmasked: finite
             self.actor_opt.zero_grad(set_to_none=True)
             actor_loss.backward()
         self.actor_opt.step()

@@ -1,5 +1,5 @@
-"""The learning check's table: rung (a) of the ladder (`magnet.rungs`, where the protocol is written), per run and
-per learner, with the stage-1 graph-loss check beside it.
+"""The learning check's table: rungs (a) and (f) of the ladder (`magnet.rungs`, where the protocol is written), per
+run and per learner, with the stage-1 graph-loss check beside it.
 """
 
 from __future__ import annotations
@@ -33,21 +33,23 @@ def write_learning_check(inputs: Inputs) -> list[Path]:
         "update); Wilson 95% intervals. A run passes when the trained lower bound lies above the upper bounds of "
         f"all three; a learner passes when every run passes (at least {MIN_SEEDS}). The control must fail: its "
         "lower bound may not lie above the untrained and random upper bounds. Measure: 'both_alive' (both "
-        "learners alive at the end) on the escape task, 'win' in the reference game.",
+        "learners alive at the end) on the escape task, 'win' on the fight tasks and in the reference game. A "
+        "learner `+ filter` plays through the action filter (a departure from the paper); its random team is the "
+        "filtered random team.",
         "",
-        "| agent | task | opponent | measure | seed | untrained | random team | control | trained | passes | "
+        "| learner | task | opponent | measure | seed | untrained | random team | control | trained | passes | "
         "control passes |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in frame.to_dict("records"):
         cp = "-" if r["control_passes"] is None else ("yes" if r["control_passes"] else "no")
-        lines.append(f"| `{r['agent']}` | {r['task']} | {r['opponent']} | {r['measure']} | {r['seed']} | "
+        lines.append(f"| `{r['learner']}` | {r['task']} | {r['opponent']} | {r['measure']} | {r['seed']} | "
                      f"{_cell(r, 'untrained')} | {_cell(r, 'random')} | {_cell(r, 'control')} | "
                      f"{_cell(r, 'trained')} | {'yes' if r['passes'] else 'no'} | {cp} |")  # fmt: skip
     if not frame.empty:
-        lines += ["", "| agent | task | runs | check passes | control fails |", "|---|---|---|---|---|"]
+        lines += ["", "| learner | task | runs | check passes | control fails |", "|---|---|---|---|---|"]
         for v in verdicts(frame).to_dict("records"):
-            lines.append(f"| `{v['agent']}` | {v['task']} | {v['seeds']} | {'yes' if v['passes'] else 'no'} | "
+            lines.append(f"| `{v['learner']}` | {v['task']} | {v['seeds']} | {'yes' if v['passes'] else 'no'} | "
                          f"{'yes' if v['control_fails'] else 'no'} |")  # fmt: skip
     lines += graph_loss_lines(graph)
     md, csv = out / "learning-check.md", out / "learning-check.csv"

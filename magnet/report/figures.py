@@ -18,7 +18,7 @@ from ..suite import Budget, Suite, load_suite  # noqa: E402
 from .gate import LEVEL_LABELS, learning_gate, rival_curves  # noqa: E402
 from .graphloss import graph_loss_effects, power_sentence  # noqa: E402
 from .inputs import Inputs  # noqa: E402
-from .levels import level, read_levels  # noqa: E402
+from .levels import level, level_name, read_levels  # noqa: E402
 from .runs import Runs, load_runs, paper_results  # noqa: E402
 
 LABELS = {
@@ -96,15 +96,17 @@ def default_line(ax, runs: Runs, label: str = "Default") -> None:
     ax.axhspan(lo, hi, color="black", alpha=0.1, linewidth=0)
 
 
-def level_lines(ax, levels: pd.DataFrame | None) -> None:
-    """The reference levels a learner must clear (always stop, dodger) as labelled horizontal lines."""
-    for name, style in zip(LEVELS_DRAWN, (":", "-."), strict=True):
-        row = level(levels, name)
-        if row is None:
-            continue
-        label = f"level: {LEVEL_LABELS.get(name, name)}, {row['win']:.1f}%"
-        ax.axhline(row["win"], color="dimgrey", linestyle=style, linewidth=1.2, label=label)
-        ax.axhspan(row["win_lo"], row["win_hi"], color="dimgrey", alpha=0.08, linewidth=0)
+def level_lines(ax, levels: pd.DataFrame | None, filtered: bool = False) -> None:
+    """The reference levels a learner must clear (always stop, dodger) as labelled horizontal lines; with
+    `filtered`, beside them the same agents through the action filter (what a filtered learner is judged by)."""
+    for shown, color in ((False, "dimgrey"), *(((True, "tab:brown"),) if filtered else ())):
+        for name, style in zip(LEVELS_DRAWN, (":", "-."), strict=True):
+            row = level(levels, level_name(name, shown))
+            if row is None:
+                continue
+            label = f"level: {'filtered ' if shown else ''}{LEVEL_LABELS.get(name, name)}, {row['win']:.1f}%"
+            ax.axhline(row["win"], color=color, linestyle=style, linewidth=1.2, label=label)
+            ax.axhspan(row["win_lo"], row["win_hi"], color=color, alpha=0.08, linewidth=0)
 
 
 def levels_caption(levels: pd.DataFrame | None, scale: str) -> str:

@@ -69,6 +69,7 @@ def rival_curves(curves: pd.DataFrame) -> pd.DataFrame:
         "agent": found["opponent"], "opponent": found["agent"], "seed": found["seed"], "episodes": found["episodes"],
         "wins": found["rival_wins"].astype(int), "games": found["rival_games"].astype(int),
         "win_rate": found["rival_win_rate"], "win_lo": found["rival_win_lo"], "win_hi": found["rival_win_hi"],
+        "filtered": found["rival_filtered"] if "rival_filtered" in found else False,
     })  # fmt: skip
 
 

@@ -11,39 +11,57 @@ from pathlib import Path
 import pandas as pd
 
 from ..products import makes
-from ..rungs import RUNG_NAMES, RUNGS, group_results
-from ..suite import Suite
+from ..rungs import RUNG_NAMES, RUNGS, group_results, rungs_of
+from ..suite import Suite, TrainGroup, group_tag
 from .inputs import Inputs
 from .runs import Runs
 
 NOT_RUN = "not run"  # a rung the learner may take whose runs have no results yet
+NO_GROUP = "no group"  # a rung the suite does not train this learner for (e.g. escape, for a filtered learner)
+
+
+def _waiting(suite: Suite, runs: Runs, group: TrainGroup, agent: str) -> bool:
+    """Some of `agent`'s runs in `group` have no results yet."""
+    prefix = f"{agent}-vs-{group.opponent}{group_tag(suite, group, agent)}-seed"
+    return any(k.startswith(prefix) for k in runs.missing)
 
 
 def ladder_frame(suite: Suite, runs: Runs) -> pd.DataFrame:
     """One row per learner: each rung passed / failed / not reached, the highest rung reached, its runs' seconds."""
     rows: dict[str, dict] = {}
     for group in suite.train:
-        waiting = {k.split("-vs-")[0] for k in runs.missing if f"-vs-{group.opponent}-seed" in k}
         for agent, result in group_results(suite, runs, group).items():
-            if agent in waiting:  # some of its runs for this rung have no results yet: not graded on the rest
+            if _waiting(suite, runs, group, agent):  # runs of this rung lack results: not graded on the rest
                 continue
-            row = rows.setdefault(agent, {"agent": agent, **dict.fromkeys(RUNGS)})
+            learner = group.learner(agent)  # filtered and unfiltered: a row each
+            row = rows.setdefault(learner, {"agent": learner, **dict.fromkeys(RUNGS)})
             row.update(result["rungs"])
             for key in ("win", "win_lo", "win_hi"):
                 if key in result:
                     row[f"heuristic_{key}"] = result[key]
-    seconds = {}
+            if "f" in result["rungs"] and "kills" in result:  # how the fight was won or lost
+                row["fight_kills"], row["fight_own_bomb_deaths"] = result["kills"], result["own_bomb_deaths"]
+    seconds: dict[str, float] = {}
     for frame in (runs.curves, runs.controls):
         if not frame.empty:
-            for (agent, _seed, _opponent), g in frame.groupby(["agent", "seed", "opponent"]):
-                seconds[agent] = seconds.get(agent, 0.0) + float(g["train_seconds"].max())
-    names = [a for g in suite.train for a in g.agents]
-    unfinished = {u.split("-vs-")[0] for u in runs.missing}  # an interrupted ladder: eligible, but not yet run
+            for (agent, _seed, _group, filtered), g in frame.groupby(["agent", "seed", "group", "filtered"]):
+                learner = f"{agent} + filter" if filtered else agent
+                seconds[learner] = seconds.get(learner, 0.0) + float(g["train_seconds"].max())
+    names = [g.learner(a) for g in suite.train for a in g.agents]
+    # an interrupted ladder: eligible, but not yet run
+    unfinished = {g.learner(a) for g in suite.train for a in g.agents if _waiting(suite, runs, g, a)}
+    offered: dict[str, set[str]] = {}  # the rungs the suite has a group for, per learner
+    for g in suite.train:
+        for a in g.agents:
+            offered.setdefault(g.learner(a), set()).update(rungs_of(g))
     out = []
     for agent in dict.fromkeys(names):
         row = rows.get(agent, {"agent": agent, **dict.fromkeys(RUNGS)})
         reached = "-"
         for rung in RUNGS:
+            if rung not in offered[agent]:
+                row[rung] = NO_GROUP
+                continue
             if row.get(rung) is not True:
                 if row.get(rung) is None and agent in unfinished:
                     row[rung] = NOT_RUN
@@ -57,25 +75,32 @@ def ladder_frame(suite: Suite, runs: Runs) -> pd.DataFrame:
 def write_ladder(inputs: Inputs) -> list[Path]:
     suite, runs, scale, out = inputs.suite, inputs.runs, inputs.scale, inputs.out
     frame = ladder_frame(suite, runs)
-    marks = {True: "passed", False: "failed", None: "not reached", NOT_RUN: "not run yet"}
+    marks = {True: "passed", False: "failed", None: "not reached", NOT_RUN: "not run yet", NO_GROUP: "-"}
     lines = [
         f"The learning ladder at scale `{scale}` (suite `{suite.name}`; each group's budget and config are in the "
         "suite file): rungs in order, a learner trains for a rung only where it passed the ones before. "
         + " ".join(f"({k}) {v}." for k, v in RUNG_NAMES.items())
         + " Rungs (b)-(d) pool every run's final greedy games against the heuristic team and compare the Wilson 95% "
         "lower bound with the level's upper bound (the levels are the suite's own matches on the same evaluation "
-        "games). Seconds: the learner's runs and negative controls, training and evaluations, summed.",
+        "games). A learner `+ filter` plays through the action filter (a departure from the paper) and is judged "
+        "against the filtered levels (the same fixed agents through the same filter): the filtered random team on "
+        "(a) and (f), the filtered always-stop and dodger teams on (b) and (c). Seconds: the learner's runs and "
+        "negative controls, training and evaluations, summed. Kills per game and own-bomb deaths per agent: the final "
+        "greedy evaluations of rung (f), averaged over runs.",
         "",
-        "| learner | (a) escape | (b) > always stop | (c) > dodger | (d) > 50% | reached | win % vs heuristic | "
-        "seconds |",
-        "|---|---|---|---|---|---|---|---|",
+        "| learner | (a) escape | (f) fight | (b) > always stop | (c) > dodger | (d) > 50% | reached | "
+        "fight: kills per game, own-bomb deaths per agent | win % vs heuristic | seconds |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in frame.to_dict("records"):
         win = "-"
         if not pd.isna(r.get("heuristic_win", float("nan"))):
             win = f"{r['heuristic_win']:.1f} [{r['heuristic_win_lo']:.1f}, {r['heuristic_win_hi']:.1f}]"
-        cells = " | ".join(marks[r[k] if r[k] in (True, False, NOT_RUN) else None] for k in RUNGS)
-        lines.append(f"| `{r['agent']}` | {cells} | {r['reached']} | {win} | {r['seconds']:,.0f} |")
+        cells = " | ".join(marks[r[k] if r[k] in (True, False, NOT_RUN, NO_GROUP) else None] for k in RUNGS)
+        fight = "-"
+        if not pd.isna(r.get("fight_kills", float("nan"))):
+            fight = f"{r['fight_kills']:.2f}, {r['fight_own_bomb_deaths']:.2f}"
+        lines.append(f"| `{r['agent']}` | {cells} | {r['reached']} | {fight} | {win} | {r['seconds']:,.0f} |")
     md, csv = out / "ladder.md", out / "ladder.csv"
     md.write_text("\n".join(lines) + "\n")
     csv.write_text(frame.to_csv(index=False))

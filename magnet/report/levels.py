@@ -15,10 +15,25 @@ import pandas as pd
 from ..products import makes
 from ..rungs import LEVEL_COLUMNS, levels_frame
 from ..rungs import level as level
+from ..rungs import level_name as level_name
 from ..suite import Suite
 from .inputs import Inputs
 
 COLUMNS = LEVEL_COLUMNS
+PAPER_HEADLINE = 71.3  # MAGnet-SA-GS-MG's win % against the heuristic team in the paper's Table 1
+
+
+def filter_note(frame: pd.DataFrame) -> str:
+    """What the action filter gives with no learning, in words, where the filtered heuristic was played."""
+    row = level(frame, "filtered:agent=heuristic")
+    if row is None:
+        return ""
+    reach = "reaches" if row["win_hi"] >= PAPER_HEADLINE else "stays below"
+    return (
+        f"The heuristic through the action filter, with no learning, wins {row['win']:.1f}% "
+        f"[{row['win_lo']:.1f}, {row['win_hi']:.1f}]: it {reach} the paper's headline ({PAPER_HEADLINE}%, "
+        "MAGnet-SA-GS-MG). A learner that plays through the filter is judged against the `filtered:` levels."
+    )
 
 
 def _opponents(suite: Suite) -> str:
@@ -44,6 +59,9 @@ def write_levels(inputs: Inputs) -> list[Path]:
         lines.append(f"| `{r['agent']}` | {r['games']:,} | {r['wins']} | {r['ties']} | {r['losses']} | "
                      f"{r['win']:.1f} [{r['win_lo']:.1f}, {r['win_hi']:.1f}] | {r['tie']:.1f} | {r['loss']:.1f} | "
                      f"{r['mean_length']:.1f} |")  # fmt: skip
+    note = filter_note(frame)
+    if note:
+        lines += ["", note]
     missing = [m.label for m in suite.tournaments if m.label not in runs.matches]
     if missing:
         lines += ["", f"Not played yet: {', '.join(missing)}."]

@@ -23,7 +23,7 @@ from ..stats import binomial_vs_half, two_proportions, verdict, welch
 from ..suite import RESULTS_DIR, SUITES_DIR, Suite, load_suite
 from .gate import NO_LEARNING, gate_row, heuristic_curves, learning_gate, levels_not_measured, runs_text
 from .graphloss import MEASURES, MODULES, RELATIVE_EFFECT, effect_lines, graph_loss_effects, rules_out
-from .levels import level, read_levels
+from .levels import filter_note, level, read_levels
 from .runs import Runs, final_points, load_runs
 from .tables import SWITCHES, switches
 
@@ -139,7 +139,8 @@ def _levels_lines(levels: pd.DataFrame | None, scale: str) -> list[str]:
     for r in levels.to_dict("records"):
         lines.append(f"| `{r['agent']}` | {int(r['games']):,} | {r['win']:.1f} [{r['win_lo']:.1f}, {r['win_hi']:.1f}] "
                      f"| {r['tie']:.1f} | {r['loss']:.1f} | {r['mean_length']:.1f} |")  # fmt: skip
-    return lines + [""]
+    note = filter_note(levels)
+    return lines + ([""] + [note] if note else []) + [""]
 
 
 def _gate_lines(gates: dict[str, pd.DataFrame], levels: pd.DataFrame | None) -> list[str]:

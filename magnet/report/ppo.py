@@ -24,27 +24,28 @@ from ..stats import t_interval, wilson  # noqa: E402
 from ..suite import Budget, Suite, group_units  # noqa: E402
 from .figures import caption_title, default_line, figure_caption, level_lines, levels_caption, save_figure  # noqa: E402
 from .inputs import Inputs  # noqa: E402
-from .levels import level, read_levels  # noqa: E402
+from .levels import PAPER_HEADLINE, level, level_name, read_levels  # noqa: E402
 from .runs import Runs  # noqa: E402
 
 OUTCOMES = (("win", "wins", "tab:green"), ("tie", "ties", "tab:grey"), ("loss", "losses", "tab:red"))
-PAPER_HEADLINE = 71.3  # MAGnet-SA-GS-MG's win % against the heuristic team in the paper's Table 1
 
 
 def run_rows(runs: Runs, levels: pd.DataFrame | None) -> pd.DataFrame:
     """One row per PPO run: its untrained and final greedy win % with Wilson intervals, and the verdicts."""
-    dodger = level(levels, "dodger")
     rows = []
     if runs.curves.empty:
         return pd.DataFrame(rows)
     frames = runs.episodes.groupby(["group", "seed"])["length"].sum() if not runs.episodes.empty else None
     for (group, seed), curve in runs.curves.groupby(["group", "seed"], sort=False):
+        filtered = bool(curve["filtered"].iloc[0])
+        dodger = level(levels, level_name("dodger", filtered))  # a filtered run is judged by the filtered dodger
         curve = curve.sort_values("episodes")
         first, last = curve.iloc[0], curve.iloc[-1]
         lo0, hi0 = wilson(int(first["wins"]), int(first["games"]))
         lo, hi = wilson(int(last["wins"]), int(last["games"]))
         rows.append({
-            "group": group, "seed": int(seed), "episodes": int(last["episodes"]), "games": int(last["games"]),
+            "group": group, "seed": int(seed), "filtered": filtered, "episodes": int(last["episodes"]),
+            "games": int(last["games"]),
             "untrained": 100 * first["wins"] / first["games"], "untrained_lo": 100 * lo0, "untrained_hi": 100 * hi0,
             "final": 100 * last["wins"] / last["games"], "final_lo": 100 * lo, "final_hi": 100 * hi,
             "final_tie": 100 * last["ties"] / last["games"], "bombs_per_agent": float(last["bombs_per_agent"]),
@@ -87,14 +88,18 @@ def _panel(ax, curves: pd.DataFrame, title: str) -> None:
 
 def write_table(rows: pd.DataFrame, levels: pd.DataFrame | None, budget: Budget, scale: str, out: Path,
                 best: str) -> Path:  # fmt: skip
-    dodger = level(levels, "dodger")
+    def shown(name: str) -> str:
+        row = level(levels, name)
+        return "not measured" if row is None else f"{row['win']:.1f}% [{row['win_lo']:.1f}, {row['win_hi']:.1f}]"
+
     lines = [
         f"PPO (an addition to the paper's agents, docs/PROTOCOL.md#ppo) against the heuristic team at scale `{scale}`: "
         f"{budget.episodes:,} training episodes per run in rounds of {budget.batch_games} games, sparse reward (the "
         f"game's own), greedy evaluations on the same {budget.eval_games:,} fixed games at every point. Win % with "
-        "Wilson 95% intervals over games; a run learned when its final interval lies wholly above its untrained one"
-        + (f"; above the dodger level (the heuristic that never bombs: {dodger['win']:.1f}% [{dodger['win_lo']:.1f}, "
-           f"{dodger['win_hi']:.1f}]) likewise." if dodger is not None else "; reference levels not measured.")
+        "Wilson 95% intervals over games; a run learned when its final interval lies wholly above its untrained one; "
+        f"above the dodger level (the heuristic that never bombs: {shown('dodger')}) likewise, and a run with the "
+        f"action filter (a departure from the paper) above the filtered dodger ({shown('filtered:agent=dodger')}): "
+        f"the filter alone lifts the heuristic to {shown('filtered:agent=heuristic')}, with no learning."
         + budget.note,
         "",
         "| group | run seed | untrained win % | final win % (episodes) | final tie % | bombs per agent | learned | "
@@ -155,7 +160,7 @@ def figure_ppo(inputs: Inputs) -> list[Path]:
         if not curves.empty:
             _panel(ax, curves, group)
         default_line(ax, runs)
-        level_lines(ax, levels)
+        level_lines(ax, levels, filtered=not curves.empty and bool(curves["filtered"].any()))
     handles, labels = max((ax.get_legend_handles_labels() for ax in axes[0]), key=lambda hl: len(hl[1]))
     fig.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=4, fontsize=7)  # one for both
     what = "PPO (an addition) against the heuristic team: win, tie and loss %"

@@ -49,7 +49,9 @@ def snapshot(suite: Suite, scale: str, results: Path = RESULTS_DIR) -> dict:
         first = episodes.head(run.batch_games)
         exact[f"first round {unit.key}"] = {"results": list(first["result"]), "lengths": list(first["length"])}
         kept = runs.curves if run.learn else runs.controls
-        curve = kept[(kept["agent"] == run.agent) & (kept["seed"] == run.seed) & (kept["opponent"] == run.opponent)]
+        filtered = bool(run.overrides.get("action_filter", False))
+        curve = kept[(kept["agent"] == run.agent) & (kept["seed"] == run.seed) & (kept["opponent"] == run.opponent)
+                     & (kept["task"] == run.task) & (kept["filtered"] == filtered)]  # fmt: skip
         measure = MEASURES[run.task]
         count = "wins" if measure == "win" else measure
         q = max(1, len(episodes) // 4)
@@ -68,8 +70,8 @@ def snapshot(suite: Suite, scale: str, results: Path = RESULTS_DIR) -> dict:
     checked = learning_check_frame(suite, runs)
     if not checked.empty:
         for v in verdicts(checked).to_dict("records"):
-            holds[f"learning check passes ({v['task']}), {v['agent']}"] = v["passes"]
-            holds[f"negative control fails ({v['task']}), {v['agent']}"] = v["control_fails"]
+            holds[f"learning check passes ({v['task']}), {v['learner']}"] = v["passes"]
+            holds[f"negative control fails ({v['task']}), {v['learner']}"] = v["control_fails"]
     return {"suite": suite.name, "scale": scale, "cpu": cpu_kind(), "exact": exact, "statistical": statistical,
             "holds": holds}  # fmt: skip
 
