@@ -69,7 +69,7 @@ def test_a_learner_that_fails_the_first_rung_trains_for_no_later_one(tmp_path):
     row = ladder.set_index("agent").loc["dqn"]
     assert row["a"] == False and pd.isna(row["b"]) and row["reached"] == "-"  # noqa: E712 - a stored bool
     assert (
-        "| `dqn` | failed | not reached | not reached | not reached | not reached | - | - |"
+        "| `dqn` | failed | - | not reached | not reached | not reached | - | - |"  # the suite has no fight group
         in (results / "smoke" / "ladder.md").read_text()
     )
 

@@ -57,10 +57,10 @@ def ladder_frame(suite: Suite, runs: Runs) -> pd.DataFrame:
     out = []
     for agent in dict.fromkeys(names):
         row = rows.get(agent, {"agent": agent, **dict.fromkeys(RUNGS)})
+        row |= {rung: NO_GROUP for rung in RUNGS if rung not in offered[agent]}
         reached = "-"
         for rung in RUNGS:
-            if rung not in offered[agent]:
-                row[rung] = NO_GROUP
+            if row[rung] == NO_GROUP:
                 continue
             if row.get(rung) is not True:
                 if row.get(rung) is None and agent in unfinished:
