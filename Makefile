@@ -7,6 +7,9 @@ PY := $(VENV)/bin/python
 # The CPU build of torch; override on machines that want another build.
 TORCH_SPEC ?= torch==2.13.0
 STAMP := $(VENV)/.installed-stamp
+# rliable, which the aggregates' tests compare with, pins arch<8, and arch 7 does not import beside pandas 3:
+# installed without its pins, on the dev extra's arch 8 (docs/statistics.md#aggregates-over-runs).
+RLIABLE ?= rliable==1.2.0
 
 .PHONY: help install test lint bench clean
 
@@ -21,6 +24,7 @@ help:
 	@echo "make update-ratio [SCALE=...] DQN's learning per core-second at four update-to-data ratios"
 	@echo "make levels  reference levels: static, mover, random, dodger, heuristic, filtered and not, vs the heuristic team [SCALE=...]"
 	@echo "make ladder  the learning ladder: which rung each learner reaches (escape, > always stop, > dodger, > 50%) [SCALE=cpu]"
+	@echo "make leaderboard  round robin of the levels, filtered and not, and ppo-best: ratings, matrix, heat map [SCALE=cpu] [WORKERS=N]"
 	@echo "make smoke   the CI regression suite against results/reference/smoke/ (smoke-update rewrites it)"
 
 $(STAMP): pyproject.toml
@@ -28,6 +32,7 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -c "import torch" 2>/dev/null || $(PY) -m pip install -q "$(TORCH_SPEC)"
 	$(PY) -m pip install -q -e ".[dev]"
+	$(PY) -m pip install -q --no-deps "$(RLIABLE)"
 	touch $(STAMP)
 
 install: $(STAMP)
@@ -70,6 +75,12 @@ table1 figure-baselines figure-modules figure-graph-evaluation figure-graph-loss
 paper: $(STAMP)
 	for s in $(PAPER_SUITES); do $(PY) -m magnet.cli suite $$s $(SUITE_ARGS) || exit 1; done
 	$(PY) -m magnet.cli report --scale $(SCALE)
+
+# Every pair of the reference levels (filtered and not) and the kept learned agents: results/$(SCALE)/leaderboard.*
+# (docs/leaderboard.md). Pairs already played are read, not replayed.
+.PHONY: leaderboard
+leaderboard: $(STAMP)
+	$(PY) -m magnet.cli leaderboard $(SUITE_ARGS)
 
 # The CI regression suite, compared with results/reference/smoke/smoke.json.
 smoke: $(STAMP)

@@ -286,7 +286,7 @@ def _report(args: argparse.Namespace) -> int:
 def _start_workers_early(argv: list[str]) -> None:
     """Start the worker processes' fork server before this process loads the harness, so both load at once
     (about 3 s each on a 2-core VM), for the commands that play on local workers."""
-    if not argv or argv[0] not in ("tournament", "evaluate", "suite"):
+    if not argv or argv[0] not in ("tournament", "evaluate", "suite", "leaderboard"):
         return
     if any(a in ("--workers=1", "--backend=ray") for a in argv) or any(
         a == "--workers" and b == "1" or a == "--backend" and b == "ray" for a, b in zip(argv, argv[1:], strict=False)
@@ -385,6 +385,90 @@ def _add_report(sub) -> argparse.ArgumentParser:
     return rep
 
 
+# -- the leaderboard: a round robin of teams, its matrix, ratings and heat map (docs/leaderboard.md) ---------------
+
+LEADERBOARD_RESULTS = Path("results")  # the leaderboard writes <results>/<scale>/
+
+
+def _add_leaderboard(sub) -> argparse.ArgumentParser:
+    board = sub.add_parser(
+        "leaderboard",
+        help="a round robin among teams: the win/tie/loss matrix, a rating per team, a heat map",
+        description="Every pair of the given teams plays a fixed-seed tournament (half the games on each seat "
+        "assignment); pairs already played are read, not replayed, so adding a team plays only its new pairs. "
+        "Writes results/<scale>/leaderboard.md, .csv, -pairs.csv and .png.",
+    )  # fmt: skip
+    board.add_argument("agents", nargs="*", metavar="AGENT",
+                       help="team specs (name or name:key=value,...); default: the reference levels, filtered and "
+                       "not, and the kept learned agents whose checkpoints are on disk")  # fmt: skip
+    board.add_argument("--add", action="append", default=[], metavar="AGENT",
+                       help="a team to play besides the AGENTs (or the default teams); repeat for more: only its "
+                       "new pairs are played")  # fmt: skip
+    board.add_argument("--scale", choices=("smoke", "cpu", "paper"), default="cpu",
+                       help="results/<scale>/ and games per pair: smoke 20, cpu 200 (default), paper 1000")  # fmt: skip
+    board.add_argument("--games", type=int, default=None, help="games per pair, even (default: the scale's)")
+    board.add_argument("--seed", type=int, default=0, help="root seed of every pair's games (default 0)")
+    board.add_argument(
+        "--workers", type=int, default=None,
+        help="worker processes (default: every core); with --backend ray, Ray tasks at a time (default: every CPU)",
+    )  # fmt: skip
+    board.add_argument("--batch", type=int, default=DEFAULT_BATCH,
+                       help=f"games per batch in each worker (default {DEFAULT_BATCH})")  # fmt: skip
+    board.add_argument("--backend", choices=("local", "ray"), default="local",
+                       help="local worker processes (default), or Ray tasks (the [ray] extra)")  # fmt: skip
+    board.add_argument("--ray-address", default=None, metavar="ADDRESS",
+                       help="the Ray cluster to join (default: start a local Ray instance)")  # fmt: skip
+    board.add_argument("--results", default=str(LEADERBOARD_RESULTS),
+                       help=f"the results folder (default {LEADERBOARD_RESULTS}); the pairs' games go to "
+                       "<results>/<scale>/leaderboard/pairs/")  # fmt: skip
+    board.add_argument("--max-new-games", type=int, default=None, metavar="N",
+                       help="play at most N games in this call (a long leaderboard in several sittings)")  # fmt: skip
+    board.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _act_timeout(board)
+    _stall_timeout(board)
+    return board
+
+
+def _leaderboard(args: argparse.Namespace, parser: argparse.ArgumentParser, argv: list[str]) -> int:
+    from .harness.backends import BackendError, UnitError
+    from .harness.checkpoint import CheckpointError
+    from .harness.leaderboard import play_leaderboard, team_label
+    from .harness.store import StoreError
+    from .report.leaderboard import GAMES_PER_PAIR, default_teams, write_leaderboard
+    from .workers import StallError, WorkerStartError
+
+    if args.ray_address is not None and args.backend != "ray":
+        parser.error("--ray-address is for --backend ray")
+    teams, notes = (list(args.agents), []) if args.agents else default_teams()
+    teams += args.add
+    for note in notes:
+        print(note.replace("`", ""), file=sys.stderr)
+    games = GAMES_PER_PAIR[args.scale] if args.games is None else args.games
+    out = Path(args.results) / args.scale
+    try:
+        result = play_leaderboard(
+            teams, games, out / "leaderboard", args.seed, workers=args.workers, batch_size=args.batch,
+            backend=args.backend, ray_address=args.ray_address, progress=not args.no_progress,
+            command=shlex.join(["magnet-bench", *argv]), max_new_games=args.max_new_games,
+            act_timeout_s=_timeout_value(args.act_timeout), stall_s=_timeout_value(args.stall_timeout),
+        )  # fmt: skip
+    except (StoreError, BackendError, UnitError, StallError, WorkerStartError, CheckpointError) as e:
+        print(f"magnet-bench leaderboard: error: {e}", file=sys.stderr)
+        return 1
+    except ValueError as e:
+        parser.error(str(e))  # a bad team or option, before any game is played
+    except KeyboardInterrupt:
+        print("\ninterrupted; the finished games are recorded: rerun the same command to play the rest",
+              file=sys.stderr)  # fmt: skip
+        return 130
+    labels = [team_label(t) for t in result.teams]
+    paths = write_leaderboard(result.frame(), labels, out, args.scale, games, args.seed, notes)
+    print(f"{result.played} games played now, {len(result.pairs)} pairs of {games} games"
+          + ("" if result.complete else " (not complete: rerun the same command to play the rest)"))  # fmt: skip
+    print(f"written: {', '.join(str(p) for p in paths)}")
+    return 0
+
+
 def _add_small(sub) -> None:
     conf = sub.add_parser("conformance", help="check the engine against recorded reference transitions")
     conf.add_argument("paths", nargs="+")
@@ -406,6 +490,43 @@ def _bench(args: argparse.Namespace) -> int:
     return bench_main(args.names + (["--quick"] if args.quick else []))
 
 
+# -- the marl-eval export: a suite's stored runs rewritten as marl-eval's JSON (docs/suites.md#the-marl-eval-export) --
+
+
+def _add_export(sub) -> argparse.ArgumentParser:
+    ex = sub.add_parser("export", help="rewrite a suite's marl-eval JSON from its stored runs (nothing is trained)",
+                        description="Writes results/<scale>/<suite>/marl-eval.json, marl-eval's raw-data layout, "
+                        "from the runs stored at that scale; a suite run writes it too.")  # fmt: skip
+    ex.add_argument("suite", help="a suite name under suites/ or a path to a suite file")
+    ex.add_argument("--scale", choices=("smoke", "cpu", "paper"), default="cpu", help="budgets (default cpu)")
+    return ex
+
+
+def _export(args: argparse.Namespace) -> int:
+    from .report.export import ExportError, MarlEvalFormatError, write_marl_eval
+    from .suite import SuiteError, load_suite
+
+    try:
+        suite = load_suite(args.suite)
+        suite.budget(args.scale)
+    except SuiteError as e:
+        print(f"magnet-bench export: error: {e}", file=sys.stderr)
+        return 2
+    try:
+        export = write_marl_eval(suite, args.scale)
+    except (ExportError, MarlEvalFormatError) as e:
+        print(f"magnet-bench export: error: {e}", file=sys.stderr)
+        return 1
+    if export is None:
+        why = "trains nothing" if not suite.train else f"has no stored run at scale {args.scale!r} yet"
+        print(f"magnet-bench export: error: suite {suite.name!r} {why}: nothing to export", file=sys.stderr)
+        return 1
+    for note in export.notes:
+        print(f"note: {note}", file=sys.stderr)
+    print(f"marl-eval: {export.path}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     _start_workers_early(argv)
@@ -419,6 +540,9 @@ def main(argv: list[str] | None = None) -> int:
     commands = {**add_replay_commands(sub), "conformance": _conformance, "bench": _bench, "agents": _agents,
                 "report": _report}  # fmt: skip
     with_parser = {"tournament": _tournament, "train": _train, "evaluate": _evaluate}
+    _add_export(sub)
+    commands["export"] = _export
+    parsers["leaderboard"], with_parser["leaderboard"] = _add_leaderboard(sub), _leaderboard
     args = parser.parse_args(argv)
     if args.command in with_parser:
         return with_parser[args.command](args, parsers[args.command], argv)

@@ -3,16 +3,19 @@
 This sits above the suite definitions (`magnet.suite`) and the reports
 (`magnet.report`): a gated suite reads its finished groups back to decide which
 learners go on to the next group (`magnet.rungs`, below the reports), and every
-suite ends by writing its products (`magnet.products`, made by the reports).
+suite ends by writing its products (`magnet.products`, made by the reports) and its runs as marl-eval's JSON
+(`magnet.report.export`, docs/suites.md#the-marl-eval-export).
 """
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 
 from .harness.backends import Unit, run_units
 from .report import write_products
+from .report.export import ExportError, MarlEvalFormatError, write_marl_eval
 from .rungs import passed_group
 from .runs import load_runs
 from .suite import (
@@ -72,4 +75,12 @@ def run_suite(
             passed = passed_group(suite, load_runs(suite, scale, results), group)
             failed |= {group.learner(a) for a in taking if a not in passed}
     run([], [], graph_game_units(suite, scale, results))  # Fig. 4's games: played by runs trained above
-    return write_products(suite, scale, results)
+    out = write_products(suite, scale, results)
+    try:
+        export = write_marl_eval(suite, scale, results)  # None: the suite trains nothing
+    except (ExportError, MarlEvalFormatError) as err:  # the products stand; only the export is left out
+        print(f"marl-eval export not written: {err}", file=sys.stderr)
+        export = None
+    if export is not None:
+        out["written"]["marl-eval"] = [str(export.path)]
+    return out

@@ -182,42 +182,65 @@ def verdict(test: dict, alpha: float = 0.05) -> str:
 
 
 def _mean_of_means(samples: Sequence[np.ndarray]) -> np.ndarray:
+    """The mean over strata of each stratum's mean. Each array's last axis holds its runs, so one call reduces
+    the data (one array of runs per stratum) or a whole batch of resamples (resamples x runs) alike."""
     return np.mean([s.mean(axis=-1) for s in samples], axis=0)
 
 
 def stratified_bootstrap(
     strata: Sequence[Iterable[float]],
-    statistic: Callable[[Sequence[np.ndarray]], float] | None = None,
+    statistic: Callable[[Sequence[np.ndarray]], float | np.ndarray] | None = None,
     n_resamples: int = 10_000,
     confidence: float = CONFIDENCE,
     seed: int = 0,
+    batched: bool = False,
 ) -> dict:
     """Percentile bootstrap interval of an aggregate over strata, resampling seeds within each stratum.
 
     `strata[i]` holds one value per training seed for stratum i (a task, an
     opponent): seeds are the unit of replication, so each resample draws, for
     every stratum independently, as many seeds as it has, with replacement.
-    `statistic(samples)` maps one list of per-stratum arrays to a number
-    (default: the mean over strata of each stratum's mean). The generator is
-    `numpy.random.default_rng(seed)`, so the interval is a function of its inputs.
-    Returns `estimate` (the statistic of the data), `ci` and `n_resamples`.
+    `statistic(samples)` maps one list of per-stratum arrays to a number, or to
+    a fixed-length vector whose every entry gets its own interval (default: the
+    mean over strata of each stratum's mean). With `batched`, it is called once
+    on the whole batch: each stratum's array is then float[n_resamples, runs]
+    (the runs on the last axis, as the data are), and it returns one value (or
+    vector) per resample. Stratum i's draws come from its own generator,
+    `SeedSequence(seed, spawn_key=(i,))`, fixed before the statistic runs, so the
+    interval is a function of the inputs and the seed alone: the same for a
+    batched or a one-at-a-time statistic, and a stratum's resamples do not
+    change when another stratum is added. Returns `estimate` (the statistic of
+    the data), `ci` ([low, high]; each a list for a vector statistic) and
+    `n_resamples`.
     """
     data = [np.asarray(list(s), dtype=np.float64) for s in strata]
     if not data or any(d.size == 0 for d in data):
         raise ValueError("every stratum needs at least one value")
-    rng = np.random.default_rng(seed)
+    if int(n_resamples) < 1:
+        raise ValueError(f"a bootstrap needs at least one resample, got n_resamples={n_resamples}")
+    if not 0 < confidence < 1:
+        raise ValueError(f"confidence must lie strictly between 0 and 1, got {confidence}")
+    n_resamples = int(n_resamples)
+    picks = [
+        np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(i,))).integers(
+            0, d.size, size=(n_resamples, d.size)
+        )
+        for i, d in enumerate(data)
+    ]
     if statistic is None:
-        estimate = float(_mean_of_means(data))
-        resampled = [d[rng.integers(0, d.size, size=(n_resamples, d.size))] for d in data]
-        dist = _mean_of_means(resampled)
+        statistic, batched = _mean_of_means, True
+    estimate = np.asarray(statistic(data), dtype=np.float64)
+    if batched:
+        dist = np.asarray(statistic([d[p] for d, p in zip(data, picks, strict=True)]), dtype=np.float64)
     else:
-        estimate = float(statistic(data))
-        dist = np.empty(n_resamples)
-        for r in range(n_resamples):
-            dist[r] = statistic([d[rng.integers(0, d.size, size=d.size)] for d in data])
+        dist = np.asarray([statistic([d[p[r]] for d, p in zip(data, picks, strict=True)]) for r in range(n_resamples)],
+                          dtype=np.float64)  # fmt: skip
+    if dist.shape != (n_resamples, *estimate.shape):
+        raise ValueError(f"the statistic gave shape {dist.shape[1:]} on a resample but {estimate.shape} on the data "
+                         f"({n_resamples} resamples{', batched' if batched else ''})")  # fmt: skip
     alpha = 1.0 - confidence
-    low, high = np.quantile(dist, [alpha / 2, 1 - alpha / 2])
-    return {"estimate": estimate, "ci": [float(low), float(high)], "n_resamples": int(n_resamples)}
+    low, high = np.quantile(dist, [alpha / 2, 1 - alpha / 2], axis=0)
+    return {"estimate": estimate.tolist(), "ci": [low.tolist(), high.tolist()], "n_resamples": n_resamples}
 
 
 # -- tournament summaries -------------------------------------------------------

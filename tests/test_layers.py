@@ -224,14 +224,17 @@ def named_modules(module: str) -> list[str]:
 def test_nothing_below_the_runner_reads_the_reports():
     """The runner's gate (`magnet.rungs`, on `magnet.runs`) and the table of products (`magnet.products`) sit
     below the reports, so a gated suite runs without them; the runner imports the reports only to write the
-    products. Imports anywhere in a module count (a function-level one too), and so do import paths in strings."""
+    products and the marl-eval export. Imports anywhere in a module count (a function-level one too), and so do
+    import paths in strings."""
     below = sorted(m for m in MODULES if layer(m) < LAYERS["magnet.report"])
     assert {"magnet.products", "magnet.runs", "magnet.rungs", "magnet.suite", "magnet.harness.backends"} <= set(below)
     reading = [f"{m} imports {t}" for m in below for t in sorted(GRAPH[m][0]) if layer(t) == LAYERS["magnet.report"]]
     reading += [f"{m} names {name!r}" for m in below for name in named_modules(m)]
     assert not reading, "modules below the runner that read the reports:\n" + "\n".join(reading)
     report = sorted(t for t in GRAPH["magnet.runner"][0] if layer(t) == LAYERS["magnet.report"])
-    assert report == ["magnet.report"], f"the runner reads more of the reports than write_products: {report}"
+    assert report == ["magnet.report", "magnet.report.export"], (
+        f"the runner reads more of the reports than write_products and the marl-eval export: {report}"
+    )
 
 
 def test_reports_play_no_games():

@@ -9,6 +9,7 @@ import pandas as pd
 import pytest
 from conftest import run_suite_file
 
+from magnet.aggregates import INTERVAL_METHOD as AGGREGATE_METHOD
 from magnet.report.figures import curve_bands, head_to_head_blocks
 from magnet.report.runs import load_runs
 from magnet.stats import RATE_INTERVAL_METHOD, rate_over_runs, t_interval, wilson
@@ -110,7 +111,8 @@ def test_table1_lists_each_run_and_its_logit_t_interval(stored):
     md, tex = (out / "table1.md").read_text(), (out / "table1.tex").read_text()
     assert "| runs (win % each) |" in md and f"| {each} |" in md
     assert "& runs &" in tex and f"& {each} &" in tex
-    assert RATE_INTERVAL_METHOD in md and "bootstrap" not in md
+    assert RATE_INTERVAL_METHOD in md and "IQM win % [95% bootstrap CI]" in md
+    assert "bootstrap" not in md.replace(AGGREGATE_METHOD, "").replace("IQM win % [95% bootstrap CI]", "")
 
 
 def test_the_curves_bands_are_the_same_interval(stored):

@@ -14,6 +14,7 @@ import pandas as pd
 import pytest
 from conftest import run_suite_file
 
+from magnet.aggregates import INTERVAL_METHOD as AGGREGATE_METHOD
 from magnet.report.figures import curve_bands, level_lines
 from magnet.report.gate import NO_LEARNING, heuristic_curves, learning_gate, levels_not_measured
 from magnet.report.levels import level, read_levels
@@ -106,7 +107,9 @@ def test_table1_and_curves_list_runs_and_levels_with_intervals_inside_0_100(stor
     levels = table[table["kind"] == "level"]
     assert list(levels["agent"]) == ["static", "dodger", "heuristic"] and (levels["paper"].isna()).all()
     md = (out / "table1.md").read_text()
-    assert RATE_INTERVAL_METHOD in md and "bootstrap" not in md
+    # the win % interval is the logit t; the bootstrap is only the IQM's, in its own column
+    assert RATE_INTERVAL_METHOD in md and "IQM win % [95% bootstrap CI]" in md
+    assert "bootstrap" not in md.replace(AGGREGATE_METHOD, "").replace("IQM win % [95% bootstrap CI]", "")
     assert "| level: always stop (static) |" in md and "results/smoke/levels.csv" in md
     for agent in ("magnet-sa-gs-mg", "dqn"):
         bands = curve_bands(runs.curves, agent)
@@ -205,3 +208,4 @@ def test_a_claim_between_agents_that_both_pass_is_tested(stored, tmp_path):
     assert "two-proportion z over games" in row and "not testable" not in row
     assert row.rstrip(" |").endswith(("holds", "does not hold", "undecided at this budget"))
     assert float(row.split("|")[3]) == 0.0 and row.rstrip(" |").endswith("undecided at this budget")
+    assert row.split("|")[5].strip() == "0.50 [0.50, 0.50]"  # P(X > Y): every final run won 4 of 4, all ties

@@ -133,6 +133,14 @@ class Learner(Agent):
         `play` is the harness's game loop (`magnet.harness.play.play_games`), handed in because agents sit
         below the harness and never import it."""
 
+    def evaluation_columns(
+        self, opponent: Agent, games: list, batch: int, play: Callable[..., list[dict]], task: str
+    ) -> dict:
+        """Called at every evaluation point, after the greedy games: the learner's own figures on the fixed
+        evaluation games (`games`, `task`, against `opponent`), added as columns of that curve row (MAGnet's
+        graph gate). Measuring must draw nothing from the training generators. None by default."""
+        return {}
+
     def curves(self) -> dict[str, list[dict]]:
         """The learner's own curves by name (rows of figures, e.g. MAGnet's graph loss): the harness writes each
         as curve_<name>.parquet beside the run's evaluation curve. None by default."""

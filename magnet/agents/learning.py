@@ -191,11 +191,21 @@ class ReplayBuffer:
             self.data[name][: self.size] = column
 
 
-def gumbel_softmax(logits: torch.Tensor, generator: torch.Generator | None, tau: float = 1.0) -> torch.Tensor:
-    """The soft relaxed sample softmax((l + g) / tau), g ~ Gumbel(0, 1), as MADDPG (docs/PROTOCOL.md#gumbel-ddpg)."""
+def gumbel_softmax(
+    logits: torch.Tensor, generator: torch.Generator | None, tau: float = 1.0, hard: bool = False
+) -> torch.Tensor:
+    """The soft relaxed sample softmax((l + g) / tau), g ~ Gumbel(0, 1), as MADDPG (docs/PROTOCOL.md#gumbel-ddpg).
+
+    `hard`: the straight-through sample, the one-hot of its argmax in the forward pass with the soft sample's
+    gradient, so the critic scores the action that is executed (docs/PROTOCOL.md#departure-straight-through).
+    The same noise is drawn either way."""
     u = torch.rand(logits.shape, generator=generator, device=logits.device, dtype=logits.dtype)
     g = -torch.log((-torch.log(u.clamp_min(1e-20))).clamp_min(1e-20))
-    return torch.softmax((logits + g) / tau, dim=-1)
+    y = torch.softmax((logits + g) / tau, dim=-1)
+    if not hard:
+        return y
+    y_hard = torch.zeros_like(y).scatter_(-1, y.argmax(dim=-1, keepdim=True), 1.0)
+    return y_hard + (y - y.detach())  # exactly one-hot forward (y - y.detach() is 0), the soft sample's gradient
 
 
 @torch.no_grad()

@@ -132,6 +132,9 @@ class Evaluator:
         greedy = learner.greedy_agent()
         summary = self._summary(greedy, self.opponent)
         row = curve_row(at, summary, seconds)
+        s = self.settings
+        row |= learner.evaluation_columns(self.opponent, evaluation_games(s.eval_seed, s.eval_games), s.eval_batch,
+                                          play_games, s.task)  # fmt: skip
         if self.curriculum.staged:  # the same games against the current stage decide promotion
             name, task = self.curriculum.current, self.curriculum.current_task
             same = (name, task) == (self.against, self.settings.task)

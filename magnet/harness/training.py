@@ -7,18 +7,23 @@ the greedy agent plays the fixed evaluation games (`evaluation.Evaluator`,
 a curriculum's promotions with it), and a checkpoint is taken there, at a round
 boundary where no game is in flight, so a run killed and resumed from its last
 checkpoint ends with the same weights and curve, bit for bit, as one never
-interrupted (`RunState`).
+interrupted (`RunState`). Each evaluation point is also appended to the run folder's `curve.csv` as soon as it
+is measured, and written as TensorBoard scalars where TensorBoard is installed (`LiveLog`,
+docs/training.md#watching-a-run).
 """
 
 from __future__ import annotations
 
 import json
+import numbers
 import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
+import numpy as np
 import pandas as pd
 
 from .. import agents as registry
@@ -33,11 +38,13 @@ from .play import play_games
 from .rounds import TrainingRound, round_teams
 from .seeding import training_seed_text, training_seeds
 from .settings import CURRICULUM, PROMOTE_AT, TrainSettings
-from .store import atomic_write_bytes, atomic_write_json
+from .store import WriteError, atomic_write_bytes, atomic_write_json
 
 __all__ = ["CURRICULUM", "PROMOTE_AT", "TIMING_COLUMNS", "TrainResult", "TrainSettings", "evaluate_agent",
            "evaluation_games", "tables_episodes", "train"]  # fmt: skip
 TABLES_MARK = "tables.json"  # written after a run's tables, naming the checkpoint they show
+CURVE_CSV = "curve.csv"  # the live log: one row per evaluation point, appended as it is measured
+TENSORBOARD = "tensorboard"  # the live log's TensorBoard event files, one folder per run folder
 
 
 @dataclass
@@ -101,12 +108,84 @@ class RunState:
         return payload
 
 
+class LiveLog:
+    """A run's evaluation points as they are measured: rows of `curve.csv` and, where TensorBoard is installed
+    (torch.utils.tensorboard), scalars under `tensorboard/` at step = episodes played (graph pre-training included).
+
+    Opened on what a run starts from (nothing, or the resumed checkpoint's curve): `curve.csv` is rewritten with
+    those rows, so rows past the checkpoint (measured before a kill) are dropped, and TensorBoard is told to purge
+    its events past the checkpoint's episode. It writes and reads nothing the run's results depend on."""
+
+    def __init__(self, path: Path, state: RunState) -> None:
+        self.csv = path / CURVE_CSV
+        self.columns = _columns(state.curve)
+        atomic_write_bytes(self.csv, _csv_text(state.curve, self.columns, header=True))
+        self.writer = _summary_writer(path / TENSORBOARD, purge_step=state.done + 1 if state.done else 0)
+
+    def append(self, curve: list[dict], learner: Learner) -> None:
+        """Log `curve`'s newest row (the point just measured) and the learner's latest update statistics."""
+        row = curve[-1]
+        if set(row) - set(self.columns):  # a column the header lacks: the file is written anew with all of them
+            self.columns = _columns(curve)
+            atomic_write_bytes(self.csv, _csv_text(curve, self.columns, header=True))
+        else:
+            try:
+                with open(self.csv, "ab") as f:
+                    f.write(_csv_text([row], self.columns, header=f.tell() == 0))
+            except OSError as e:
+                raise WriteError(f"{self.csv}: the evaluation point at episode {row.get('episodes')} could not be "
+                                 f"appended ({e.strerror or e})") from e  # fmt: skip
+        if self.writer is None:
+            return
+        step = int(row["episodes"])
+        for column, value in row.items():
+            if column != "episodes" and _is_number(value):
+                self.writer.add_scalar(f"evaluation/{column}", float(value), step)
+        for name, rows in learner.curves().items():  # the learner's own curves: their latest row
+            for column, value in (rows[-1] if rows else {}).items():
+                if _is_number(value):
+                    self.writer.add_scalar(f"{name}/{column}", float(value), step)
+        self.writer.flush()
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+            self.writer = None
+
+
+def _columns(rows: list[dict]) -> list[str]:
+    """Every column of `rows`, in order of first appearance (as `pandas.DataFrame(rows)` orders them)."""
+    return list(dict.fromkeys(column for row in rows for column in row))
+
+
+def _csv_text(rows: list[dict], columns: list[str], header: bool) -> bytes:
+    if not columns:
+        return b""
+    return pd.DataFrame(rows, columns=columns).to_csv(index=False, header=header).encode()
+
+
+def _is_number(value: Any) -> bool:
+    """A value TensorBoard can plot: a number or a bool, not None, text or a list."""
+    return isinstance(value, numbers.Number | np.bool_) and not isinstance(value, complex)
+
+
+def _summary_writer(folder: Path, purge_step: int) -> Any:
+    """A TensorBoard writer for `folder`, or None where TensorBoard is not installed (the extra `tensorboard`)."""
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:
+        return None
+    return SummaryWriter(log_dir=str(folder), purge_step=purge_step)
+
+
 class RunFolder:
-    """A run's folder: manifest, checkpoints and tables (curve, episodes, the learner's own curves); None: memory."""
+    """A run's folder: manifest, checkpoints and tables (curve, episodes, the learner's own curves) and the live
+    log (`LiveLog`); None: memory only, nothing written."""
 
     def __init__(self, out: str | Path | None) -> None:
         self.path = None if out is None else Path(out)
         self.checkpoints = None if self.path is None else self.path / "checkpoints"
+        self.live: LiveLog | None = None
 
     def start(self, resume: bool, manifest: dict) -> None:
         if self.path is None:
@@ -118,14 +197,27 @@ class RunFolder:
         self.path.mkdir(parents=True, exist_ok=True)
         atomic_write_json(self.path / "manifest.json", manifest)
 
+    def open_live_log(self, state: RunState) -> None:
+        """Start the live log from `state` (a fresh run's, or the resumed checkpoint's)."""
+        if self.path is not None:
+            self.live = LiveLog(self.path, state)
+
+    def log_point(self, state: RunState, learner: Learner) -> None:
+        """Append the evaluation point just measured (the newest row of `state.curve`) to the live log."""
+        if self.live is not None:
+            self.live.append(state.curve, learner)
+
+    def close(self) -> None:
+        if self.live is not None:
+            self.live.close()
+
     def write_tables(self, state: RunState, learner: Learner) -> None:
-        """curve.parquet / curve.csv, episodes.parquet and the learner's own curves, each written atomically, then
-        TABLES_MARK saying which checkpoint they show: a kill among these writes leaves the mark one point behind."""
+        """curve.parquet, episodes.parquet and the learner's own curves, each written atomically, then TABLES_MARK
+        saying which checkpoint they show: a kill among these writes leaves the mark one point behind."""
         if self.path is None:
             return
         frame = pd.DataFrame(state.curve)
         atomic_write_bytes(self.path / "curve.parquet", frame.to_parquet(index=False))
-        atomic_write_bytes(self.path / "curve.csv", frame.to_csv(index=False).encode())
         atomic_write_bytes(self.path / "episodes.parquet", pd.DataFrame(state.episode_records).to_parquet(index=False))
         for name, rows in learner.curves().items():
             atomic_write_bytes(self.path / f"curve_{name}.parquet", pd.DataFrame(rows).to_parquet(index=False))
@@ -183,7 +275,11 @@ def train(
         learner.probe(at, probe_opponent, probe_games, settings.eval_batch, play_games)
 
     loop = _RunLoop(settings, learner, rival, curriculum, evaluator, folder, state, config, probe)
-    steps, seconds = loop.run(progress, stop_after)
+    folder.open_live_log(state)
+    try:
+        steps, seconds = loop.run(progress, stop_after)
+    finally:
+        folder.close()
     curve, episodes = pd.DataFrame(state.curve), pd.DataFrame(state.episode_records)
     return TrainResult(learner, curve, episodes, folder.path, steps, seconds, rival)
 
@@ -211,6 +307,7 @@ class _RunLoop:
     def evaluate(self, at: int) -> None:
         self.state.curve.append(self.evaluator.row(self.learner, at, self.seconds()))
         self.state.stage = self.curriculum.stage
+        self.folder.log_point(self.state, self.learner)
 
     def play_round(self) -> int:
         """Play the next round (up to the next milestone); the episodes played."""

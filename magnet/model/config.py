@@ -43,6 +43,10 @@ class MAGnetConfig:
     graph_batch: int = 64
     graph_window: int = 100_000
     graph_update_every: int = 4
+    # a departure, off by default: docs/PROTOCOL.md#departure-event-minibatch
+    graph_event_share: float = 0.0  # share of each graph minibatch drawn from samples holding an event (0: uniform)
+    # a departure, off by default: docs/PROTOCOL.md#departure-event-label
+    event_label: str = "after"  # the graph an event labels: "after" W_t (the paper's rule), "before" W_{t-1}
     graph_curve_block: int = 1_000  # episodes per point of the graph-loss curve
     probe_games: int = 100  # fixed games scoring the graph network at each stage-1 block's end (0: none)
     # DDPG with Gumbel-softmax (docs/PROTOCOL.md#gumbel-ddpg).
@@ -59,6 +63,9 @@ class MAGnetConfig:
     total_episodes: int | None = None  # the run's length (set by the training harness)
     ddpg_update_every: int = 1  # team steps per gradient step
     gumbel_tau: float = 1.0
+    # a departure, off by default: docs/PROTOCOL.md#departure-straight-through (the hard one-hot Gumbel action with
+    # the soft sample's gradient, when acting and in the DDPG update)
+    straight_through: bool = False
     logit_penalty: float = 1e-3
     # A departure from the paper, off in every profile: mask the actor's actions of certain death (the action
     # filter, magnet.agents.action_filter) when acting, exploring and in the DDPG update (learner module docstring).
@@ -79,6 +86,9 @@ PROFILES = {
         warmup_steps=1_000,  # docs/PROTOCOL.md#cpu-departures: stage 2 at the cpu scale is ~2,000 team steps
     ),
 }
+
+
+EVENT_LABELS = ("after", "before")  # `event_label`'s values (docs/PROTOCOL.md#departure-event-label)
 
 
 class Switches(NamedTuple):

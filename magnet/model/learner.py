@@ -68,10 +68,10 @@ from .acting import (
     check_team,
     random_safe,
 )
-from .config import PROFILES, SWITCHES, VARIANTS, MAGnetConfig
+from .config import EVENT_LABELS, PROFILES, SWITCHES, VARIANTS, MAGnetConfig
 from .decision import Critic, MessagePassingActor, MLPActor, graph_input
 from .encoder import FRAME_SCALARS, S_ALIVE, encode_frames, frames_from_obs
-from .events import detect_events, graph_loss, graph_loss_sums
+from .events import NO_EVENT, detect_events, graph_loss, graph_loss_sums
 from .graph import NUM_COLS, GraphStage, initial_graph
 
 _NONE = -1  # a link to no entry
@@ -102,6 +102,11 @@ class MAGnetLearner(TeamActing, Learner):
         self.config = c = make_config(PROFILES, profile, overrides)
         if c.kill_target_sign not in (1, -1):
             raise ValueError(f"kill_target_sign must be 1 or -1, got {c.kill_target_sign}")
+        if c.event_label not in EVENT_LABELS:
+            raise ValueError(f"event_label must be one of {', '.join(EVENT_LABELS)}, got {c.event_label!r}")
+        share = c.graph_event_share
+        if isinstance(share, bool) or not isinstance(share, int | float) or not 0 <= share <= 1:
+            raise ValueError(f"graph_event_share must be a number in [0, 1], got {share!r}")
         check_switch("action_filter", c.action_filter)
         if c.action_filter:
             self.description = f"{self.description}; with the action filter"
@@ -299,7 +304,7 @@ class MAGnetLearner(TeamActing, Learner):
                 a = logits.argmax(dim=-1).cpu().numpy()
                 out[idx] = np.where(acting[idx], a, 0)
                 return out
-            y = gumbel_softmax(logits, self.gumbel, self.config.gumbel_tau).cpu().numpy()
+            y = gumbel_softmax(logits, self.gumbel, self.config.gumbel_tau, self.config.straight_through).cpu().numpy()
         n = idx.size
         u = self.rng.random((n, 2))
         if safe is None:
@@ -330,9 +335,13 @@ class MAGnetLearner(TeamActing, Learner):
         maps, scal = frames_from_obs(step.obs, seats, idx)
         executed = np.take_along_axis(np.asarray(step.actions)[idx], seats, axis=1)
         events = detect_events(self.last_maps[idx], self.last_scal[idx], maps, scal)
+        if self.config.event_label == "before":  # the step's events label the entry before (its W_{t-1})
+            self._label_before(idx, events)
+            events, rows = np.zeros_like(events), scal[:, :, S_ALIVE] == 1
+        else:  # the paper's rule: the events of t label W_t, of the agents alive at t-1
+            rows = self.last_scal[idx, :, S_ALIVE] == 1
         serial = self._add_entries(
-            seats, maps, scal, executed, self.w_last[idx], events, self.last_scal[idx, :, S_ALIVE] == 1,
-            self.cur[idx], self.prv[idx],
+            seats, maps, scal, executed, self.w_last[idx], events, rows, self.cur[idx], self.prv[idx],
         )  # fmt: skip
         d = self.store.data
         d["next"][self._pos(self.cur[idx])] = serial
@@ -356,6 +365,23 @@ class MAGnetLearner(TeamActing, Learner):
             w_prev = self.w_last[ended].copy()
             w = self._team_step(step.obs, np.asarray(step.seats), ended)[3]
             self._graph_made(self._pos(self.cur[ended]), w_prev, w)
+
+    def _label_before(self, idx: np.ndarray, events: np.ndarray) -> None:
+        """event_label "before" (docs/PROTOCOL.md#departure-event-label): the events between t-1 and t become the
+        targets of the entry of t-1, whose rows are the agents alive at t-1 (the ones events can befall), and
+        their part of Eq. 5 joins the online curve (the smoothness part joined it when W_{t-1} was made)."""
+        c, d = self.config, self.store.data
+        pos = self._pos(self.cur[idx])
+        d["events"][pos] = events
+        made = d["w_ready"][pos]
+        if self._block is None or not made.any():
+            return
+        w = self.w_last[idx][made]  # W_{t-1} as made while acting: the slot's latest graph
+        sums = graph_loss_sums(w, w, events[made], d["rows"][pos][made], c.graph_sharing,
+                               c.kill_target_sign * c.kill_target, c.powerup_target)  # fmt: skip
+        block = self._block["sums"].setdefault("online", {})
+        for k in ("event", "events"):
+            block[k] = block.get(k, 0) + sums[k]
 
     def _graph_made(self, pos: np.ndarray, w_prev: np.ndarray, w: np.ndarray) -> None:
         """Store W_t with its step's entry and add Eq. 5 of this graph (as produced while acting) to the block."""
@@ -407,17 +433,36 @@ class MAGnetLearner(TeamActing, Learner):
 
     def _graph_candidates(self) -> list[np.ndarray]:
         """Per graph network, the ring positions of graph samples it may draw: within the window, their t-1
-        and t-2 entries still stored, with the network's row(s)."""
+        and t-2 entries still stored, with the network's row(s); under event_label "before", only entries whose
+        next step has come (their targets are known; a game's last graph has no step after it to label it)."""
         s, d = self.store, self.store.data
         n = s.size
         oldest = s.added - n
         ok = d["serial"][:n] >= s.added - self.config.graph_window
         for link in ("prev", "prev2"):
             ok &= (d[link][:n] == _NONE) | (d[link][:n] >= oldest)
+        if self.config.event_label == "before":
+            ok &= d["next"][:n] != _NONE
         rows = d["rows"][:n]
         if self.config.graph_sharing:
             return [np.flatnonzero(ok & rows.any(axis=1))]
         return [np.flatnonzero(ok & rows[:, j]) for j in range(2)]
+
+    def _graph_minibatch(self, cand: np.ndarray, cols: list[int]) -> np.ndarray:
+        """One graph network's minibatch: `graph_batch` draws uniform over its candidates, or, with
+        `graph_event_share` > 0, that share of them from the candidates holding an event on the network's rows
+        `cols` and the rest uniform over all (docs/PROTOCOL.md#departure-event-minibatch). With no event stored
+        yet, all are uniform."""
+        c, d = self.config, self.store.data
+        n_event = round(c.graph_event_share * c.graph_batch)
+        if n_event:
+            held = ((d["events"][np.ix_(cand, cols)] != NO_EVENT).any(axis=2) & d["rows"][np.ix_(cand, cols)]).any(1)
+            pool = cand[held]
+            if len(pool):
+                with_event = pool[self.rng.integers(0, len(pool), size=n_event)]
+                rest = cand[self.rng.integers(0, len(cand), size=c.graph_batch - n_event)]
+                return np.concatenate([with_event, rest])
+        return cand[self.rng.integers(0, len(cand), size=c.graph_batch)]
 
     def _sample_planes(self, pos: np.ndarray, cols: list[int]) -> np.ndarray:
         """E_M planes [N, R, 3, 25, 11, 11] of the rows `cols` at t, t-1 (with a(t-2)) and t-2 (no action)."""
@@ -438,9 +483,8 @@ class MAGnetLearner(TeamActing, Learner):
         self.graph.train()
         with self._dropout_rng():
             for k, net in enumerate(self.graph.nets):
-                cand = candidates[k]
-                pos = cand[self.rng.integers(0, len(cand), size=c.graph_batch)]
                 cols = [0, 1] if shared else [k]
+                pos = self._graph_minibatch(candidates[k], cols)
                 planes = self._tensor(self._sample_planes(pos, cols))
                 w_prev = self._tensor(d["w_prev"][pos][:, cols])
                 events = self._tensor(d["events"][pos][:, cols], torch.int8)
@@ -498,7 +542,7 @@ class MAGnetLearner(TeamActing, Learner):
         safe, safe2 = (d["safe"][pos, j], d["safe"][nxt, j]) if c.action_filter else (None, None)
         with torch.no_grad():
             logits2 = self._logits(self.target_actor, maps2, scal2, seats2, planes2, w2, j)
-            y2 = gumbel_softmax(self._masked(logits2, safe2), self.gumbel, c.gumbel_tau)
+            y2 = gumbel_softmax(self._masked(logits2, safe2), self.gumbel, c.gumbel_tau, c.straight_through)
             target = r + c.gamma * notdone * self.target_critic(planes2[rows, jt], g2, y2)
         with self._dropout_rng():
             self.critic.train()
@@ -510,7 +554,7 @@ class MAGnetLearner(TeamActing, Learner):
         self.critic.eval()
         self.actor.train()
         logits = self._logits(self.actor, maps, scal, seats, planes, w, j)
-        y_pi = gumbel_softmax(self._masked(logits, safe), self.gumbel, c.gumbel_tau)
+        y_pi = gumbel_softmax(self._masked(logits, safe), self.gumbel, c.gumbel_tau, c.straight_through)
         with frozen(self.critic):  # the actor loss differentiates through the critic, not into it
             q_pi = self.critic(planes[rows, jt], g, y_pi)
             actor_loss = -q_pi.mean() + c.logit_penalty * (logits**2).mean()  # unmasked: finite
@@ -601,6 +645,25 @@ class MAGnetLearner(TeamActing, Learner):
         heuristic = make("heuristic")
         figures = fixed_games_graph_loss(self.greedy_agent(), opponent, games[: c.probe_games], batch, heuristic, play)
         self._probes.append({"episodes": int(episodes), "stage_episodes": int(episodes), **figures})
+
+    def evaluation_columns(
+        self, opponent: Agent, games: list, batch: int, play: Callable[..., list[dict]], task: str
+    ) -> dict:
+        """The graph gate (`magnet.model.graphgate`) of the current graph and actor and the value probe
+        (`magnet.model.valueprobe`) of the critic and the greedy policy, on the first `probe_games` evaluation
+        games (none with `probe_games = 0`)."""
+        c = self.config
+        if c.probe_games == 0:
+            return {}
+        from ..agents.registry import make
+        from .graphgate import graph_gate
+        from .valueprobe import value_probe
+
+        probe = games[: c.probe_games]
+        gate = graph_gate(self.greedy_agent(), opponent, probe, batch, make("heuristic"), play, task)
+        critic = copy.deepcopy(self.critic)
+        return gate | value_probe(self.greedy_agent(), critic, opponent, probe, batch, play, task, c.gamma,
+                                  self.own_outcome)  # fmt: skip
 
     def greedy_agent(self) -> MAGnetPlayer:
         return MAGnetPlayer(self.config, self.seed, self.device, copy.deepcopy(self.graph), copy.deepcopy(self.actor))

@@ -1,4 +1,10 @@
-"""The paper's figures from a suite's runs: mean curves with 95% bands (docs/PROTOCOL.md#bootstrap), PNG and PDF."""
+"""The paper's figures from a suite's runs: mean curves with 95% bands (docs/PROTOCOL.md#bootstrap), PNG and PDF.
+
+A win-rate curve over runs is the mean of the runs' win % at each evaluation point, its band the logit-scale t
+interval over runs (`stats.rate_over_runs`); at the last point a diamond with an error bar, repeated in the
+legend, gives the interquartile mean of the runs' final win % with its stratified bootstrap interval
+(`tables.iqm_interval`), the figure MARL papers report.
+"""
 
 from __future__ import annotations
 
@@ -12,6 +18,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from ..aggregates import INTERVAL_METHOD as AGGREGATE_METHOD  # noqa: E402
 from ..products import makes  # noqa: E402
 from ..stats import RATE_INTERVAL_METHOD, rate_over_runs, t_interval, wilson  # noqa: E402
 from ..suite import Budget, Suite, load_suite  # noqa: E402
@@ -19,7 +26,8 @@ from .gate import LEVEL_LABELS, learning_gate, rival_curves  # noqa: E402
 from .graphloss import graph_loss_effects, power_sentence  # noqa: E402
 from .inputs import Inputs  # noqa: E402
 from .levels import level, level_name, read_levels  # noqa: E402
-from .runs import Runs, load_runs, paper_results  # noqa: E402
+from .runs import Runs, final_points, load_runs, paper_results  # noqa: E402
+from .tables import iqm_interval  # noqa: E402
 
 LABELS = {
     "magnet-sa-gs-mg": "MAGNet-SA-GS-MG", "magnet-sa-gs": "MAGNet-SA-GS", "magnet-sa-mg": "MAGNet-SA-MG",
@@ -29,6 +37,11 @@ LABELS = {
 
 
 LEVELS_DRAWN = ("static", "dodger")  # the reference levels drawn beside the Default line
+FINAL_IQM = (
+    " Lines: the mean of the runs' win % at each point, inside the band named above; diamonds just right of the "
+    "last point (and the legend's figure): the interquartile mean of the runs' final win % (the mean with 3 runs or "
+    f"fewer), its error bar a {AGGREGATE_METHOD} within each opponent and task."
+)
 
 
 def figure_caption(budget: Budget, scale: str, what: str, staged: str = "", bands: str = RATE_INTERVAL_METHOD) -> str:
@@ -73,13 +86,29 @@ def curve_bands(curves: pd.DataFrame, agent: str) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def final_iqm(curves: pd.DataFrame, agent: str) -> dict:
+    """The interquartile mean of `agent`'s runs' final win % with its bootstrap interval (`tables.iqm_interval`),
+    and the episodes of the last point (`episodes`), where the figures draw it."""
+    points = final_points(curves, agent)
+    return iqm_interval(points) | {"episodes": int(points["episodes"].max())}
+
+
 def _curves(ax, runs: Runs, agents: list[str]) -> None:
-    for agent in agents:
+    """Each agent's mean curve with its band, and its final IQM as a diamond with an error bar (`FINAL_IQM`), the
+    diamonds set a little apart to the right of the last point so that they do not hide one another."""
+    for k, agent in enumerate(agents):
         agg = curve_bands(runs.curves, agent) if not runs.curves.empty else pd.DataFrame()
         if agg.empty:
             continue
-        (line,) = ax.plot(agg["episodes"], agg["mean"], label=LABELS.get(agent, agent), marker="o", markersize=3)
+        final = final_iqm(runs.curves, agent)
+        label = f"{LABELS.get(agent, agent)} (final IQM {final['iqm']:.1f} [{final['lo']:.1f}, {final['hi']:.1f}])"
+        (line,) = ax.plot(agg["episodes"], agg["mean"], label=label, marker="o", markersize=3)
         ax.fill_between(agg["episodes"], agg["lo"], agg["hi"], color=line.get_color(), alpha=0.2, linewidth=0)
+        # a percentile interval may leave out its own estimate: the error bar is then cut at the marker
+        below, above = max(0.0, final["iqm"] - final["lo"]), max(0.0, final["hi"] - final["iqm"])
+        dodge = 0.012 * (k + 1) * max(1, int(agg["episodes"].max()) - int(agg["episodes"].min()))
+        ax.errorbar([final["episodes"] + dodge], [final["iqm"]], yerr=[[below], [above]], fmt="D", markersize=5,
+                    markerfacecolor="none", color=line.get_color(), capsize=3)  # fmt: skip
     ax.set_xlabel("Number of episodes")
     ax.set_ylabel("Win %")
     ax.set_ylim(0, 100)
@@ -156,7 +185,7 @@ def figure_baselines(inputs: Inputs) -> list[Path]:
     paper.grid(alpha=0.3)
     paper.legend(fontsize=8)
     caption = figure_caption(budget, scale, "Win % against the heuristic team", staged="MAGnet's")
-    caption_title(fig, caption + levels_caption(levels, scale) + additions)
+    caption_title(fig, caption + FINAL_IQM + levels_caption(levels, scale) + additions)
     return save_figure(fig, out, "figure-baselines")
 
 
@@ -175,7 +204,8 @@ def figure_modules(inputs: Inputs) -> list[Path]:
     right.set_title("All eight module combinations")
     for ax in (left, right):  # below the axes: "best" finds no free corner among wide bands, and 10 entries are wide
         ax.legend(fontsize=7, ncol=2, loc="upper center", bbox_to_anchor=(0.5, -0.14))
-    caption_title(fig, figure_caption(budget, scale, "Win % vs stage-2 episodes") + levels_caption(levels, scale))
+    caption = figure_caption(budget, scale, "Win % vs stage-2 episodes") + FINAL_IQM
+    caption_title(fig, caption + levels_caption(levels, scale))
     return save_figure(fig, out, "figure-modules")
 
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import pandas as pd
 
+from ..model.config import VARIANTS
 from ..rungs import learning_gate as learning_gate
 from ..suite import Suite
 from .runs import Runs
@@ -79,3 +80,39 @@ def gate_row(gate: pd.DataFrame, agent: str, opponent: str = "heuristic") -> dic
         return None
     rows = gate[(gate["agent"] == agent) & (gate["opponent"] == opponent)]
     return rows.iloc[0].to_dict() if len(rows) else None
+
+
+GRAPH_NOT_REACHING = "not testable: the graph does not reach the decisions"
+GRAPH_NOT_MEASURED = "not testable: the graph gate was not measured in these runs"
+
+
+def graph_gates(curves: pd.DataFrame) -> pd.DataFrame:
+    """Per (agent, opponent) of MAGnet runs: each run's graph gate at its last curve point (`magnet.model.graphgate`:
+    the event entries' share of their targets, the shuffled graphs' logit reach, passed), and the runs that pass.
+    Runs from before the gate was measured count as not measured ("passed" None)."""
+    if curves.empty or "agent" not in curves:
+        return pd.DataFrame()
+    rows = []
+    magnet = curves[curves["agent"].isin(list(VARIANTS))]
+    for (agent, opponent), df in magnet.groupby(["agent", "opponent"], sort=True):
+        last = df.loc[df.groupby("seed")["episodes"].idxmax()].sort_values("seed")
+        measured = "graph_gate" in last and bool(last["graph_gate"].notna().all())
+        rows.append({
+            "agent": agent, "opponent": opponent, "runs": len(last),
+            "event_share": list(last["graph_event_share"]) if measured else [],
+            "reach_shuffle": list(last["graph_reach_shuffle"]) if measured else [],
+            "flip_shuffle": list(last["graph_flip_shuffle"]) if measured else [],
+            "passing_seeds": [int(s) for s, p in zip(last["seed"], last["graph_gate"], strict=True) if p]
+            if measured else [],
+            "passed": (bool(last["graph_gate"].all()) if measured else None),
+        })  # fmt: skip
+    return pd.DataFrame(rows)
+
+
+def passing_runs(curves: pd.DataFrame, graph: pd.DataFrame) -> pd.DataFrame:
+    """The curve rows of the runs whose graph gate passes at their last point (`graph_gates`' passing seeds)."""
+    keep = {(r["agent"], r["opponent"], seed) for r in graph.to_dict("records") for seed in r["passing_seeds"]}
+    if not keep:
+        return curves.iloc[0:0]
+    rows = [(a, o, int(s)) in keep for a, o, s in zip(curves["agent"], curves["opponent"], curves["seed"], strict=True)]
+    return curves[rows]

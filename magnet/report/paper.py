@@ -8,6 +8,17 @@ learned agents is tested only when every agent it compares passes the
 learning gate at that scale (`gate.learning_gate`: its pooled final win %
 against the heuristic team lies above always-stop's); otherwise its verdict
 says why it is not testable. Claims about the stage-1 graph loss are not gated.
+
+Beside the test, a claim that compares learned agents over runs (the SA, GS
+and MG module claims of Table 1, MAGnet against each baseline of Fig. 2a)
+shows the probability of improvement P(X > Y) of the claimed-better runs over
+the others at their final points, with its 95% stratified bootstrap interval
+(`tables.improvement`, docs/statistics.md#aggregates-over-runs). It is shown,
+not read: the verdict stays that of the Welch t (or z) test. The test states
+an error rate at alpha 0.05 that the protocol fixed in advance; a percentile
+bootstrap over three runs a side under-covers (docs/PROTOCOL.md#bootstrap),
+and P(X > Y) of three runs a side counts nine pairs of runs, so neither would
+make a verdict more trustworthy.
 """
 
 from __future__ import annotations
@@ -17,15 +28,28 @@ from pathlib import Path
 
 import pandas as pd
 
+from ..aggregates import INTERVAL_METHOD as AGGREGATE_METHOD
+from ..model.graphgate import EVENT_SHARE_MIN, REACH_MIN
 from ..products import PRODUCTS
 from ..provenance import provenance
 from ..stats import binomial_vs_half, two_proportions, verdict, welch
 from ..suite import RESULTS_DIR, SUITES_DIR, Suite, load_suite
-from .gate import NO_LEARNING, gate_row, heuristic_curves, learning_gate, levels_not_measured, runs_text
+from .gate import (
+    GRAPH_NOT_MEASURED,
+    GRAPH_NOT_REACHING,
+    NO_LEARNING,
+    gate_row,
+    graph_gates,
+    heuristic_curves,
+    learning_gate,
+    levels_not_measured,
+    passing_runs,
+    runs_text,
+)
 from .graphloss import MEASURES, MODULES, RELATIVE_EFFECT, effect_lines, graph_loss_effects, rules_out
 from .levels import filter_note, level, read_levels
 from .runs import Runs, final_points, load_runs
-from .tables import SWITCHES, switches
+from .tables import SWITCHES, improvement, switches
 
 LEVELS_SHOWN = ("static", "dodger", "heuristic")  # the levels a not-testable claim's row shows
 
@@ -74,31 +98,64 @@ def _gate_claim(claim: dict, gates: dict[str, pd.DataFrame], levels: pd.DataFram
         claim["blocked"] = levels_not_measured(scale)
     elif not all(r["passed"] for r in rows.values()):
         claim["blocked"] = NO_LEARNING
+    elif "graph" in claim:
+        claim["blocked"] = graph_blocked(claim["graph"], [agent for _, agent, _ in claim["compares"]])
+        if claim["blocked"] is None:
+            del claim["blocked"]
     return claim
+
+
+def graph_blocked(graph: pd.DataFrame, agents: list[str]) -> str | None:
+    """Why a claim about SA, GS or MG cannot be read (docs/PROTOCOL.md#graph-gate): a compared variant's graph
+    gate not measured, or none of its runs passing; None where every variant has a run that passes."""
+    rows = {r["agent"]: r for r in graph.to_dict("records")} if len(graph) else {}
+    if any(a not in rows or rows[a]["passed"] is None for a in agents):
+        return GRAPH_NOT_MEASURED
+    failing = [a for a in agents if not rows[a]["passing_seeds"]]
+    if failing:
+        runs = sum(rows[a]["runs"] for a in agents)
+        passing = sum(len(rows[a]["passing_seeds"]) for a in agents)
+        return f"{GRAPH_NOT_REACHING} ({passing} of {runs} runs pass the graph gate; none of {', '.join(failing)})"
+    return None
+
+
+def gated_claims(loaded: dict[str, tuple[Suite, Runs]], scale: str, levels: pd.DataFrame | None) -> list[dict]:
+    """The paper's claims as REPORT.md judges them: each tested, or blocked by the learning or the graph gate."""
+    gates = learning_gates(loaded, levels)
+    return [_gate_claim(c, gates, levels, scale) for c in _claims(loaded, scale, levels)]
 
 
 def _claims(loaded: dict[str, tuple[Suite, Runs]], scale: str, levels: pd.DataFrame | None = None) -> list[dict]:
     """The paper's claims with their tests; `compares` names (suite, agent, training opponent) of each learned agent
-    a claim compares, and `blocked` says why the test is not read where one of them did not learn."""
+    a claim compares, `blocked` says why the test is not read where one of them did not learn, and `improvement`
+    (claims between learned agents over runs) is P(X > Y) with its bootstrap interval (`tables.improvement`)."""
     claims = []
     modules = loaded.get("table1")
     agents = sorted(set(modules[1].curves["agent"])) if modules is not None and not modules[1].curves.empty else []
+    graph = graph_gates(modules[1].curves) if agents else pd.DataFrame()
+    tested = passing_runs(modules[1].curves, graph) if agents else pd.DataFrame()  # the runs whose graphs pass
     for key, label in SWITCHES:
-        test = None
+        test = better = None
         if agents:
             on = [a for a in agents if switches(a)[key]]
             off = [a for a in agents if not switches(a)[key]]
-            test = _compare_agents(modules[1].curves, on, off)
+            gated = len(tested) and set(tested["agent"]) >= set(agents)  # every variant has a run the gate passes
+            runs = tested if gated else modules[1].curves
+            test, better = _compare_agents(runs, on, off), improvement(runs, on, off)
+            if gated and test is not None:
+                test = test | {"test": f"{test['test']}, on the runs that pass the graph gate"}
         claims.append({"claim": f"the {label} module raises the win rate (Table 1, variants with vs without)",
-                       "test": test, "compares": [("table1", a, "heuristic") for a in agents]})  # fmt: skip
+                       "test": test, "improvement": better, "graph": graph,
+                       "compares": [("table1", a, "heuristic") for a in agents]})  # fmt: skip
     baselines = loaded.get("figure-baselines")
     for other in ("dqn", "mctsnet", "maddpg"):
-        test = None
+        test = better = None
         if baselines is not None and not baselines[1].curves.empty:
             test = _compare_agents(baselines[1].curves, ["magnet-sa-gs-mg"], [other])
+            better = improvement(baselines[1].curves, ["magnet-sa-gs-mg"], [other])
         compares = [("figure-baselines", a, "heuristic") for a in ("magnet-sa-gs-mg", other)]
         claims.append({"claim": f"MAGnet-SA-GS-MG beats {other} (final win rate, Fig. 2a)", "test": test,
-                       "compares": compares})  # fmt: skip
+                       "improvement": better, "compares": compares})  # fmt: skip
     loss = loaded.get("figure-graph-loss")
     effects = graph_loss_effects(loss[1]) if loss is not None else pd.DataFrame()
     for key, label in MODULES:
@@ -164,19 +221,51 @@ def _gate_lines(gates: dict[str, pd.DataFrame], levels: pd.DataFrame | None) -> 
     return lines + [""]
 
 
+def graph_gate_lines(loaded: dict[str, tuple[Suite, Runs]]) -> list[str]:
+    """REPORT.md's graph gate section: each MAGnet agent's runs at their last point (docs/PROTOCOL.md#graph-gate)."""
+    lines = [
+        "## Graph gate", "",
+        f"Does the relevance graph reach the decisions? At each run's last evaluation point, on its fixed probe games: "
+        f"the event entries' weight as a share of their targets (passes at {EVENT_SHARE_MIN}) and the change of the "
+        f"actor's logits when the graphs are shuffled between states, over the logits' spread across states (passes "
+        f"at {REACH_MIN}); with the share of greedy actions the shuffle flips. Claims about SA, GS and MG are tested "
+        "only on runs that pass.", "",
+        "| suite | agent | trained against | runs | event share (each run) | shuffled reach (each run) "
+        "| greedy actions flipped (each run) | runs passing |", "|---|---|---|---|---|---|---|---|",
+    ]  # fmt: skip
+    found = False
+    for name, (_, runs) in loaded.items():
+        for r in graph_gates(runs.curves).to_dict("records"):
+            found = True
+            if r["passed"] is None:
+                lines.append(f"| {name} | `{r['agent']}` | {r['opponent']} | {r['runs']} | not measured | - | - | - |")
+                continue
+            share, reach, flip = (", ".join(f"{v:.3g}" for v in r[k]) for k in ("event_share", "reach_shuffle",
+                                                                                  "flip_shuffle"))  # fmt: skip
+            lines.append(f"| {name} | `{r['agent']}` | {r['opponent']} | {r['runs']} | {share} | {reach} | {flip} | "
+                         f"{len(r['passing_seeds'])} of {r['runs']} |")  # fmt: skip
+    if not found:
+        lines.append("| - | no MAGnet runs at this scale | - | - | - | - | - | - |")
+    return lines + [""]
+
+
 def _claim_line(c: dict) -> str:
+    """One row of the claims table: the test, its difference and p, P(X > Y) over runs where the claim has one
+    (shown beside the test; the verdict is the test's), and the verdict."""
     t = c["test"]
     if t is None:
-        return f"| {c['claim']} | not run{': ' + c['note'] if 'note' in c else ''} | - | - | not tested |"
+        return f"| {c['claim']} | not run{': ' + c['note'] if 'note' in c else ''} | - | - | - | not tested |"
     if "blocked" in c:
-        return f"| {c['claim']} | {c['shown']} | - | - | {c['blocked']} |"
+        return f"| {c['claim']} | {c['shown']} | - | - | - | {c['blocked']} |"
+    better = c.get("improvement")
+    shown = "-" if better is None else f"{better['estimate']:.2f} [{better['ci'][0]:.2f}, {better['ci'][1]:.2f}]"
     p = "-" if t["p"] is None else f"{t['p']:.3g}"
     v = verdict(t)
     ci = "" if t.get("ci") is None else f" [{t['ci'][0]:+.3f}, {t['ci'][1]:+.3f}]"
     decided = v if v != "undecided" else "undecided at this budget"
     if rules_out(t):
         decided += f" (a difference of {RELATIVE_EFFECT:.0%} either way is excluded)"
-    return f"| {c['claim']} | {t['test']} (n = {t['n']}) | {t['difference']:+.3f}{ci} | {p} | {decided} |"
+    return f"| {c['claim']} | {t['test']} (n = {t['n']}) | {t['difference']:+.3f}{ci} | {p} | {shown} | {decided} |"
 
 
 def write_report(scale: str, results: Path = RESULTS_DIR, suites: list[Suite] | None = None) -> Path:
@@ -208,7 +297,7 @@ def write_report(scale: str, results: Path = RESULTS_DIR, suites: list[Suite] | 
                      f"{b.eval_games:,} | {len(runs.missing)} | {runs.seconds / 3600:.2f} h |")  # fmt: skip
     for name in not_run:
         lines.append(f"| {name} | not run at this scale | - | - | - | - | all | - |")
-    lines += [""] + _levels_lines(levels, scale) + _gate_lines(gates, levels)
+    lines += [""] + _levels_lines(levels, scale) + _gate_lines(gates, levels) + graph_gate_lines(loaded)
     lines += ["## Tables and figures", ""]
     own = {"REPORT.md", *(f"{p.name}.md" for p in PRODUCTS.values() if not p.listed)}  # sections of their own
     for path in sorted(out.glob("*.md")):
@@ -218,8 +307,11 @@ def write_report(scale: str, results: Path = RESULTS_DIR, suites: list[Suite] | 
         lines += [f"![{path.stem}]({path.name})", ""]
     if "figure-graph-loss" in loaded:
         lines += effect_lines(graph_loss_effects(loaded["figure-graph-loss"][1]))
-    lines += ["## The paper's claims", "", "| claim | test | difference | p | verdict |", "|---|---|---|---|---|"]
-    lines += [_claim_line(_gate_claim(c, gates, levels, scale)) for c in _claims(loaded, scale, levels)]
+    lines += ["## The paper's claims", "", f"P(X > Y): the probability that a run of the claimed-better side ends "
+              f"above a run of the other (ties half), with its {AGGREGATE_METHOD}; shown beside the test, which "
+              "decides the verdict.", "", "| claim | test | difference | p | P(X > Y) [95% CI] | verdict |",
+              "|---|---|---|---|---|---|"]  # fmt: skip
+    lines += [_claim_line(c) for c in gated_claims(loaded, scale, levels)]
     path = out / "REPORT.md"
     path.write_text("\n".join(lines) + "\n")
     return path

@@ -1,11 +1,20 @@
-"""Table 1 beside the paper's numbers, and the learning check, as Markdown, CSV and LaTeX."""
+"""Table 1 beside the paper's numbers, and the learning check, as Markdown, CSV and LaTeX.
+
+Each learner's row gives the mean win % over runs with its logit-scale t interval (`stats.rate_over_runs`, the
+interval the learning claims are read with) and, beside it, the runs' interquartile mean with its stratified
+bootstrap interval (`aggregates.iqm_over_runs`), the figure MARL papers report (docs/PROTOCOL.md#bootstrap).
+The strata are what the runs were trained for: their opponent and task (`run_strata`).
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
+from ..aggregates import INTERVAL_METHOD as AGGREGATE_METHOD
+from ..aggregates import improvement_over_runs, iqm_over_runs
 from ..model.config import SWITCH_LABELS, VARIANTS
 from ..products import makes
 from ..stats import RATE_INTERVAL_METHOD, rate_over_runs
@@ -15,6 +24,7 @@ from .levels import read_levels
 from .runs import Runs, final_points, paper_results
 
 SWITCHES = tuple((label.lower(), label) for label in SWITCH_LABELS)  # (key, column): ("sa", "SA"), ...
+STRATA = ("opponent", "task")  # a run's stratum: the team it trained against and how its games start
 
 
 def switches(agent: str) -> dict[str, bool]:
@@ -31,12 +41,54 @@ def _interval(points: pd.DataFrame) -> dict:
             "runs": [100 * r for r in ci["runs"]], "interval": label}  # fmt: skip
 
 
+def run_strata(points: pd.DataFrame) -> dict[tuple, np.ndarray]:
+    """Each run's win % at its point (one row per run), grouped by stratum (`STRATA`, the columns the points have):
+    the runs an aggregate over runs resamples within (docs/PROTOCOL.md#bootstrap)."""
+    if points.empty:
+        raise ValueError("an aggregate over runs needs at least one run's point")
+    keys = [c for c in STRATA if c in points]
+    rates = (100 * points["wins"] / points["games"]).astype(np.float64)
+    if not keys:
+        return {(): rates.to_numpy()}
+    return {key if isinstance(key, tuple) else (key,): rates.loc[g.index].to_numpy()
+            for key, g in points.groupby(keys, sort=True, dropna=False)}  # fmt: skip
+
+
+def iqm_interval(points: pd.DataFrame) -> dict:
+    """The runs' interquartile mean win % with its 95% stratified bootstrap interval (`aggregates.iqm_over_runs`):
+    `iqm`, `lo`, `hi` in %."""
+    boot = iqm_over_runs(list(run_strata(points).values()))
+    return {"iqm": boot["estimate"], "lo": boot["ci"][0], "hi": boot["ci"][1]}
+
+
+def final_runs(curves: pd.DataFrame, agents: list[str]) -> pd.DataFrame:
+    """The last curve point of every run of `agents`, one row per run."""
+    found = [final_points(curves, agent) for agent in agents] if not curves.empty else []
+    return pd.concat(found, ignore_index=True) if found else pd.DataFrame()
+
+
+def improvement(curves: pd.DataFrame, better: list[str], worse: list[str]) -> dict | None:
+    """P(X > Y) of the runs of `better` over those of `worse` at their last points, with its 95% stratified
+    bootstrap interval (`aggregates.improvement_over_runs`) over the strata both sides have; None when a side has
+    no runs or they share no stratum."""
+    x_points, y_points = final_runs(curves, better), final_runs(curves, worse)
+    if x_points.empty or y_points.empty:
+        return None
+    x, y = run_strata(x_points), run_strata(y_points)
+    shared = sorted(set(x) & set(y), key=str)
+    if not shared:
+        return None
+    boot = improvement_over_runs([x[k] for k in shared], [y[k] for k in shared])
+    return {"estimate": boot["estimate"], "ci": boot["ci"], "runs": boot["runs"], "method": AGGREGATE_METHOD}
+
+
 def _level_rows(levels: pd.DataFrame | None) -> list[dict]:
     """The reference levels as rows under the learners: Wilson 95% over their games, nothing to compare in the paper."""
     rows = []
     for r in [] if levels is None else levels.to_dict("records"):
         rows.append({"kind": "level", "agent": r["agent"], "SA": "-", "GS": "-", "MG": "-", "episodes": None,
-                     "win": r["win"], "lo": r["win_lo"], "hi": r["win_hi"], "runs": "-",
+                     "win": r["win"], "lo": r["win_lo"], "hi": r["win_hi"], "iqm": None, "iqm_lo": None,
+                     "iqm_hi": None, "runs": "-",
                      "interval": f"Wilson, {int(r['games'])} games", "beats_static": None, "gate": "-", "paper": None,
                      "paper_pm": None, "difference": None, "paper_inside": None})  # fmt: skip
     return rows
@@ -47,7 +99,9 @@ def table1_frame(
 ) -> pd.DataFrame:
     """One row per agent (its final or `at` points over runs), then one per reference level when they are measured.
 
-    `beats_static` is the learning gate (`gate.learning_gate`): True or False, None without levels."""
+    `beats_static` is the learning gate (`gate.learning_gate`): True or False, None without levels; `iqm`,
+    `iqm_lo`, `iqm_hi`: the runs' interquartile mean win % with its stratified bootstrap interval (`iqm_interval`),
+    None for levels (fixed agents have no runs to aggregate)."""
     paper = paper_results()["table1"]["rows"]
     rows = []
     for agent in agents:
@@ -55,14 +109,16 @@ def table1_frame(
         row = {"kind": "learner", "agent": agent, **{label: "+" if on else "-" for (key, label), on in
                                                      zip(SWITCHES, switches(agent).values(), strict=True)}}  # fmt: skip
         if points is None or len(points) == 0:
-            row.update(episodes=None, win=None, lo=None, hi=None, runs="-", interval="not run", beats_static=None,
-                       gate="-")  # fmt: skip
+            row.update(episodes=None, win=None, lo=None, hi=None, iqm=None, iqm_lo=None, iqm_hi=None, runs="-",
+                       interval="not run", beats_static=None, gate="-")  # fmt: skip
         else:
             points = points.sort_values("seed")
             ci = _interval(points)
+            iqm = iqm_interval(points)
             heuristic = gate_row(learning_gate(points, levels, at), agent)
             row.update(episodes=int(points["episodes"].max()), win=round(ci["mean"], 1), lo=round(ci["lo"], 1),
-                       hi=round(ci["hi"], 1), runs=runs_text(ci["runs"]), interval=ci["interval"],
+                       hi=round(ci["hi"], 1), iqm=round(iqm["iqm"], 1), iqm_lo=round(iqm["lo"], 1),
+                       iqm_hi=round(iqm["hi"], 1), runs=runs_text(ci["runs"]), interval=ci["interval"],
                        beats_static=None if heuristic is None else heuristic["passed"],
                        gate=_gate_text(heuristic, levels))  # fmt: skip
         p = paper.get(agent)
@@ -90,32 +146,34 @@ def _missing(value) -> bool:
 
 
 def _markdown(frame: pd.DataFrame, caption: str) -> str:
-    head = ("| agent | SA | GS | MG | episodes | win % [95% CI] | runs (win % each) | beats always stop | "
-            "paper win % | difference | paper inside CI |")  # fmt: skip
-    lines = [caption, "", head, "|" + "---|" * 11]
+    head = ("| agent | SA | GS | MG | episodes | win % [95% CI] | IQM win % [95% bootstrap CI] | runs (win % each) | "
+            "beats always stop | paper win % | difference | paper inside CI |")  # fmt: skip
+    lines = [caption, "", head, "|" + "---|" * 12]
     for r in frame.itertuples():
         ours = "not run" if _missing(r.win) else f"{r.win:.1f} [{r.lo:.1f}, {r.hi:.1f}]"
+        iqm = "-" if _missing(r.iqm) else f"{r.iqm:.1f} [{r.iqm_lo:.1f}, {r.iqm_hi:.1f}]"
         paper = "-" if _missing(r.paper) else f"{r.paper:.1f} ± {r.paper_pm:.1f}"
         diff = "-" if _missing(r.difference) else f"{r.difference:+.1f}"
         inside = "-" if _missing(r.paper_inside) else ("yes" if r.paper_inside else "no")
         episodes = "-" if _missing(r.episodes) else f"{int(r.episodes):,}"
         name = f"level: {LEVEL_LABELS.get(r.agent, r.agent)}" if r.kind == "level" else f"`{r.agent}`"
-        lines.append(f"| {name} | {r.SA} | {r.GS} | {r.MG} | {episodes} | {ours} | {r.runs} | {r.gate} | {paper} | "
-                     f"{diff} | {inside} |")  # fmt: skip
+        lines.append(f"| {name} | {r.SA} | {r.GS} | {r.MG} | {episodes} | {ours} | {iqm} | {r.runs} | {r.gate} | "
+                     f"{paper} | {diff} | {inside} |")  # fmt: skip
     return "\n".join(lines) + "\n"
 
 
 def _latex(frame: pd.DataFrame, caption: str) -> str:
-    lines = [r"\begin{table}[t]", r"\centering", r"\begin{tabular}{cccrrr}", r"\hline",
-             r"SA & GS & MG & win \% (this suite) & runs & win \% (paper) \\", r"\hline"]  # fmt: skip
+    lines = [r"\begin{table}[t]", r"\centering", r"\begin{tabular}{cccrrrr}", r"\hline",
+             r"SA & GS & MG & win \% (this suite) & IQM win \% & runs & win \% (paper) \\", r"\hline"]  # fmt: skip
     for r in frame.itertuples():
         ours = "--" if _missing(r.win) else f"{r.win:.1f} [{r.lo:.1f}, {r.hi:.1f}]"
+        iqm = "--" if _missing(r.iqm) else f"{r.iqm:.1f} [{r.iqm_lo:.1f}, {r.iqm_hi:.1f}]"
         paper = "--" if _missing(r.paper) else f"{r.paper:.1f} $\\pm$ {r.paper_pm:.1f}"
         if r.kind == "level":
             lines.append(f"\\multicolumn{{3}}{{l}}{{level: {LEVEL_LABELS.get(r.agent, r.agent)}}} & {ours} & "
-                         f"-- & {paper} \\\\")  # fmt: skip
+                         f"-- & -- & {paper} \\\\")  # fmt: skip
         else:
-            lines.append(f"{r.SA} & {r.GS} & {r.MG} & {ours} & {r.runs} & {paper} \\\\")
+            lines.append(f"{r.SA} & {r.GS} & {r.MG} & {ours} & {iqm} & {r.runs} & {paper} \\\\")
     lines += [r"\hline", r"\end{tabular}", f"\\caption{{{caption.replace('%', chr(92) + '%')}}}", r"\end{table}"]
     return "\n".join(lines) + "\n"
 
@@ -134,7 +192,9 @@ def write_table1(inputs: Inputs) -> list[Path]:
         f"Table 1 at scale `{scale}` ({budget.profile} profile): win % against the heuristic team after "
         f"{budget.episodes:,} stage-2 episodes (stage 1: {budget.graph_episodes:,} graph episodes), "
         f"{budget.seeds} run(s), {budget.eval_games:,} greedy evaluation games per run; 95% interval: "
-        f"{RATE_INTERVAL_METHOD}; 'runs' lists each run's win %. 'beats always stop': the Wilson 95% lower bound of "
+        f"{RATE_INTERVAL_METHOD}; IQM: the interquartile mean of the runs' win % (the mean of the middle half; the "
+        f"mean itself with 3 runs or fewer), its interval a {AGGREGATE_METHOD}, within each opponent and task; "
+        "'runs' lists each run's win %. 'beats always stop': the Wilson 95% lower bound of "
         "the runs' pooled final evaluation games lies above the always-stop level's upper bound (the learning "
         "gate; only agents that pass it are compared in REPORT.md)." + where + " Paper: 50,000 graph episodes, "
         "then 50,000 or 500,000 decision episodes (ambiguity 1); its ± is unexplained." + budget.note
