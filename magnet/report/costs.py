@@ -41,9 +41,10 @@ def run_costs(runs: Runs) -> pd.DataFrame:
                              & (runs.episodes["opponent"] == opponent)]  # fmt: skip
         steps1 = int(mine.loc[mine["episode"] < 0, "length"].sum())
         steps2 = int(mine.loc[mine["episode"] >= 0, "length"].sum())
+        # a point's train_seconds is read before its own evaluation, so it holds the evaluations of earlier points
         evals = curve["eval_seconds"].fillna(0).to_numpy() if "eval_seconds" in curve else np.zeros(len(curve))
-        at_start = float(curve["train_seconds"].iloc[0]) - evals[0]  # stage 1's end, less the evaluation there
-        total = float(curve["train_seconds"].iloc[-1]) - evals.sum()
+        at_start = float(curve["train_seconds"].iloc[0])  # stage 1's end (the first point), no evaluation before it
+        total = float(curve["train_seconds"].iloc[-1]) - evals[:-1].sum()
         row = {"agent": agent, "opponent": opponent, "seed": int(seed), "stage1_steps": steps1,
                "stage1_seconds": at_start if steps1 else 0.0, "stage2_steps": steps2,
                "stage2_seconds": total - at_start}  # fmt: skip

@@ -47,7 +47,9 @@ def sweep_frame(suite: Suite, runs: Runs) -> pd.DataFrame:
         mine = runs.curves[runs.curves["group"] == group.label]
         for seed, curve in mine.groupby("seed"):
             curve = curve.sort_values("episodes")
-            evals = curve["eval_seconds"].fillna(0).cumsum() if "eval_seconds" in curve else 0.0
+            # a point's train_seconds is read before its own evaluation: it holds those of the points before it
+            spent = curve["eval_seconds"].fillna(0) if "eval_seconds" in curve else 0.0
+            evals = spent.cumsum() - spent if "eval_seconds" in curve else 0.0
             core = (curve["train_seconds"] - evals).clip(lower=0)  # the clocks are stored rounded to 1 ms
             for (_, r), seconds in zip(curve.iterrows(), core, strict=True):
                 k, n = int(r[count]), int(r["games"])
