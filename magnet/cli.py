@@ -231,16 +231,25 @@ def _evaluate(args: argparse.Namespace, parser: argparse.ArgumentParser, argv: l
     return 0
 
 
-def _suite(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
-    from .harness.backends import BackendError, UnitError
-    from .runner import run_suite
+def _load_suite_for(command: str, path: str, scale: str):
+    """The suite at `path` with its budget at `scale` checked, or None after naming the problem on stderr."""
     from .suite import SuiteError, load_suite
 
     try:
-        suite = load_suite(args.suite)
-        suite.budget(args.scale)
+        suite = load_suite(path)
+        suite.budget(scale)
     except SuiteError as e:
-        print(f"magnet-bench suite: error: {e}", file=sys.stderr)
+        print(f"magnet-bench {command}: error: {e}", file=sys.stderr)
+        return None
+    return suite
+
+
+def _suite(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from .harness.backends import BackendError, UnitError
+    from .runner import run_suite
+
+    suite = _load_suite_for("suite", args.suite, args.scale)
+    if suite is None:
         return 2
     try:
         out = run_suite(suite, args.scale, workers=args.workers, backend=args.backend, ray_address=args.ray_address,
@@ -504,13 +513,9 @@ def _add_export(sub) -> argparse.ArgumentParser:
 
 def _export(args: argparse.Namespace) -> int:
     from .report.export import ExportError, MarlEvalFormatError, write_marl_eval
-    from .suite import SuiteError, load_suite
 
-    try:
-        suite = load_suite(args.suite)
-        suite.budget(args.scale)
-    except SuiteError as e:
-        print(f"magnet-bench export: error: {e}", file=sys.stderr)
+    suite = _load_suite_for("export", args.suite, args.scale)
+    if suite is None:
         return 2
     try:
         export = write_marl_eval(suite, args.scale)

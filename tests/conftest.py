@@ -7,6 +7,7 @@ clone runs every test without anything outside the repository.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -51,6 +52,30 @@ eval_games = 2
 eval_every = 1
 batch_games = 2
 """
+
+
+def untrained_dqn_suite(name: str, produces: list[str], seeds: int) -> str:
+    """A suite of `seeds` runs of a DQN that does not get to learn (2 episodes, learning starts at 64 steps) against
+    the heuristic team, evaluated on 4 games at episodes 0 and 2: real runs on disk for the reports' tests."""
+    return f"""
+[suite]
+name = "{name}"
+produces = {json.dumps(produces)}
+
+[[train]]
+agents = ["dqn"]
+opponent = "heuristic"
+config = {{learning_starts = 64, batch_size = 8}}
+
+[scale.smoke]
+graph_episodes = 0
+episodes = 2
+seeds = {seeds}
+eval_games = 4
+eval_every = 2
+batch_games = 2
+"""
+
 
 CONFORMANCE_DIR = Path(__file__).resolve().parent / "data" / "conformance"
 

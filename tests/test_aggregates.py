@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import run_suite_file
+from conftest import run_suite_file, untrained_dqn_suite
 from scipy import stats as scipy_stats
 
 from magnet import aggregates
@@ -219,24 +219,7 @@ def test_bad_scores_get_an_error_that_names_the_problem():
 
 
 # Four runs of an untrained learner against the heuristic team: real engine, real torch, real files.
-FOUR_RUNS = """
-[suite]
-name = "tiny-table1"
-produces = ["table1", "figure-baselines"]
-
-[[train]]
-agents = ["dqn"]
-opponent = "heuristic"
-config = {learning_starts = 64, batch_size = 8}
-
-[scale.smoke]
-graph_episodes = 0
-episodes = 2
-seeds = 4
-eval_games = 4
-eval_every = 2
-batch_games = 2
-"""
+FOUR_RUNS = untrained_dqn_suite("tiny-table1", ["table1", "figure-baselines"], seeds=4)
 
 
 def _set_last_point(out: Path, wins: int) -> None:

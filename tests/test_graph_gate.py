@@ -172,3 +172,14 @@ def test_a_variant_whose_graph_never_passes_makes_the_module_claims_not_testable
     loaded = table1_runs({agent: [0] for agent in VARIANTS})
     loaded["table1"][1].curves["graph_gate"] = np.nan  # runs made before the gate
     assert all(c["blocked"] == GRAPH_NOT_MEASURED for c in module_claims(loaded).values())
+
+
+def test_the_report_says_what_a_pass_would_cost_where_no_run_passes():
+    from magnet.model.config import VARIANTS
+    from magnet.report.paper import GRAPH_BUDGET_NOTE, graph_gate_lines
+
+    assert GRAPH_BUDGET_NOTE in graph_gate_lines(table1_runs({}))
+    assert GRAPH_BUDGET_NOTE not in graph_gate_lines(table1_runs({"magnet": [1]}))  # one run passes
+    loaded = table1_runs({agent: [0] for agent in VARIANTS})
+    loaded["table1"][1].curves["graph_gate"] = np.nan  # runs made before the gate: nothing was measured
+    assert GRAPH_BUDGET_NOTE not in graph_gate_lines(loaded)

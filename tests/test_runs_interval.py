@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import pandas as pd
 import pytest
-from conftest import run_suite_file
+from conftest import run_suite_file, untrained_dqn_suite
 
 from magnet.aggregates import INTERVAL_METHOD as AGGREGATE_METHOD
 from magnet.report.figures import curve_bands, head_to_head_blocks
@@ -71,24 +71,7 @@ def test_counts_are_checked():
             rate_over_runs(wins, games)
 
 
-SUITE = """
-[suite]
-name = "table1"
-produces = ["table1"]
-
-[[train]]
-agents = ["dqn"]
-opponent = "heuristic"
-config = {learning_starts = 64, batch_size = 8}
-
-[scale.smoke]
-graph_episodes = 0
-episodes = 2
-seeds = 2
-eval_games = 4
-eval_every = 2
-batch_games = 2
-"""
+SUITE = untrained_dqn_suite("table1", ["table1"], seeds=2)
 
 
 @pytest.fixture(scope="module")

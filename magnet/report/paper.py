@@ -233,10 +233,12 @@ def graph_gate_lines(loaded: dict[str, tuple[Suite, Runs]]) -> list[str]:
         "| suite | agent | trained against | runs | event share (each run) | shuffled reach (each run) "
         "| greedy actions flipped (each run) | runs passing |", "|---|---|---|---|---|---|---|---|",
     ]  # fmt: skip
-    found = False
+    found = measured = passing = 0
     for name, (_, runs) in loaded.items():
         for r in graph_gates(runs.curves).to_dict("records"):
-            found = True
+            found += 1
+            measured += r["passed"] is not None
+            passing += len(r["passing_seeds"])
             if r["passed"] is None:
                 lines.append(f"| {name} | `{r['agent']}` | {r['opponent']} | {r['runs']} | not measured | - | - | - |")
                 continue
@@ -246,7 +248,17 @@ def graph_gate_lines(loaded: dict[str, tuple[Suite, Runs]]) -> list[str]:
                          f"{len(r['passing_seeds'])} of {r['runs']} |")  # fmt: skip
     if not found:
         lines.append("| - | no MAGnet runs at this scale | - | - | - | - | - | - |")
+    if measured and not passing:
+        lines += ["", GRAPH_BUDGET_NOTE]
     return lines + [""]
+
+
+# Where no run passes, the report says what a pass would cost (measured at the cpu scale, docs/PROTOCOL.md).
+GRAPH_BUDGET_NOTE = (
+    "No MAGnet run here passes the graph gate, so the module claims below are not testable. The gate's figures "
+    "at longer stage-1 budgets and with the stage-1 and stage-2 options, and the cost model's estimate of the "
+    "budget a pass would need, are in [docs/PROTOCOL.md](../../docs/PROTOCOL.md#graph-gate-budget)."
+)
 
 
 def _claim_line(c: dict) -> str:
