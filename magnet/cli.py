@@ -7,6 +7,10 @@ import json
 import shlex
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # the CLI imports its heavy parts lazily, so `magnet-bench agents` stays light
+    from .suite import Suite
 
 TOURNAMENTS_DIR = Path("results") / "tournaments"
 DEFAULT_BATCH = 128  # = magnet.harness.tournament.DEFAULT_BATCH (not imported: `magnet-bench agents` stays light)
@@ -231,7 +235,7 @@ def _evaluate(args: argparse.Namespace, parser: argparse.ArgumentParser, argv: l
     return 0
 
 
-def _load_suite_for(command: str, path: str, scale: str):
+def _load_suite_for(command: str, path: str, scale: str) -> Suite | None:
     """The suite at `path` with its budget at `scale` checked, or None after naming the problem on stderr."""
     from .suite import SuiteError, load_suite
 

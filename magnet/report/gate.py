@@ -84,6 +84,12 @@ def gate_row(gate: pd.DataFrame, agent: str, opponent: str = "heuristic") -> dic
 
 GRAPH_NOT_REACHING = "not testable: the graph does not reach the decisions"
 GRAPH_NOT_MEASURED = "not testable: the graph gate was not measured in these runs"
+# REPORT.md's graph-gate section where measured runs hold and none passes: where the cost of a pass is measured
+GRAPH_BUDGET_NOTE = (
+    "No MAGnet run here passes the graph gate, so the module claims below are not testable. The gate's figures "
+    "at longer stage-1 budgets and with the stage-1 and stage-2 options, and the cost model's estimate of the "
+    "budget a pass would need, are in [docs/PROTOCOL.md](../../docs/PROTOCOL.md#graph-gate-budget)."
+)
 
 
 def graph_gates(curves: pd.DataFrame) -> pd.DataFrame:

@@ -35,6 +35,7 @@ from ..provenance import provenance
 from ..stats import binomial_vs_half, two_proportions, verdict, welch
 from ..suite import RESULTS_DIR, SUITES_DIR, Suite, load_suite
 from .gate import (
+    GRAPH_BUDGET_NOTE,
     GRAPH_NOT_MEASURED,
     GRAPH_NOT_REACHING,
     NO_LEARNING,
@@ -251,14 +252,6 @@ def graph_gate_lines(loaded: dict[str, tuple[Suite, Runs]]) -> list[str]:
     if measured and not passing:
         lines += ["", GRAPH_BUDGET_NOTE]
     return lines + [""]
-
-
-# Where no run passes, the report says what a pass would cost (measured at the cpu scale, docs/PROTOCOL.md).
-GRAPH_BUDGET_NOTE = (
-    "No MAGnet run here passes the graph gate, so the module claims below are not testable. The gate's figures "
-    "at longer stage-1 budgets and with the stage-1 and stage-2 options, and the cost model's estimate of the "
-    "budget a pass would need, are in [docs/PROTOCOL.md](../../docs/PROTOCOL.md#graph-gate-budget)."
-)
 
 
 def _claim_line(c: dict) -> str:
