@@ -48,6 +48,11 @@ CHECK_COLUMNS = [
     *("passes", "control_passes"),
 ]
 RUNGS = ("a", "f", "b", "c", "d")  # in the order a learner takes them
+# the gates' columns (`learning_gate`, `fight_gate`): the rung that gates and the bar it sets, in words
+GATE_COLUMNS = [*("agent", "opponent", "filtered", "runs", "wins", "games", "win", "win_lo", "win_hi", "per_run"),
+                *("static_hi", "passed", "rung", "bar")]  # fmt: skip
+STATIC_BAR = "above always stop's upper bound"
+FIGHT_BAR = "every run above its untrained policy, the random team and its no-update control; every control fails"
 RUNG_NAMES = {
     "a": "escape the opening bomb (learning check with negative control)",
     "f": "fight: kill the always-stop team from a near start (learning check with negative control)",
@@ -170,6 +175,29 @@ def verdicts(frame: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def fight_gate(suite: Suite, runs: Runs) -> pd.DataFrame:
+    """Rung (f) as the gate a claim between learners on a fight task asks (the fight-task counterpart of
+    `learning_gate`, in its columns): per (agent, opponent, filtered) of the suite's fight groups with negative
+    controls, the runs' pooled final greedy games, each run's win %, and passed: every run passes the learning
+    check (at least MIN_SEEDS) and every control fails. `bar` names the bar; `random_hi` is the random team's
+    Wilson upper bound on the task (the highest over the groups' tasks), `static_hi` None (no level is read)."""
+    checked = learning_check_frame(suite, runs)
+    checked = checked[checked["task"].isin(list(FIGHT_DISTANCES))] if len(checked) else checked
+    rows = []
+    for (agent, opponent, filtered), g in checked.groupby(["agent", "opponent", "filtered"], sort=False):
+        (v,) = verdicts(g).to_dict("records")
+        wins, games = int(g["trained_count"].sum()), int(g["trained_games"].sum())
+        lo, hi = wilson(wins, games)
+        rows.append({
+            "agent": agent, "opponent": opponent, "filtered": bool(filtered), "runs": len(g), "wins": wins,
+            "games": games, "win": 100 * wins / games, "win_lo": 100 * lo, "win_hi": 100 * hi,
+            "per_run": [float(x) for x in g.sort_values("seed")["trained_rate"]], "static_hi": None,
+            "passed": bool(v["passes"] and v["control_fails"]), "rung": "f", "bar": FIGHT_BAR,
+            "random_hi": None if g["random_hi"].isna().all() else float(g["random_hi"].max()),
+        })  # fmt: skip
+    return pd.DataFrame(rows, columns=[*GATE_COLUMNS, "random_hi"])
+
+
 # -- rung (b): the learning gate --------------------------------------------------------------
 
 
@@ -179,12 +207,11 @@ def learning_gate(curves: pd.DataFrame, levels: pd.DataFrame | None, at: int | N
     Columns: agent, opponent, filtered (the learner plays through the action filter), runs, wins, games (pooled
     over every run's last point, or its point at `at`), win, win_lo, win_hi (pooled win % with its Wilson 95%
     interval), per_run (each run's win %), static_hi (the Wilson upper bound of the `static` level, %, or of
-    `filtered:agent=static` for a filtered learner; None without that level) and passed (win_lo > static_hi; None
-    without the level)."""
+    `filtered:agent=static` for a filtered learner; None without that level), passed (win_lo > static_hi; None
+    without the level), rung "b" and its bar in words."""
     rows = []
     if curves.empty:
-        return pd.DataFrame(rows, columns=["agent", "opponent", "filtered", "runs", "wins", "games", "win", "win_lo",
-                                           "win_hi", "per_run", "static_hi", "passed"])  # fmt: skip
+        return pd.DataFrame(rows, columns=GATE_COLUMNS)
     # curves made elsewhere (a rival's, an older table's) may not say: unfiltered
     curves = curves.assign(filtered=curves["filtered"].fillna(False).astype(bool) if "filtered" in curves else False)
     for (agent, opponent, filtered), group in curves.groupby(["agent", "opponent", "filtered"], sort=False):
@@ -200,9 +227,10 @@ def learning_gate(curves: pd.DataFrame, levels: pd.DataFrame | None, at: int | N
             "games": games,
             "win": 100 * wins / games, "win_lo": 100 * lo, "win_hi": 100 * hi,
             "per_run": [float(v) for v in 100 * points["wins"] / points["games"]], "static_hi": static_hi,
-            "passed": None if static_hi is None else bool(100 * lo > static_hi),
+            "passed": None if static_hi is None else bool(100 * lo > static_hi), "rung": "b",
+            "bar": STATIC_BAR,
         })  # fmt: skip
-    return pd.DataFrame(rows)
+    return pd.DataFrame(rows, columns=GATE_COLUMNS)
 
 
 # -- the ladder: the rungs a group decides ---------------------------------------------------

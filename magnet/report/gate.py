@@ -19,6 +19,7 @@ from __future__ import annotations
 import pandas as pd
 
 from ..model.config import VARIANTS
+from ..rungs import fight_gate
 from ..rungs import learning_gate as learning_gate
 from ..suite import Suite
 from .runs import Runs
@@ -31,6 +32,7 @@ LEVEL_LABELS = {
     "heuristic": "heuristic (heuristic)",
 }
 NO_LEARNING = "not testable at this budget: no learning against the heuristic team"
+NO_FIGHT_LEARNING = "not testable at this budget: the fight rung's learning check fails (or its control passes)"
 
 
 def levels_not_measured(scale: str) -> str:
@@ -57,6 +59,21 @@ def heuristic_curves(suite: Suite, runs: Runs) -> pd.DataFrame:
     keep = rows_of(g for g in standard if g.opponent == "heuristic" or g.opponent_learns)
     rivals = rows_of(g for g in standard if g.opponent_learns)
     return pd.concat([runs.curves[keep], rival_curves(runs.curves[rivals])], ignore_index=True)
+
+
+def suite_gates(suite: Suite, runs: Runs, levels: pd.DataFrame | None) -> pd.DataFrame:
+    """The gate each learner of the suite passes before a claim compares it, one row per (agent, opponent,
+    filtered): rung (b) where its runs were evaluated against the heuristic team, rung (f) (the learning check with
+    negative controls, `magnet.rungs.fight_gate`) where they trained on a fight task."""
+    frames = [f for f in (learning_gate(heuristic_curves(suite, runs), levels), fight_gate(suite, runs)) if len(f)]
+    return pd.concat(frames, ignore_index=True) if frames else learning_gate(runs.curves.iloc[0:0], levels)
+
+
+def where_trained(suite: Suite) -> str:
+    """The task and opponent of a suite's runs, in words, for a table's caption and the label of a claim."""
+    pairs = sorted({(g.task, g.opponent) for g in suite.train})
+    return "; ".join(("the standard game" if task == "standard" else f"the {task} task") + f" against `{opponent}`"
+                     for task, opponent in pairs)  # fmt: skip
 
 
 def rival_curves(curves: pd.DataFrame) -> pd.DataFrame:

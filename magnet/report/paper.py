@@ -38,19 +38,20 @@ from .gate import (
     GRAPH_BUDGET_NOTE,
     GRAPH_NOT_MEASURED,
     GRAPH_NOT_REACHING,
+    NO_FIGHT_LEARNING,
     NO_LEARNING,
     gate_row,
     graph_gates,
-    heuristic_curves,
-    learning_gate,
     levels_not_measured,
     passing_runs,
     runs_text,
+    suite_gates,
+    where_trained,
 )
 from .graphloss import MEASURES, MODULES, RELATIVE_EFFECT, effect_lines, graph_loss_effects, rules_out
 from .levels import filter_note, level, read_levels
 from .runs import Runs, final_points, load_runs
-from .tables import SWITCHES, improvement, switches
+from .tables import SWITCHES, improvement, switches, table1_name
 
 LEVELS_SHOWN = ("static", "dodger", "heuristic")  # the levels a not-testable claim's row shows
 
@@ -67,8 +68,16 @@ def _compare_agents(curves: pd.DataFrame, better: list[str], worse: list[str]) -
 
 
 def learning_gates(loaded: dict[str, tuple[Suite, Runs]], levels: pd.DataFrame | None) -> dict[str, pd.DataFrame]:
-    """Per suite: the learning gate of each agent whose runs were evaluated against the heuristic team."""
-    return {name: learning_gate(heuristic_curves(suite, runs), levels) for name, (suite, runs) in loaded.items()}
+    """Per suite: the gate of each learner, rung (b) against the heuristic team or rung (f) on a fight task."""
+    return {name: suite_gates(suite, runs, levels) for name, (suite, runs) in loaded.items()}
+
+
+def module_suites(loaded: dict[str, tuple[Suite, Runs]]) -> list[str]:
+    """The suites whose runs Table 1's module claims are read on: the shipped `table1`, then any that makes a
+    Table 1 on another task (`tables.table1_name`: the near fight), each with its own claims, labelled by task."""
+    others = sorted(name for name, (suite, _) in loaded.items()
+                    if "table1" in suite.produces and table1_name(suite) != "table1")  # fmt: skip
+    return ["table1", *others]
 
 
 def _find_gate(gates: dict[str, pd.DataFrame], where: str, agent: str, opponent: str = "heuristic") -> dict | None:
@@ -88,17 +97,22 @@ def _gate_claim(claim: dict, gates: dict[str, pd.DataFrame], levels: pd.DataFram
         return claim
     rows = {f"{agent}" + (f" (vs {opp})" if opp != "heuristic" else ""): _find_gate(gates, where, agent, opp)
             for where, agent, opp in claim["compares"]}  # fmt: skip
+    fight = any(r is not None and r["rung"] == "f" for r in rows.values())  # gated by rung (f), not by the levels
     pooled = [f"`{name}` {r['win']:.1f} [{r['win_lo']:.1f}, {r['win_hi']:.1f}]" for name, r in rows.items() if r]
-    shown = [f"{name} {r['win']:.1f} [{r['win_lo']:.1f}, {r['win_hi']:.1f}]"
-             for name, r in ((n, level(levels, n)) for n in LEVELS_SHOWN) if r]  # fmt: skip
+    shown = [] if fight else [f"{name} {r['win']:.1f} [{r['win_lo']:.1f}, {r['win_hi']:.1f}]"
+                              for name, r in ((n, level(levels, n)) for n in LEVELS_SHOWN) if r]  # fmt: skip
+    randoms = [r["random_hi"] for r in rows.values() if r is not None and pd.notna(r.get("random_hi"))]
+    if fight and randoms:
+        shown = [f"random team's upper bound {max(randoms):.1f}"]
     claim["shown"] = ("levels: " + ", ".join(shown) + "; " if shown else "") + "pooled win %: " + ", ".join(pooled)
     absent = [name for name, r in rows.items() if r is None]
     if absent:
-        claim["blocked"] = f"not testable: no evaluation against the heuristic team for {', '.join(absent)}"
-    elif levels is None or any(r["passed"] is None for r in rows.values()):
+        gated_by = "a learning check with negative controls" if fight else "an evaluation against the heuristic team"
+        claim["blocked"] = f"not testable: no {gated_by} for {', '.join(absent)}"
+    elif not fight and (levels is None or any(r["passed"] is None for r in rows.values())):
         claim["blocked"] = levels_not_measured(scale)
     elif not all(r["passed"] for r in rows.values()):
-        claim["blocked"] = NO_LEARNING
+        claim["blocked"] = NO_FIGHT_LEARNING if fight else NO_LEARNING
     elif "graph" in claim:
         claim["blocked"] = graph_blocked(claim["graph"], [agent for _, agent, _ in claim["compares"]])
         if claim["blocked"] is None:
@@ -126,28 +140,39 @@ def gated_claims(loaded: dict[str, tuple[Suite, Runs]], scale: str, levels: pd.D
     return [_gate_claim(c, gates, levels, scale) for c in _claims(loaded, scale, levels)]
 
 
-def _claims(loaded: dict[str, tuple[Suite, Runs]], scale: str, levels: pd.DataFrame | None = None) -> list[dict]:
-    """The paper's claims with their tests; `compares` names (suite, agent, training opponent) of each learned agent
-    a claim compares, `blocked` says why the test is not read where one of them did not learn, and `improvement`
-    (claims between learned agents over runs) is P(X > Y) with its bootstrap interval (`tables.improvement`)."""
+def _module_claims(name: str, modules: tuple[Suite, Runs] | None, scale: str) -> list[dict]:
+    """Table 1's SA, GS and MG claims on suite `name`'s runs (each variant with the module against those without),
+    on the runs that pass the graph gate where every variant has one; labelled by task where it is not Table 1's."""
     claims = []
-    modules = loaded.get("table1")
-    agents = sorted(set(modules[1].curves["agent"])) if modules is not None and not modules[1].curves.empty else []
-    graph = graph_gates(modules[1].curves) if agents else pd.DataFrame()
-    tested = passing_runs(modules[1].curves, graph) if agents else pd.DataFrame()  # the runs whose graphs pass
+    curves = modules[1].curves if modules is not None else pd.DataFrame()
+    agents = sorted(set(curves["agent"])) if not curves.empty else []
+    graph = graph_gates(curves) if agents else pd.DataFrame()
+    tested = passing_runs(curves, graph) if agents else pd.DataFrame()  # the runs whose graphs pass
+    opponents = dict(zip(curves["agent"], curves["opponent"], strict=True)) if agents else {}
+    where = "" if name == "table1" or modules is None else f" on {where_trained(modules[0])}, suite `{name}`, {scale}"
     for key, label in SWITCHES:
         test = better = None
         if agents:
             on = [a for a in agents if switches(a)[key]]
             off = [a for a in agents if not switches(a)[key]]
             gated = len(tested) and set(tested["agent"]) >= set(agents)  # every variant has a run the gate passes
-            runs = tested if gated else modules[1].curves
+            runs = tested if gated else curves
             test, better = _compare_agents(runs, on, off), improvement(runs, on, off)
             if gated and test is not None:
                 test = test | {"test": f"{test['test']}, on the runs that pass the graph gate"}
-        claims.append({"claim": f"the {label} module raises the win rate (Table 1, variants with vs without)",
+        claims.append({"claim": f"the {label} module raises the win rate (Table 1{where}, variants with vs without)",
                        "test": test, "improvement": better, "graph": graph,
-                       "compares": [("table1", a, "heuristic") for a in agents]})  # fmt: skip
+                       "compares": [(name, a, opponents[a]) for a in agents]})  # fmt: skip
+    return claims
+
+
+def _claims(loaded: dict[str, tuple[Suite, Runs]], scale: str, levels: pd.DataFrame | None = None) -> list[dict]:
+    """The paper's claims with their tests; `compares` names (suite, agent, training opponent) of each learned agent
+    a claim compares, `blocked` says why the test is not read where one of them did not learn, and `improvement`
+    (claims between learned agents over runs) is P(X > Y) with its bootstrap interval (`tables.improvement`)."""
+    claims = []
+    for name in module_suites(loaded):
+        claims += _module_claims(name, loaded.get(name), scale)
     baselines = loaded.get("figure-baselines")
     for other in ("dqn", "mctsnet", "maddpg"):
         test = better = None
@@ -206,13 +231,19 @@ def _gate_lines(gates: dict[str, pd.DataFrame], levels: pd.DataFrame | None) -> 
         "## Learning gate", "",
         "Rung (b), beats always-stop: an agent passes when the Wilson 95% lower bound of its pooled final greedy "
         "evaluation games against the heuristic team (every run's last curve point, wins / games) lies above the "
-        "upper bound of the always-stop (`static`) level. Only claims whose compared agents all pass are tested.",
+        "upper bound of the always-stop (`static`) level. A learner trained on a fight task is gated by rung (f) "
+        "instead: its learning check with negative controls on that task (docs/PROTOCOL.md#learning-check). Only "
+        "claims whose compared agents all pass are tested.",
         "", "| suite | agent | trained against | runs (win % each) | pooled wins / games | pooled win % [95% CI] "
-        "| always stop's upper bound | passed |", "|---|---|---|---|---|---|---|---|",
+        "| the gate's bar | passed |", "|---|---|---|---|---|---|---|---|",
     ]  # fmt: skip
     for name, gate in gates.items():
         for r in gate.to_dict("records"):
-            bound = "-" if r["static_hi"] is None or pd.isna(r["static_hi"]) else f"{r['static_hi']:.1f}"
+            bound = (
+                r["bar"]
+                if r["rung"] == "f"
+                else ("-" if r["static_hi"] is None or pd.isna(r["static_hi"]) else f"{r['bar']}, {r['static_hi']:.1f}")
+            )
             passed = "levels not measured" if r["passed"] is None else ("yes" if r["passed"] else "no")
             lines.append(f"| {name} | `{r['agent']}` | {r['opponent']} | {runs_text(r['per_run'])} | {r['wins']} / "
                          f"{r['games']} | {r['win']:.1f} [{r['win_lo']:.1f}, {r['win_hi']:.1f}] | {bound} | "

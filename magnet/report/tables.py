@@ -17,8 +17,10 @@ from ..aggregates import INTERVAL_METHOD as AGGREGATE_METHOD
 from ..aggregates import improvement_over_runs, iqm_over_runs
 from ..model.config import SWITCH_LABELS, VARIANTS
 from ..products import makes
+from ..rungs import FIGHT_BAR, levels_frame
 from ..stats import RATE_INTERVAL_METHOD, rate_over_runs
-from .gate import LEVEL_LABELS, gate_row, learning_gate, runs_text
+from ..suite import Suite
+from .gate import LEVEL_LABELS, gate_row, learning_gate, runs_text, suite_gates, where_trained
 from .inputs import Inputs
 from .levels import read_levels
 from .runs import Runs, final_points, paper_results
@@ -94,14 +96,27 @@ def _level_rows(levels: pd.DataFrame | None) -> list[dict]:
     return rows
 
 
+def table1_name(suite: Suite) -> str:
+    """The name of the suite's Table 1 files: "table1" for the paper's protocol (the standard game), else the tasks
+    it names ("table1-fight": Table 1's variants on the near fight), so two protocols' tables sit side by side."""
+    tasks = sorted({g.task for g in suite.train} - {"standard"})
+    return "-".join(["table1", *tasks])
+
+
 def table1_frame(
-    runs: Runs, agents: list[str], at: int | None = None, levels: pd.DataFrame | None = None
+    runs: Runs,
+    agents: list[str],
+    at: int | None = None,
+    levels: pd.DataFrame | None = None,
+    gates: pd.DataFrame | None = None,
 ) -> pd.DataFrame:
     """One row per agent (its final or `at` points over runs), then one per reference level when they are measured.
 
-    `beats_static` is the learning gate (`gate.learning_gate`): True or False, None without levels; `iqm`,
+    `beats_static` is the agent's gate: the learning gate (`gate.learning_gate`) by default, True or False, None
+    without levels, or its row of `gates` (the suite's `gate.suite_gates`: rung (f) on a fight task); `iqm`,
     `iqm_lo`, `iqm_hi`: the runs' interquartile mean win % with its stratified bootstrap interval (`iqm_interval`),
-    None for levels (fixed agents have no runs to aggregate)."""
+    None for levels (fixed agents have no runs to aggregate). The paper's value is compared only where `gates` is
+    None or holds rung (b) rows (the paper's protocol)."""
     paper = paper_results()["table1"]["rows"]
     rows = []
     for agent in agents:
@@ -115,7 +130,9 @@ def table1_frame(
             points = points.sort_values("seed")
             ci = _interval(points)
             iqm = iqm_interval(points)
-            heuristic = gate_row(learning_gate(points, levels, at), agent)
+            heuristic = gate_row(
+                learning_gate(points, levels, at) if gates is None else gates, agent, str(points["opponent"].iloc[0])
+            )
             row.update(episodes=int(points["episodes"].max()), win=round(ci["mean"], 1), lo=round(ci["lo"], 1),
                        hi=round(ci["hi"], 1), iqm=round(iqm["iqm"], 1), iqm_lo=round(iqm["lo"], 1),
                        iqm_hi=round(iqm["hi"], 1), runs=runs_text(ci["runs"]), interval=ci["interval"],
@@ -124,7 +141,7 @@ def table1_frame(
         p = paper.get(agent)
         row["paper"] = p["win"] if p else None
         row["paper_pm"] = p["pm"] if p else None
-        if p and row["win"] is not None:
+        if p and row["win"] is not None and (gates is None or (gates["rung"] == "b").all()):
             row["difference"] = round(row["win"] - p["win"], 1)
             row["paper_inside"] = bool(row["lo"] <= p["win"] <= row["hi"])
         else:
@@ -136,6 +153,8 @@ def table1_frame(
 def _gate_text(row: dict | None, levels: pd.DataFrame | None) -> str:
     if row is None:
         return "not evaluated against the heuristic team"
+    if row["rung"] == "f":
+        return "yes" if row["passed"] else "no"
     if row["passed"] is None:
         return "levels not measured" if levels is None else "no always-stop level"
     return "yes" if row["passed"] else "no"
@@ -145,9 +164,9 @@ def _missing(value) -> bool:
     return value is None or (not isinstance(value, str) and pd.isna(value))
 
 
-def _markdown(frame: pd.DataFrame, caption: str) -> str:
+def _markdown(frame: pd.DataFrame, caption: str, gate: str = "beats always stop") -> str:
     head = ("| agent | SA | GS | MG | episodes | win % [95% CI] | IQM win % [95% bootstrap CI] | runs (win % each) | "
-            "beats always stop | paper win % | difference | paper inside CI |")  # fmt: skip
+            f"{gate} | paper win % | difference | paper inside CI |")  # fmt: skip
     lines = [caption, "", head, "|" + "---|" * 12]
     for r in frame.itertuples():
         ours = "not run" if _missing(r.win) else f"{r.win:.1f} [{r.lo:.1f}, {r.hi:.1f}]"
@@ -180,6 +199,9 @@ def _latex(frame: pd.DataFrame, caption: str) -> str:
 
 @makes("table1")
 def write_table1(inputs: Inputs) -> list[Path]:
+    name = table1_name(inputs.suite)
+    if name != "table1":
+        return _write_table1_on_task(inputs, name)
     runs, agents, budget, scale, out = inputs.runs, inputs.suite.agents(), inputs.budget, inputs.scale, inputs.out
     levels = read_levels(Path(out).parent, scale)
     where = (
@@ -200,17 +222,43 @@ def write_table1(inputs: Inputs) -> list[Path]:
         "then 50,000 or 500,000 decision episodes (ambiguity 1); its ± is unexplained." + budget.note
     )
     frame = table1_frame(runs, agents, levels=levels)
-    written = []
     tables = [("table1", frame, caption)]
     for at in budget.checkpoint_episodes:
         tables.append((f"table1-at-{at}", table1_frame(runs, agents, at, levels),
                        caption + f" Here: at {at:,} episodes."))  # fmt: skip
+    return _write_tables(out, tables)
+
+
+def _write_tables(
+    out: Path, tables: list[tuple[str, pd.DataFrame, str]], gate: str = "beats always stop"
+) -> list[Path]:
+    written = []
     for name, df, cap in tables:
-        for suffix, text in ((".md", _markdown(df, cap)), (".tex", _latex(df, cap)), (".csv", df.to_csv(index=False))):
+        for suffix, text in ((".md", _markdown(df, cap, gate)), (".tex", _latex(df, cap)),
+                             (".csv", df.to_csv(index=False))):  # fmt: skip
             path = out / f"{name}{suffix}"
             path.write_text(text)
             written.append(path)
     return written
+
+
+def _write_table1_on_task(inputs: Inputs, name: str) -> list[Path]:
+    """Table 1's variants on another task (the near fight): each gated by rung (f), the learning check with
+    negative controls on its own games, and shown beside the suite's own levels on that task (the random team);
+    the paper's column is its standard-game value, shown for reference and not compared."""
+    suite, runs, budget, scale = inputs.suite, inputs.runs, inputs.budget, inputs.scale
+    gates = suite_gates(suite, runs, None)
+    caption = (
+        f"Table 1 on {where_trained(suite)} at scale `{scale}` ({budget.profile} profile, suite `{suite.name}`): "
+        f"win % of each variant's greedy team after {budget.episodes:,} stage-2 episodes (stage 1: "
+        f"{budget.graph_episodes:,} graph episodes), {budget.seeds} run(s), {budget.eval_games:,} fixed evaluation "
+        f"games per run on that task; 95% interval: {RATE_INTERVAL_METHOD}; IQM as in Table 1. 'passes rung (f)': "
+        f"{FIGHT_BAR} (the learning check, Wilson 95%; only variants that pass it are compared in REPORT.md). "
+        "Levels: the suite's own fixed match-ups on the same task and games. Paper: its value on the standard "
+        "game against the heuristic team, another protocol, so no difference is read." + budget.note
+    )
+    frame = table1_frame(runs, suite.agents(), levels=levels_frame(suite, runs), gates=gates)
+    return _write_tables(inputs.out, [(name, frame, caption)], gate="passes rung (f)")
 
 
 def graph_loss_check_frame(runs: Runs) -> pd.DataFrame:

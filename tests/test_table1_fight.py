@@ -1,0 +1,91 @@
+"""Table 1 on the near fight (docs/PROTOCOL.md#table1-fight): each variant gated by rung (f), the learning check
+with negative controls, its module claims read on the runs that pass the graph gate and labelled by the task."""
+
+from __future__ import annotations
+
+import pandas as pd
+import pytest
+
+from magnet.model.config import VARIANTS
+from magnet.report.gate import NO_FIGHT_LEARNING, suite_gates
+from magnet.report.inputs import Inputs
+from magnet.report.paper import gated_claims, graph_gate_lines
+from magnet.report.tables import table1_name, write_table1
+from magnet.runs import Runs
+from magnet.stats import wilson
+from magnet.suite import load_suite
+
+SUITE = load_suite("table1-fight")
+GROUP = SUITE.train[0]
+GAMES = 100
+
+
+def _point(agent: str, seed: int, episodes: int, wins: int, ok: bool) -> dict:
+    lo, hi = wilson(wins, GAMES)
+    return {"agent": agent, "opponent": "static", "seed": seed, "episodes": episodes, "wins": wins, "games": GAMES,
+            "win_rate": wins / GAMES, "win_lo": lo, "win_hi": hi, "group": GROUP.label, "task": "fight",
+            "filtered": False, "graph_event_share": 0.7 if ok else 0.0, "graph_gate": ok,
+            "graph_reach_shuffle": 0.2 if ok else 0.0, "graph_flip_shuffle": 0.05}  # fmt: skip
+
+
+def fight_runs(sa_wins: int = 80, other_wins: int = 50, control_wins: int = 0, random_wins: int = 21) -> Runs:
+    """The suite's eight variants, 2 runs each, as stored: an untrained point (no wins) and a final one (variants
+    with SA win `sa_wins` of 100, the others `other_wins`), each run's no-update control at `control_wins`, and
+    the random team's match on the fight at `random_wins` of 400."""
+    curves, controls = [], []
+    for agent, (sa, _, _) in VARIANTS.items():
+        for seed in (0, 1):
+            curves += [_point(agent, seed, 0, 0, False), _point(agent, seed, 192, sa_wins if sa else other_wins, True)]
+            controls += [_point(agent, seed, 0, 0, False), _point(agent, seed, 192, control_wins, False)]
+    lo, hi = wilson(random_wins, 400)
+    random = {"games": 400, "wins": random_wins, "ties": 400 - random_wins, "losses": 0, "mean_length": 40.0,
+              "win_rate": random_wins / 400, "win_ci": [lo, hi]}  # fmt: skip
+    return Runs(pd.DataFrame(curves), {}, {"random team, fight": random}, [], 0.0, pd.DataFrame(),
+                pd.DataFrame(controls))  # fmt: skip
+
+
+def module_claims(runs: Runs) -> dict[str, dict]:
+    claims = gated_claims({"table1-fight": (SUITE, runs)}, "cpu", None)  # no heuristic levels: rung (f) needs none
+    return {c["claim"].split(" module")[0].removeprefix("the "): c for c in claims
+            if "module raises" in c["claim"] and "table1-fight" in c["claim"]}  # fmt: skip
+
+
+def test_every_variant_that_learns_to_fight_passes_rung_f_and_the_module_claims_are_tested():
+    gates = suite_gates(SUITE, fight_runs(), None).set_index("agent")
+    assert set(gates.index) == set(VARIANTS) and (gates["rung"] == "f").all() and gates["passed"].all()
+    assert gates.loc["magnet-sa", "games"] == 2 * GAMES and gates.loc["magnet-sa", "per_run"] == [80.0, 80.0]
+    claims = module_claims(fight_runs())
+    assert set(claims) == {"SA", "GS", "MG"}
+    sa = claims["SA"]
+    assert "fight task against `static`" in sa["claim"] and "blocked" not in sa, sa
+    assert "graph gate" in sa["test"]["test"] and sa["test"]["difference"] == pytest.approx(0.3)
+    assert claims["GS"]["test"]["difference"] == pytest.approx(0.0)
+
+
+@pytest.mark.parametrize(("control_wins", "sa_wins", "other_wins"), [(30, 80, 50), (0, 80, 10)])
+def test_a_control_that_passes_or_a_variant_below_the_random_team_blocks_the_claims(control_wins, sa_wins, other_wins):
+    """A control at 30 of 100 lies above its untrained point and the random team (21 of 400): something other than
+    learning moved the measure. Variants at 10 of 100 do not clear the random team's upper bound."""
+    runs = fight_runs(sa_wins, other_wins, control_wins)
+    assert not suite_gates(SUITE, runs, None)["passed"].all()
+    for claim in module_claims(runs).values():
+        assert claim["blocked"] == NO_FIGHT_LEARNING and "random team's upper bound" in claim["shown"]
+
+
+def test_the_table_is_written_under_its_tasks_name_with_the_gate_and_the_random_level(tmp_path):
+    assert table1_name(SUITE) == "table1-fight" and table1_name(load_suite("table1")) == "table1"
+    budget = SUITE.budget_with_note("cpu")
+    written = write_table1(Inputs(SUITE, fight_runs(), budget, "cpu", tmp_path, tmp_path))
+    assert {p.name for p in written} == {"table1-fight.md", "table1-fight.csv", "table1-fight.tex"}
+    frame = pd.read_csv(tmp_path / "table1-fight.csv").set_index("agent")
+    assert frame.loc["magnet-sa", "win"] == pytest.approx(80.0) and frame.loc["magnet-sa", "gate"] == "yes"
+    assert frame.loc["random", "kind"] == "level" and frame.loc["random", "win"] == pytest.approx(5.2)
+    assert frame.loc["magnet", "difference"] != frame.loc["magnet", "difference"]  # NaN: another protocol
+    md = (tmp_path / "table1-fight.md").read_text()
+    assert "passes rung (f)" in md and "the fight task against `static`" in md
+
+
+def test_the_graph_gate_section_lists_the_fight_runs():
+    lines = graph_gate_lines({"table1-fight": (SUITE, fight_runs())})
+    rows = [line for line in lines if line.startswith("| table1-fight |")]
+    assert len(rows) == len(VARIANTS) and all("2 of 2 |" in row for row in rows)
