@@ -83,6 +83,7 @@ def test_the_table_is_written_under_its_tasks_name_with_the_gate_and_the_random_
     assert frame.loc["magnet", "difference"] != frame.loc["magnet", "difference"]  # NaN: another protocol
     md = (tmp_path / "table1-fight.md").read_text()
     assert "passes rung (f)" in md and "the fight task against `static`" in md
+    assert md.count("| `magnet-sa` | fight | static | win |") == 2  # rung (f) per run under the table
 
 
 def test_the_graph_gate_section_lists_the_fight_runs():

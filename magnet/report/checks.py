@@ -6,19 +6,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import pandas as pd
-
 from ..products import makes
-from ..rungs import MIN_SEEDS, learning_check_frame, verdicts
+from ..rungs import MIN_SEEDS, learning_check_frame
 from .inputs import Inputs
-from .tables import graph_loss_check_frame, graph_loss_lines
-
-
-def _cell(r: dict, name: str) -> str:
-    if r[f"{name}_count"] is None or pd.isna(r[f"{name}_count"]):
-        return "-"
-    return (f"{int(r[f'{name}_count'])}/{int(r[f'{name}_games'])} = {r[f'{name}_rate']:.1f} "
-            f"[{r[f'{name}_lo']:.1f}, {r[f'{name}_hi']:.1f}]")  # fmt: skip
+from .tables import check_lines, graph_loss_check_frame, graph_loss_lines
 
 
 @makes("learning-check")
@@ -37,20 +28,8 @@ def write_learning_check(inputs: Inputs) -> list[Path]:
         "learner `+ filter` plays through the action filter (a departure from the paper); its random team is the "
         "filtered random team.",
         "",
-        "| learner | task | opponent | measure | seed | untrained | random team | control | trained | passes | "
-        "control passes |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        *check_lines(frame),
     ]
-    for r in frame.to_dict("records"):
-        cp = "-" if r["control_passes"] is None else ("yes" if r["control_passes"] else "no")
-        lines.append(f"| `{r['learner']}` | {r['task']} | {r['opponent']} | {r['measure']} | {r['seed']} | "
-                     f"{_cell(r, 'untrained')} | {_cell(r, 'random')} | {_cell(r, 'control')} | "
-                     f"{_cell(r, 'trained')} | {'yes' if r['passes'] else 'no'} | {cp} |")  # fmt: skip
-    if not frame.empty:
-        lines += ["", "| learner | task | runs | check passes | control fails |", "|---|---|---|---|---|"]
-        for v in verdicts(frame).to_dict("records"):
-            lines.append(f"| `{v['learner']}` | {v['task']} | {v['seeds']} | {'yes' if v['passes'] else 'no'} | "
-                         f"{'yes' if v['control_fails'] else 'no'} |")  # fmt: skip
     lines += graph_loss_lines(graph)
     md, csv = out / "learning-check.md", out / "learning-check.csv"
     md.write_text("\n".join(lines) + "\n")

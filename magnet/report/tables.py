@@ -17,7 +17,7 @@ from ..aggregates import INTERVAL_METHOD as AGGREGATE_METHOD
 from ..aggregates import improvement_over_runs, iqm_over_runs
 from ..model.config import SWITCH_LABELS, VARIANTS
 from ..products import makes
-from ..rungs import FIGHT_BAR, levels_frame
+from ..rungs import FIGHT_BAR, learning_check_frame, levels_frame, verdicts
 from ..stats import RATE_INTERVAL_METHOD, rate_over_runs
 from ..suite import Suite
 from .gate import LEVEL_LABELS, gate_row, learning_gate, runs_text, suite_gates, where_trained
@@ -242,6 +242,33 @@ def _write_tables(
     return written
 
 
+def _cell(r: dict, name: str) -> str:
+    if r[f"{name}_count"] is None or pd.isna(r[f"{name}_count"]):
+        return "-"
+    return (f"{int(r[f'{name}_count'])}/{int(r[f'{name}_games'])} = {r[f'{name}_rate']:.1f} "
+            f"[{r[f'{name}_lo']:.1f}, {r[f'{name}_hi']:.1f}]")  # fmt: skip
+
+
+def check_lines(frame: pd.DataFrame) -> list[str]:
+    """The learning check (`magnet.rungs.learning_check_frame`) as Markdown: one row per run, then per learner."""
+    lines = [
+        "| learner | task | opponent | measure | seed | untrained | random team | control | trained | passes | "
+        "control passes |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in frame.to_dict("records"):
+        cp = "-" if r["control_passes"] is None else ("yes" if r["control_passes"] else "no")
+        lines.append(f"| `{r['learner']}` | {r['task']} | {r['opponent']} | {r['measure']} | {r['seed']} | "
+                     f"{_cell(r, 'untrained')} | {_cell(r, 'random')} | {_cell(r, 'control')} | "
+                     f"{_cell(r, 'trained')} | {'yes' if r['passes'] else 'no'} | {cp} |")  # fmt: skip
+    if not frame.empty:
+        lines += ["", "| learner | task | runs | check passes | control fails |", "|---|---|---|---|---|"]
+        for v in verdicts(frame).to_dict("records"):
+            lines.append(f"| `{v['learner']}` | {v['task']} | {v['seeds']} | {'yes' if v['passes'] else 'no'} | "
+                         f"{'yes' if v['control_fails'] else 'no'} |")  # fmt: skip
+    return lines
+
+
 def _write_table1_on_task(inputs: Inputs, name: str) -> list[Path]:
     """Table 1's variants on another task (the near fight): each gated by rung (f), the learning check with
     negative controls on its own games, and shown beside the suite's own levels on that task (the random team);
@@ -258,7 +285,17 @@ def _write_table1_on_task(inputs: Inputs, name: str) -> list[Path]:
         "game against the heuristic team, another protocol, so no difference is read." + budget.note
     )
     frame = table1_frame(runs, suite.agents(), levels=levels_frame(suite, runs), gates=gates)
-    return _write_tables(inputs.out, [(name, frame, caption)], gate="passes rung (f)")
+    written = _write_tables(inputs.out, [(name, frame, caption)], gate="passes rung (f)")
+    check = [
+        "",
+        "Rung (f) per run: the trained greedy team against its untrained point, the random team and its "
+        "no-update control on the same games (win, Wilson 95%).",
+        "",
+        *check_lines(learning_check_frame(suite, runs)),
+    ]
+    md = inputs.out / f"{name}.md"
+    md.write_text(md.read_text() + "\n".join(check) + "\n")
+    return written
 
 
 def graph_loss_check_frame(runs: Runs) -> pd.DataFrame:
