@@ -7,10 +7,10 @@ import pandas as pd
 import pytest
 
 from magnet.model.config import VARIANTS
-from magnet.report.gate import NO_FIGHT_LEARNING, suite_gates
+from magnet.report.gate import NO_FIGHT_LEARNING, on_task, suite_gates
 from magnet.report.inputs import Inputs
 from magnet.report.paper import gated_claims, graph_gate_lines
-from magnet.report.tables import table1_name, write_table1
+from magnet.report.tables import write_table1
 from magnet.runs import Runs
 from magnet.stats import wilson
 from magnet.suite import load_suite
@@ -73,7 +73,7 @@ def test_a_control_that_passes_or_a_variant_below_the_random_team_blocks_the_cla
 
 
 def test_the_table_is_written_under_its_tasks_name_with_the_gate_and_the_random_level(tmp_path):
-    assert table1_name(SUITE) == "table1-fight" and table1_name(load_suite("table1")) == "table1"
+    assert on_task("table1", SUITE) == "table1-fight" and on_task("table1", load_suite("table1")) == "table1"
     budget = SUITE.budget_with_note("cpu")
     written = write_table1(Inputs(SUITE, fight_runs(), budget, "cpu", tmp_path, tmp_path))
     assert {p.name for p in written} == {"table1-fight.md", "table1-fight.csv", "table1-fight.tex"}
@@ -90,3 +90,37 @@ def test_the_graph_gate_section_lists_the_fight_runs():
     lines = graph_gate_lines({"table1-fight": (SUITE, fight_runs())})
     rows = [line for line in lines if line.startswith("| table1-fight |")]
     assert len(rows) == len(VARIANTS) and all("2 of 2 |" in row for row in rows)
+
+
+BASELINES = load_suite("figure-baselines-fight")
+
+
+def baseline_runs(magnet_wins: int, baseline_wins: int) -> Runs:
+    """Fig. 2a's four learners on the near fight, 2 runs each, with controls at 0 and the random team's match."""
+    curves, controls = [], []
+    for group in BASELINES.train:
+        (agent,) = group.agents
+        wins = magnet_wins if agent == "magnet-sa-gs-mg" else baseline_wins
+        for seed in (0, 1):
+            points = [_point(agent, seed, 0, 0, False), _point(agent, seed, 192, wins, agent.startswith("magnet"))]
+            curves += [p | {"group": group.label} for p in points]
+            controls += [p | {"group": group.label, "wins": 0, "win_lo": 0.0, "win_hi": wilson(0, GAMES)[1]}
+                         for p in points]  # fmt: skip
+    runs = fight_runs()
+    return Runs(pd.DataFrame(curves), {}, runs.matches, [], 0.0, pd.DataFrame(), pd.DataFrame(controls))
+
+
+def test_fig_2a_on_the_near_fight_is_gated_by_rung_f_and_labelled_by_its_task(tmp_path):
+    from magnet.report.figures import figure_baselines
+
+    claims = gated_claims({"figure-baselines-fight": (BASELINES, baseline_runs(80, 40))}, "cpu", None)
+    fight = {c["claim"]: c for c in claims if "figure-baselines-fight" in c["claim"]}
+    assert len(fight) == 3
+    beats_dqn = next(c for name, c in fight.items() if "beats dqn" in name)
+    assert "fight task against `static`" in beats_dqn["claim"] and "blocked" not in beats_dqn
+    assert beats_dqn["test"]["difference"] == pytest.approx(0.4)
+    low = gated_claims({"figure-baselines-fight": (BASELINES, baseline_runs(80, 10))}, "cpu", None)
+    assert all(c["blocked"] == NO_FIGHT_LEARNING for c in low if "figure-baselines-fight" in c["claim"])  # below random
+    budget = BASELINES.budget_with_note("cpu")
+    written = figure_baselines(Inputs(BASELINES, baseline_runs(80, 40), budget, "cpu", tmp_path, tmp_path))
+    assert {p.name for p in written} == {"figure-baselines-fight.png", "figure-baselines-fight.pdf"}

@@ -20,9 +20,10 @@ import pandas as pd  # noqa: E402
 
 from ..aggregates import INTERVAL_METHOD as AGGREGATE_METHOD  # noqa: E402
 from ..products import makes  # noqa: E402
+from ..rungs import levels_frame  # noqa: E402
 from ..stats import RATE_INTERVAL_METHOD, rate_over_runs, t_interval, wilson  # noqa: E402
 from ..suite import Budget, Suite, load_suite  # noqa: E402
-from .gate import LEVEL_LABELS, learning_gate, rival_curves  # noqa: E402
+from .gate import LEVEL_LABELS, learning_gate, on_task, rival_curves, where_trained  # noqa: E402
 from .graphloss import graph_loss_effects, power_sentence  # noqa: E402
 from .inputs import Inputs  # noqa: E402
 from .levels import level, level_name, read_levels  # noqa: E402
@@ -164,16 +165,32 @@ def ppo_lines(ax, scale: str, results: Path, suite: Suite | str = "ppo") -> str:
             "runs, which train for more episodes than this figure's axis.")  # fmt: skip
 
 
+def task_level_lines(ax, levels: pd.DataFrame) -> str:
+    """A suite's own fixed match-ups on its task (the random team on the near fight, ...) as labelled lines, with
+    the caption's sentence for them: on another task the levels against the heuristic team do not apply."""
+    for r, style in zip(levels.to_dict("records"), (":", "-.", "--", (0, (1, 3))), strict=False):
+        label = f"level: {LEVEL_LABELS.get(r['agent'], r['agent'])}, {r['win']:.1f}%"
+        ax.axhline(r["win"], color="dimgrey", linestyle=style, linewidth=1.2, label=label)
+        ax.axhspan(r["win_lo"], r["win_hi"], color="dimgrey", alpha=0.08, linewidth=0)
+    return (" Grey lines: the suite's fixed match-ups on the same task and evaluation games, shaded: their Wilson 95% "
+            "intervals." if len(levels) else "")  # fmt: skip
+
+
 @makes("figure-baselines")
 def figure_baselines(inputs: Inputs) -> list[Path]:
-    runs, budget, scale, out = inputs.runs, inputs.budget, inputs.scale, inputs.out
+    suite, runs, budget, scale, out = inputs.suite, inputs.runs, inputs.budget, inputs.scale, inputs.out
     agents = [a for a in ("magnet-sa-gs-mg", "maddpg", "dqn", "mctsnet") if a in set(runs.curves.get("agent", []))]
     fig, (ours, paper) = plt.subplots(1, 2, figsize=(12, 4.5))
-    levels = read_levels(Path(out).parent, scale)
+    name = on_task("figure-baselines", suite)
     _curves(ours, runs, agents)
-    default_line(ours, runs)
-    level_lines(ours, levels)
-    additions = ppo_lines(ours, scale, Path(out).parent)
+    if name != "figure-baselines":  # another task: its own levels, no PPO lines (PPO's are of the standard game)
+        what, additions = f"Win % on {where_trained(suite)}", task_level_lines(ours, levels_frame(suite, runs))
+    else:
+        levels = read_levels(Path(out).parent, scale)
+        default_line(ours, runs)
+        level_lines(ours, levels)
+        what = "Win % against the heuristic team"
+        additions = levels_caption(levels, scale) + ppo_lines(ours, scale, Path(out).parent)
     ours.set_title("This suite")
     ours.legend(fontsize=8)
     data = paper_results()["figure2a"]
@@ -184,9 +201,9 @@ def figure_baselines(inputs: Inputs) -> list[Path]:
     paper.set_ylim(0, 100)
     paper.grid(alpha=0.3)
     paper.legend(fontsize=8)
-    caption = figure_caption(budget, scale, "Win % against the heuristic team", staged="MAGnet's")
-    caption_title(fig, caption + FINAL_IQM + levels_caption(levels, scale) + additions)
-    return save_figure(fig, out, "figure-baselines")
+    caption = figure_caption(budget, scale, what, staged="MAGnet's")
+    caption_title(fig, caption + FINAL_IQM + additions)
+    return save_figure(fig, out, name)
 
 
 @makes("figure-modules")

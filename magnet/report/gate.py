@@ -76,6 +76,14 @@ def where_trained(suite: Suite) -> str:
                      for task, opponent in pairs)  # fmt: skip
 
 
+def on_task(product: str, suite: Suite) -> str:
+    """The file name of a product made on a suite's runs: the product's own for the paper's protocol (the standard
+    game), else with the tasks it names ("table1-fight": Table 1's variants on the near fight), so the two sit side
+    by side and a report reads each as its own protocol."""
+    tasks = sorted({g.task for g in suite.train} - {"standard"})
+    return "-".join([product, *tasks])
+
+
 def rival_curves(curves: pd.DataFrame) -> pd.DataFrame:
     """Head-to-head runs' curve points seen from the other team: its greedy evaluations against the heuristic team
     on the same games (the harness's rival_* columns), with agent and opponent swapped; none for runs that

@@ -43,6 +43,7 @@ from .gate import (
     gate_row,
     graph_gates,
     levels_not_measured,
+    on_task,
     passing_runs,
     runs_text,
     suite_gates,
@@ -51,7 +52,7 @@ from .gate import (
 from .graphloss import MEASURES, MODULES, RELATIVE_EFFECT, effect_lines, graph_loss_effects, rules_out
 from .levels import filter_note, level, read_levels
 from .runs import Runs, final_points, load_runs
-from .tables import SWITCHES, improvement, switches, table1_name
+from .tables import SWITCHES, improvement, switches
 
 LEVELS_SHOWN = ("static", "dodger", "heuristic")  # the levels a not-testable claim's row shows
 
@@ -72,12 +73,20 @@ def learning_gates(loaded: dict[str, tuple[Suite, Runs]], levels: pd.DataFrame |
     return {name: suite_gates(suite, runs, levels) for name, (suite, runs) in loaded.items()}
 
 
-def module_suites(loaded: dict[str, tuple[Suite, Runs]]) -> list[str]:
-    """The suites whose runs Table 1's module claims are read on: the shipped `table1`, then any that makes a
-    Table 1 on another task (`tables.table1_name`: the near fight), each with its own claims, labelled by task."""
+def claim_suites(loaded: dict[str, tuple[Suite, Runs]], product: str) -> list[str]:
+    """The suites whose runs a product's claims are read on: the shipped suite of that name (Table 1's module
+    claims on `table1`, Fig. 2a's on `figure-baselines`), then any that makes the product on another task
+    (`gate.on_task`: the near fight), each with its own claims, labelled by task."""
     others = sorted(name for name, (suite, _) in loaded.items()
-                    if "table1" in suite.produces and table1_name(suite) != "table1")  # fmt: skip
-    return ["table1", *others]
+                    if product in suite.produces and on_task(product, suite) != product)  # fmt: skip
+    return [product, *others]
+
+
+def _where(name: str, product: str, loaded: dict[str, tuple[Suite, Runs]], scale: str) -> str:
+    """A claim label's protocol where it is not the paper's: " on the fight task against `static`, suite ..."."""
+    if name == product or name not in loaded:
+        return ""
+    return f" on {where_trained(loaded[name][0])}, suite `{name}`, {scale}"
 
 
 def _find_gate(gates: dict[str, pd.DataFrame], where: str, agent: str, opponent: str = "heuristic") -> dict | None:
@@ -140,16 +149,16 @@ def gated_claims(loaded: dict[str, tuple[Suite, Runs]], scale: str, levels: pd.D
     return [_gate_claim(c, gates, levels, scale) for c in _claims(loaded, scale, levels)]
 
 
-def _module_claims(name: str, modules: tuple[Suite, Runs] | None, scale: str) -> list[dict]:
+def _module_claims(name: str, loaded: dict[str, tuple[Suite, Runs]], scale: str) -> list[dict]:
     """Table 1's SA, GS and MG claims on suite `name`'s runs (each variant with the module against those without),
     on the runs that pass the graph gate where every variant has one; labelled by task where it is not Table 1's."""
     claims = []
-    curves = modules[1].curves if modules is not None else pd.DataFrame()
+    curves = loaded[name][1].curves if name in loaded else pd.DataFrame()
     agents = sorted(set(curves["agent"])) if not curves.empty else []
     graph = graph_gates(curves) if agents else pd.DataFrame()
     tested = passing_runs(curves, graph) if agents else pd.DataFrame()  # the runs whose graphs pass
     opponents = dict(zip(curves["agent"], curves["opponent"], strict=True)) if agents else {}
-    where = "" if name == "table1" or modules is None else f" on {where_trained(modules[0])}, suite `{name}`, {scale}"
+    where = _where(name, "table1", loaded, scale)
     for key, label in SWITCHES:
         test = better = None
         if agents:
@@ -166,22 +175,32 @@ def _module_claims(name: str, modules: tuple[Suite, Runs] | None, scale: str) ->
     return claims
 
 
+def _baseline_claims(name: str, loaded: dict[str, tuple[Suite, Runs]], scale: str) -> list[dict]:
+    """Fig. 2a's claims on suite `name`'s runs: MAGnet-SA-GS-MG's final win rate above each baseline's."""
+    claims = []
+    curves = loaded[name][1].curves if name in loaded else pd.DataFrame()
+    opponents = dict(zip(curves["agent"], curves["opponent"], strict=True)) if not curves.empty else {}
+    where = _where(name, "figure-baselines", loaded, scale)
+    for other in ("dqn", "mctsnet", "maddpg"):
+        test = better = None
+        if not curves.empty:
+            test = _compare_agents(curves, ["magnet-sa-gs-mg"], [other])
+            better = improvement(curves, ["magnet-sa-gs-mg"], [other])
+        compares = [(name, a, opponents.get(a, "heuristic")) for a in ("magnet-sa-gs-mg", other)]
+        claims.append({"claim": f"MAGnet-SA-GS-MG beats {other} (final win rate, Fig. 2a{where})", "test": test,
+                       "improvement": better, "compares": compares})  # fmt: skip
+    return claims
+
+
 def _claims(loaded: dict[str, tuple[Suite, Runs]], scale: str, levels: pd.DataFrame | None = None) -> list[dict]:
     """The paper's claims with their tests; `compares` names (suite, agent, training opponent) of each learned agent
     a claim compares, `blocked` says why the test is not read where one of them did not learn, and `improvement`
     (claims between learned agents over runs) is P(X > Y) with its bootstrap interval (`tables.improvement`)."""
     claims = []
-    for name in module_suites(loaded):
-        claims += _module_claims(name, loaded.get(name), scale)
-    baselines = loaded.get("figure-baselines")
-    for other in ("dqn", "mctsnet", "maddpg"):
-        test = better = None
-        if baselines is not None and not baselines[1].curves.empty:
-            test = _compare_agents(baselines[1].curves, ["magnet-sa-gs-mg"], [other])
-            better = improvement(baselines[1].curves, ["magnet-sa-gs-mg"], [other])
-        compares = [("figure-baselines", a, "heuristic") for a in ("magnet-sa-gs-mg", other)]
-        claims.append({"claim": f"MAGnet-SA-GS-MG beats {other} (final win rate, Fig. 2a)", "test": test,
-                       "improvement": better, "compares": compares})  # fmt: skip
+    for name in claim_suites(loaded, "table1"):
+        claims += _module_claims(name, loaded, scale)
+    for name in claim_suites(loaded, "figure-baselines"):
+        claims += _baseline_claims(name, loaded, scale)
     loss = loaded.get("figure-graph-loss")
     effects = graph_loss_effects(loss[1]) if loss is not None else pd.DataFrame()
     for key, label in MODULES:

@@ -19,8 +19,7 @@ from ..model.config import SWITCH_LABELS, VARIANTS
 from ..products import makes
 from ..rungs import FIGHT_BAR, learning_check_frame, levels_frame, verdicts
 from ..stats import RATE_INTERVAL_METHOD, rate_over_runs
-from ..suite import Suite
-from .gate import LEVEL_LABELS, gate_row, learning_gate, runs_text, suite_gates, where_trained
+from .gate import LEVEL_LABELS, gate_row, learning_gate, on_task, runs_text, suite_gates, where_trained
 from .inputs import Inputs
 from .levels import read_levels
 from .runs import Runs, final_points, paper_results
@@ -94,13 +93,6 @@ def _level_rows(levels: pd.DataFrame | None) -> list[dict]:
                      "interval": f"Wilson, {int(r['games'])} games", "beats_static": None, "gate": "-", "paper": None,
                      "paper_pm": None, "difference": None, "paper_inside": None})  # fmt: skip
     return rows
-
-
-def table1_name(suite: Suite) -> str:
-    """The name of the suite's Table 1 files: "table1" for the paper's protocol (the standard game), else the tasks
-    it names ("table1-fight": Table 1's variants on the near fight), so two protocols' tables sit side by side."""
-    tasks = sorted({g.task for g in suite.train} - {"standard"})
-    return "-".join(["table1", *tasks])
 
 
 def table1_frame(
@@ -199,7 +191,7 @@ def _latex(frame: pd.DataFrame, caption: str) -> str:
 
 @makes("table1")
 def write_table1(inputs: Inputs) -> list[Path]:
-    name = table1_name(inputs.suite)
+    name = on_task("table1", inputs.suite)
     if name != "table1":
         return _write_table1_on_task(inputs, name)
     runs, agents, budget, scale, out = inputs.runs, inputs.suite.agents(), inputs.budget, inputs.scale, inputs.out
