@@ -39,7 +39,7 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 test: $(STAMP)
-	$(PY) -m pytest -n auto --dist loadgroup -q
+	$(PY) -m pytest -n auto --dist loadgroup -q --durations=15  # the slowest tests, to keep CI's time in view
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check magnet baselines tests

@@ -29,7 +29,7 @@ PRODUCTS: dict[str, Product] = {
     p.name: p
     for p in (
         Product("table1", ("suite", "runs", "budget", "scale", "out")),
-        Product("figure-baselines", ("runs", "budget", "scale", "out")),
+        Product("figure-baselines", ("suite", "runs", "budget", "scale", "out")),
         Product("figure-modules", ("runs", "budget", "scale", "out")),
         Product("figure-graph-evaluation", ("runs", "budget", "scale", "out")),
         Product("figure-graph-loss", ("runs", "budget", "scale", "out")),

@@ -37,12 +37,16 @@ def gate_of(player, batch: int = 6) -> dict:
     return graph_gate(player, make("heuristic"), GAMES, batch, make("heuristic"), play_games)
 
 
+GATE_GROUP = pytest.mark.xdist_group("graph-gate")  # the tests on one untrained learner: its gate measured once
+
+
 @pytest.fixture(scope="module")
 def untrained():
     learner = make("magnet", seed=0)
     return learner, gate_of(learner.greedy_agent())
 
 
+@GATE_GROUP
 def test_an_untrained_graph_fails_the_gate_on_both_counts(untrained):
     _, g = untrained
     assert set(g) == set(GATE_COLUMNS)
@@ -51,6 +55,7 @@ def test_an_untrained_graph_fails_the_gate_on_both_counts(untrained):
     assert g["graph_gate"] is False
 
 
+@GATE_GROUP
 def test_the_event_share_reads_the_graph_at_its_event_entries(untrained):
     learner, _ = untrained
     player = learner.greedy_agent()
@@ -61,6 +66,7 @@ def test_the_event_share_reads_the_graph_at_its_event_entries(untrained):
     assert g["graph_event_share"] >= EVENT_SHARE_MIN
 
 
+@GATE_GROUP
 def test_the_reach_grows_with_the_actors_use_of_the_graph(untrained):
     """Scaling the actor's weights on its graph input by 1,000 scales the logits' change with W by about that."""
     learner, base = untrained
@@ -74,6 +80,7 @@ def test_the_reach_grows_with_the_actors_use_of_the_graph(untrained):
     assert g["graph_event_share"] == pytest.approx(base["graph_event_share"])  # the graph itself is unchanged
 
 
+@GATE_GROUP
 def test_the_gate_does_not_depend_on_the_batch(untrained):
     learner, g = untrained
     other = gate_of(learner.greedy_agent(), batch=4)

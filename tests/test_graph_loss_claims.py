@@ -28,6 +28,9 @@ config = {graph_batch = 4, graph_update_every = 8, graph_curve_block = 2, probe_
 )
 
 
+pytestmark = pytest.mark.xdist_group("graph-loss-claims")  # its module-scoped runs made once, on one worker
+
+
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory):
     return run_suite_file(tmp_path_factory.mktemp("tinyloss"), "figure-graph-loss", SUITE)

@@ -30,13 +30,16 @@ config.probe_games = 0
 
 [scale.smoke]
 graph_episodes = 2
-episodes = 4
+episodes = 2
 seeds = 2
 eval_games = 2
-eval_every = 4
+eval_every = 2
 batch_games = 2
 block_episodes = 2
 """
+
+
+pytestmark = pytest.mark.xdist_group("head-to-head")  # its module-scoped runs made once, on one worker
 
 
 @pytest.fixture(scope="module")

@@ -23,6 +23,8 @@ from magnet.report.runs import load_runs
 from magnet.stats import RATE_INTERVAL_METHOD, wilson
 from magnet.suite import train_units
 
+pytestmark = pytest.mark.xdist_group("verdicts")  # one worker runs the module-scoped runs once, not one per worker
+
 LEVELS = """
 [suite]
 name = "levels"

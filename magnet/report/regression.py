@@ -24,9 +24,9 @@ import pandas as pd
 
 from ..harness.tasks import MEASURES
 from ..provenance import cpu_kind, git_commit
+from ..rungs import learning_check_frame, verdicts
 from ..stats import wilson
 from ..suite import RESULTS_DIR, Suite, train_units
-from .checks import learning_check_frame, verdicts
 from .runs import load_runs
 from .tables import graph_loss_check_frame
 
