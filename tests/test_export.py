@@ -57,6 +57,8 @@ eval_every = 4
 batch_games = 4
 """
 
+pytestmark = pytest.mark.xdist_group("export")  # its module-scoped run made once, on one worker
+
 
 @pytest.fixture(scope="module")
 def stored(tmp_path_factory):
