@@ -64,10 +64,12 @@ def run_suite(
             run_units(pending, backend=backend, workers=workers, ray_address=ray_address, progress=progress,
                       log_dir=base / "logs", stall_s=stall_s)  # fmt: skip
 
+    # the fixed matches first: they take seconds, the rungs are judged against them, and a suite stopped part way
+    # (hours of training units) still has the levels its report reads
+    run([], tournament_units(suite, scale, results))
     if not suite.gated:
-        run(train_units(suite, scale, results), tournament_units(suite, scale, results))
-    else:  # the matches first (the rungs are judged against them), then one group at a time
-        run([], tournament_units(suite, scale, results))
+        run(train_units(suite, scale, results), [])
+    else:  # one group at a time
         failed: set[str] = set()
         for group in suite.train:
             taking = [a for a in group.agents if group.learner(a) not in failed]  # filtered and not: apart

@@ -82,7 +82,7 @@ def test_the_table_is_written_under_its_tasks_name_with_the_gate_and_the_random_
     assert frame.loc["random", "kind"] == "level" and frame.loc["random", "win"] == pytest.approx(5.2)
     assert frame.loc["magnet", "difference"] != frame.loc["magnet", "difference"]  # NaN: another protocol
     md = (tmp_path / "table1-fight.md").read_text()
-    assert "passes rung (f)" in md and "the fight task against `static`" in md
+    assert "passes rung (f)" in md and "the fight task against `static`" in md and "Partial" not in md
     assert md.count("| `magnet-sa` | fight | static | win |") == 2  # rung (f) per run under the table
 
 
@@ -124,3 +124,11 @@ def test_fig_2a_on_the_near_fight_is_gated_by_rung_f_and_labelled_by_its_task(tm
     budget = BASELINES.budget_with_note("cpu")
     written = figure_baselines(Inputs(BASELINES, baseline_runs(80, 40), budget, "cpu", tmp_path, tmp_path))
     assert {p.name for p in written} == {"figure-baselines-fight.png", "figure-baselines-fight.pdf"}
+
+
+def test_a_table_of_a_suite_stopped_part_way_says_what_it_lacks(tmp_path):
+    runs = fight_runs()
+    runs.missing.extend(["magnet-vs-static-seed2", "magnet-vs-static-seed2-control"])
+    write_table1(Inputs(SUITE, runs, SUITE.budget_with_note("cpu"), "cpu", tmp_path, tmp_path))
+    md = (tmp_path / "table1-fight.md").read_text()
+    assert "Partial: 2 of the suite's units have no results yet (magnet-vs-static-seed2, " in md

@@ -276,6 +276,9 @@ def _write_table1_on_task(inputs: Inputs, name: str) -> list[Path]:
         "Levels: the suite's own fixed match-ups on the same task and games. Paper: its value on the standard "
         "game against the heuristic team, another protocol, so no difference is read." + budget.note
     )
+    if runs.missing:  # a suite stopped part way: what the table does not hold yet
+        lacking = ", ".join(runs.missing[:6]) + (", ..." if len(runs.missing) > 6 else "")
+        caption += f" Partial: {len(runs.missing)} of the suite's units have no results yet ({lacking})."
     frame = table1_frame(runs, suite.agents(), levels=levels_frame(suite, runs), gates=gates)
     written = _write_tables(inputs.out, [(name, frame, caption)], gate="passes rung (f)")
     check = [
