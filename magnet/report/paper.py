@@ -116,7 +116,7 @@ def _gate_claim(claim: dict, gates: dict[str, pd.DataFrame], levels: pd.DataFram
     claim["shown"] = ("levels: " + ", ".join(shown) + "; " if shown else "") + "pooled win %: " + ", ".join(pooled)
     absent = [name for name, r in rows.items() if r is None]
     if absent:
-        gated_by = "a learning check with negative controls" if fight else "an evaluation against the heuristic team"
+        gated_by = "learning check with negative controls" if fight else "evaluation against the heuristic team"
         claim["blocked"] = f"not testable: no {gated_by} for {', '.join(absent)}"
     elif not fight and (levels is None or any(r["passed"] is None for r in rows.values())):
         claim["blocked"] = levels_not_measured(scale)
