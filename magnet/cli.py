@@ -162,11 +162,15 @@ def _train(args: argparse.Namespace, parser: argparse.ArgumentParser, argv: list
     from .harness.settings import from_arguments
     from .harness.store import WriteError
     from .harness.training import train
+    from .workers import limit_threads
 
     try:
         settings = from_arguments(args)
     except ValueError as e:
         parser.error(str(e))
+    if args.threads < 1:
+        parser.error(f"--threads must be at least 1, got {args.threads}")
+    limit_threads(args.threads)
     out = Path(args.out) if args.out else RUNS_DIR / f"{settings.agent}-{settings.profile}-seed{settings.seed}"
     try:
         result = train(settings, out=out, device=args.device, resume=args.resume, progress=not args.no_progress,
@@ -357,6 +361,8 @@ def _add_train(sub) -> argparse.ArgumentParser:
     add_arguments(tr)  # one flag per field of the run's settings (magnet.harness.settings.TrainSettings)
     tr.add_argument("--out", default=None, help=f"run folder (default {RUNS_DIR}/<agent>-<profile>-seed<seed>)")
     tr.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto", help="torch device (default auto)")
+    tr.add_argument("--threads", type=int, default=1, help="torch threads (default 1, as each unit of a suite: the "
+                    "same run then gives the same numbers from either command)")  # fmt: skip
     tr.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     tr.add_argument("--no-progress", action="store_true", help="no progress bar")
     return tr

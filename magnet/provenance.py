@@ -9,6 +9,7 @@ from __future__ import annotations
 import os
 import platform
 import subprocess
+import sys
 from importlib import metadata
 from pathlib import Path
 
@@ -93,5 +94,13 @@ def git_commit(path: str | Path | None = None) -> str | None:
     return commit + ("+dirty" if dirty else "")
 
 
+def torch_threads() -> int | None:
+    """The process's torch threads (None before torch is loaded): a run is bit-for-bit reproducible at a given
+    count on one CPU kind, since the reductions' order follows the threads."""
+    torch = sys.modules.get("torch")
+    return None if torch is None else int(torch.get_num_threads())
+
+
 def provenance() -> dict:
-    return {"machine": machine_info(), "versions": package_versions(), "commit": git_commit()}
+    return {"machine": machine_info(), "versions": package_versions(), "commit": git_commit(),
+            "torch_threads": torch_threads()}  # fmt: skip

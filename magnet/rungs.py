@@ -36,7 +36,7 @@ import pandas as pd
 from .harness.tasks import FIGHT_DISTANCES, MEASURES
 from .runs import Runs, final_points
 from .stats import wilson
-from .suite import Suite, TrainGroup
+from .suite import Suite, TrainGroup, group_tag
 
 LEVEL_COLUMNS = ["agent", "games", "wins", "ties", "losses", "win", "win_lo", "win_hi", "tie", "loss", "mean_length"]
 MIN_SEEDS = 2
@@ -45,7 +45,7 @@ COMPARED = ("untrained", "trained", "random", "control")
 CHECK_COLUMNS = [
     *("agent", "learner", "filtered", "opponent", "task", "measure", "seed", "episodes"),
     *(f"{name}_{k}" for name in COMPARED for k in ("count", "games", "rate", "lo", "hi")),
-    *("passes", "control_passes"),
+    *("passes", "control_passes", "complete"),  # complete: the random team and the control have been played
 ]
 RUNGS = ("a", "f", "b", "c", "d")  # in the order a learner takes them
 # the gates' columns (`learning_gate`, `fight_gate`): the rung that gates and the bar it sets, in words
@@ -160,27 +160,40 @@ def learning_check_frame(suite: Suite, runs: Runs) -> pd.DataFrame:
                 complete = rand is not None and control is not None
                 row["passes"] = bool(complete and trained["lo"] > max([*bars, control["hi"]]))
                 row["control_passes"] = None if control is None else bool(control["lo"] > max(bars))
+                row["complete"] = complete
                 rows.append(row)
     return pd.DataFrame(rows, columns=CHECK_COLUMNS)
 
 
 def verdicts(frame: pd.DataFrame) -> pd.DataFrame:
-    """Per learner: the check passes (every run, at least MIN_SEEDS) and its control fails (every run)."""
+    """Per learner: the check passes (every run, at least MIN_SEEDS) and its control fails (every run); complete:
+    every run's random team and control were played (a verdict short of them is not one yet)."""
     rows = []
     for (agent, learner, task), g in frame.groupby(["agent", "learner", "task"], sort=False):
         controls = g["control_passes"]
         rows.append({"agent": agent, "learner": learner, "task": task, "seeds": len(g),
                      "passes": bool(len(g) >= MIN_SEEDS and g["passes"].all()),
-                     "control_fails": bool(controls.notna().all() and not controls.fillna(False).any())})  # fmt: skip
+                     "control_fails": bool(controls.notna().all() and not controls.fillna(False).any()),
+                     "complete": bool(g["complete"].all())})  # fmt: skip
     return pd.DataFrame(rows)
+
+
+def _fight_missing(suite: Suite, runs: Runs, agent: str, opponent: str, filtered: bool) -> bool:
+    """Whether a run or control of `agent` in one of the suite's fight groups against `opponent` (through the filter
+    or not) is still to play: its unit key, as `magnet.suite.group_units` names it, in `runs.missing`."""
+    prefixes = tuple(f"{agent}-vs-{g.opponent}{group_tag(suite, g, agent)}-seed" for g in suite.train
+                     if agent in g.agents and g.opponent == opponent and g.task in FIGHT_DISTANCES
+                     and g.filtered == filtered)  # fmt: skip
+    return any(key.startswith(prefixes) for key in runs.missing) if prefixes else False
 
 
 def fight_gate(suite: Suite, runs: Runs) -> pd.DataFrame:
     """Rung (f) as the gate a claim between learners on a fight task asks (the fight-task counterpart of
     `learning_gate`, in its columns): per (agent, opponent, filtered) of the suite's fight groups with negative
     controls, the runs' pooled final greedy games, each run's win %, and passed: every run passes the learning
-    check (at least MIN_SEEDS) and every control fails. `bar` names the bar; `random_hi` is the random team's
-    Wilson upper bound on the task (the highest over the groups' tasks), `static_hi` None (no level is read)."""
+    check (at least MIN_SEEDS) and every control fails; None while a run, its control or the random team is still
+    to play (a suite stopped part way is not graded). `bar` names the bar; `random_hi` is the random team's Wilson
+    upper bound on the task (the highest over the groups' tasks), `static_hi` None (no level is read)."""
     checked = learning_check_frame(suite, runs)
     checked = checked[checked["task"].isin(list(FIGHT_DISTANCES))] if len(checked) else checked
     rows = []
@@ -188,11 +201,12 @@ def fight_gate(suite: Suite, runs: Runs) -> pd.DataFrame:
         (v,) = verdicts(g).to_dict("records")
         wins, games = int(g["trained_count"].sum()), int(g["trained_games"].sum())
         lo, hi = wilson(wins, games)
+        complete = v["complete"] and not _fight_missing(suite, runs, agent, opponent, bool(filtered))
         rows.append({
             "agent": agent, "opponent": opponent, "filtered": bool(filtered), "runs": len(g), "wins": wins,
             "games": games, "win": 100 * wins / games, "win_lo": 100 * lo, "win_hi": 100 * hi,
             "per_run": [float(x) for x in g.sort_values("seed")["trained_rate"]], "static_hi": None,
-            "passed": bool(v["passes"] and v["control_fails"]), "rung": "f", "bar": FIGHT_BAR,
+            "passed": bool(v["passes"] and v["control_fails"]) if complete else None, "rung": "f", "bar": FIGHT_BAR,
             "random_hi": None if g["random_hi"].isna().all() else float(g["random_hi"].max()),
         })  # fmt: skip
     return pd.DataFrame(rows, columns=[*GATE_COLUMNS, "random_hi"])

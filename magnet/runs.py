@@ -33,7 +33,11 @@ class Runs:
 
 def load_runs(suite: Suite, scale: str, results: Path) -> Runs:
     """Whatever of the suite's units is on disk; a unit without results is listed in `missing`, so a report
-    over an interrupted suite says what it lacks instead of failing."""
+    over an interrupted suite says what it lacks instead of failing. A unit stopped part way is missing too: its
+    curve ends short of its budget (e.g. at the end of graph pre-training), and read as finished it would stand in
+    a table as a run of that many episodes."""
+    from .harness.training import tables_episodes
+
     frames, extra, missing, seconds, played, controls = [], {}, [], 0.0, [], []
     grouped = [(group.label, unit) for group in suite.train for unit in group_units(suite, group, scale, results)]
     for label, unit in grouped:
@@ -42,7 +46,8 @@ def load_runs(suite: Suite, scale: str, results: Path) -> Runs:
             missing.append(unit.key)
             continue
         curve = pd.read_parquet(out / "curve.parquet")
-        if curve.empty:
+        done = tables_episodes(out)
+        if curve.empty or (curve["episodes"].max() if done is None else done) < s.total_episodes:
             missing.append(unit.key)
             continue
         # curves and episodes are counted in decision-stage episodes: the graph pre-training stage comes before 0

@@ -85,3 +85,16 @@ def test_cli_default_batch_is_the_harness_default():
 
     assert cli.DEFAULT_BATCH == DEFAULT_BATCH
     assert cli.DEFAULT_ACT_TIMEOUT_S == DEFAULT_ACT_TIMEOUT_S
+
+
+def test_train_runs_on_one_torch_thread_unless_told_and_the_manifest_says_how_many(tmp_path):
+    """A suite runs each unit on one thread; `train` does the same by default, so one run gives one set of numbers
+    from either command (the reductions' order follows the thread count)."""
+    tiny = ["train", "dqn", "--episodes", "2", "--batch-games", "2", "--eval-games", "2", "--no-progress"]
+    for extra, threads in (([], 1), (["--threads", "2"], 2)):
+        out = tmp_path / f"threads-{threads}"
+        r = _cli(*tiny, "--out", str(out), *extra)
+        assert r.returncode == 0, r.stderr
+        assert json.loads((out / "manifest.json").read_text())["torch_threads"] == threads
+    r = _cli(*tiny, "--out", str(tmp_path / "none"), "--threads", "0")
+    assert r.returncode == 2 and "--threads must be at least 1, got 0" in r.stderr

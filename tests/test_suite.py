@@ -16,6 +16,7 @@ import torch
 from magnet.harness.checkpoint import list_checkpoints
 from magnet.harness.learners import rival_settings
 from magnet.harness.seeding import EVALUATION_ROOT, evaluation_seeds
+from magnet.harness.training import train
 from magnet.products import PRODUCTS, makes
 from magnet.provenance import cpu_kind, cpu_model
 from magnet.replay import load
@@ -23,6 +24,7 @@ from magnet.report import products
 from magnet.report.inputs import Inputs
 from magnet.report.regression import compare, snapshot, update_reference
 from magnet.runner import run_suite
+from magnet.runs import load_runs
 from magnet.suite import (
     SUITES_DIR,
     SuiteError,
@@ -217,6 +219,19 @@ def test_suite_runs_skips_finished_units_and_checks_against_its_reference(tmp_pa
     ref_path.write_text(json.dumps(ref))
     bad, good = compare(suite, "smoke", results, reference)
     assert bad == [] and any(g.startswith(trained) and "not compared" in g for g in good)
+
+
+def test_a_unit_stopped_part_way_is_missing_until_it_finishes(tmp_path):
+    """Read as finished, a run stopped at its middle point would stand in a table as a run of half its episodes."""
+    suite = load_suite(write(tmp_path, TINY.replace("eval_every = 8", "eval_every = 4")))
+    results = tmp_path / "results"
+    unit = train_units(suite, "smoke", results)[0]
+    train(unit.settings, out=unit.out, stop_after=4)
+    runs = load_runs(suite, "smoke", results)
+    assert unit.key in runs.missing and runs.curves.empty
+    train(unit.settings, out=unit.out, resume=True)
+    runs = load_runs(suite, "smoke", results)
+    assert unit.key not in runs.missing and sorted(runs.curves["episodes"]) == [0, 4, 8]
 
 
 COSTS = """

@@ -3,14 +3,17 @@ with negative controls, its module claims read on the runs that pass the graph g
 
 from __future__ import annotations
 
+import dataclasses
+
 import pandas as pd
 import pytest
 
 from magnet.model.config import VARIANTS
-from magnet.report.gate import NO_FIGHT_LEARNING, on_task, suite_gates
+from magnet.report.gate import FIGHT_NOT_COMPLETE, NO_FIGHT_LEARNING, NOT_COMPLETE, on_task, suite_gates
 from magnet.report.inputs import Inputs
 from magnet.report.paper import gated_claims, graph_gate_lines
-from magnet.report.tables import write_table1
+from magnet.report.tables import check_lines, write_table1
+from magnet.rungs import learning_check_frame
 from magnet.runs import Runs
 from magnet.stats import wilson
 from magnet.suite import load_suite
@@ -132,3 +135,21 @@ def test_a_table_of_a_suite_stopped_part_way_says_what_it_lacks(tmp_path):
     write_table1(Inputs(SUITE, runs, SUITE.budget_with_note("cpu"), "cpu", tmp_path, tmp_path))
     md = (tmp_path / "table1-fight.md").read_text()
     assert "Partial: 2 of the suite's units have no results yet (magnet-vs-static-seed2, " in md
+    frame = pd.read_csv(tmp_path / "table1-fight.csv").set_index("agent")
+    assert frame.loc["magnet", "gate"] == NOT_COMPLETE and frame.loc["magnet-mg", "gate"] == "yes"
+
+
+def test_a_rung_with_a_run_or_control_still_to_play_is_not_graded():
+    """Read as failing, a variant whose third run is still training would block the claims as 'does not learn'."""
+    unfinished = fight_runs()
+    unfinished.missing.append("magnet-vs-static-seed2")  # as `load_runs` lists a unit stopped part way
+    runs = fight_runs()
+    c = runs.controls
+    no_control = dataclasses.replace(runs, controls=c[(c["agent"] != "magnet-mg") | (c["seed"] != 1)])
+    for runs, agent in ((unfinished, "magnet"), (no_control, "magnet-mg")):
+        gates = suite_gates(SUITE, runs, None).set_index("agent")
+        assert gates.loc[agent, "passed"] is None and gates.drop(index=agent)["passed"].all()
+        assert all(claim["blocked"] == FIGHT_NOT_COMPLETE for claim in module_claims(runs).values())
+    lines = check_lines(learning_check_frame(SUITE, no_control))
+    assert sum(NOT_COMPLETE in line for line in lines if line.startswith("| `magnet-mg` |")) == 2  # run and learner
+    assert all(f"| `{agent}` | fight | 2 | yes | yes |" in lines for agent in VARIANTS if agent != "magnet-mg")

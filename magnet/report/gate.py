@@ -33,6 +33,8 @@ LEVEL_LABELS = {
 }
 NO_LEARNING = "not testable at this budget: no learning against the heuristic team"
 NO_FIGHT_LEARNING = "not testable at this budget: the fight rung's learning check fails (or its control passes)"
+NOT_COMPLETE = "not complete"  # a check whose runs, controls or random team are still to play: not graded yet
+FIGHT_NOT_COMPLETE = "not testable yet: the fight rung's runs, controls or random team are still to play"
 
 
 def levels_not_measured(scale: str) -> str:

@@ -35,11 +35,13 @@ from ..provenance import provenance
 from ..stats import binomial_vs_half, two_proportions, verdict, welch
 from ..suite import RESULTS_DIR, SUITES_DIR, Suite, load_suite
 from .gate import (
+    FIGHT_NOT_COMPLETE,
     GRAPH_BUDGET_NOTE,
     GRAPH_NOT_MEASURED,
     GRAPH_NOT_REACHING,
     NO_FIGHT_LEARNING,
     NO_LEARNING,
+    NOT_COMPLETE,
     gate_row,
     graph_gates,
     levels_not_measured,
@@ -101,32 +103,44 @@ def _find_gate(gates: dict[str, pd.DataFrame], where: str, agent: str, opponent:
 
 def _gate_claim(claim: dict, gates: dict[str, pd.DataFrame], levels: pd.DataFrame | None, scale: str) -> dict:
     """Set `blocked` (the verdict instead of the test) and `shown` (levels and pooled rates) where a compared agent
-    does not pass the learning gate; a claim whose runs are missing stays "not run"."""
+    does not pass its gate: rung (f) on a fight task, else rung (b) against the heuristic team; a claim whose runs
+    are missing stays "not run"."""
     if claim["test"] is None or not claim.get("compares"):
         return claim
     rows = {f"{agent}" + (f" (vs {opp})" if opp != "heuristic" else ""): _find_gate(gates, where, agent, opp)
             for where, agent, opp in claim["compares"]}  # fmt: skip
-    fight = any(r is not None and r["rung"] == "f" for r in rows.values())  # gated by rung (f), not by the levels
+    found = [r for r in rows.values() if r is not None]
+    fight = any(r["rung"] == "f" for r in found)  # gated by rung (f), not by the levels
+    shown = _fight_levels(found) if fight else _heuristic_team_levels(levels)
     pooled = [f"`{name}` {r['win']:.1f} [{r['win_lo']:.1f}, {r['win_hi']:.1f}]" for name, r in rows.items() if r]
-    shown = [] if fight else [f"{name} {r['win']:.1f} [{r['win_lo']:.1f}, {r['win_hi']:.1f}]"
-                              for name, r in ((n, level(levels, n)) for n in LEVELS_SHOWN) if r]  # fmt: skip
-    randoms = [r["random_hi"] for r in rows.values() if r is not None and pd.notna(r.get("random_hi"))]
-    if fight and randoms:
-        shown = [f"random team's upper bound {max(randoms):.1f}"]
     claim["shown"] = ("levels: " + ", ".join(shown) + "; " if shown else "") + "pooled win %: " + ", ".join(pooled)
     absent = [name for name, r in rows.items() if r is None]
     if absent:
         gated_by = "learning check with negative controls" if fight else "evaluation against the heuristic team"
         claim["blocked"] = f"not testable: no {gated_by} for {', '.join(absent)}"
-    elif not fight and (levels is None or any(r["passed"] is None for r in rows.values())):
+    elif fight and any(r["passed"] is None for r in found):
+        claim["blocked"] = FIGHT_NOT_COMPLETE
+    elif not fight and (levels is None or any(r["passed"] is None for r in found)):
         claim["blocked"] = levels_not_measured(scale)
-    elif not all(r["passed"] for r in rows.values()):
+    elif not all(r["passed"] for r in found):
         claim["blocked"] = NO_FIGHT_LEARNING if fight else NO_LEARNING
     elif "graph" in claim:
         claim["blocked"] = graph_blocked(claim["graph"], [agent for _, agent, _ in claim["compares"]])
         if claim["blocked"] is None:
             del claim["blocked"]
     return claim
+
+
+def _fight_levels(gate_rows: list[dict]) -> list[str]:
+    """The level a claim gated by rung (f) is read against: the random team's upper bound on the task."""
+    randoms = [r["random_hi"] for r in gate_rows if pd.notna(r.get("random_hi"))]
+    return [f"random team's upper bound {max(randoms):.1f}"] if randoms else []
+
+
+def _heuristic_team_levels(levels: pd.DataFrame | None) -> list[str]:
+    """The levels a claim gated by rung (b) is read against: fixed agents against the heuristic team."""
+    return [f"{name} {r['win']:.1f} [{r['win_lo']:.1f}, {r['win_hi']:.1f}]"
+            for name, r in ((n, level(levels, n)) for n in LEVELS_SHOWN) if r]  # fmt: skip
 
 
 def graph_blocked(graph: pd.DataFrame, agents: list[str]) -> str | None:
@@ -263,7 +277,8 @@ def _gate_lines(gates: dict[str, pd.DataFrame], levels: pd.DataFrame | None) -> 
                 if r["rung"] == "f"
                 else ("-" if r["static_hi"] is None or pd.isna(r["static_hi"]) else f"{r['bar']}, {r['static_hi']:.1f}")
             )
-            passed = "levels not measured" if r["passed"] is None else ("yes" if r["passed"] else "no")
+            unknown = NOT_COMPLETE if r["rung"] == "f" else "levels not measured"
+            passed = unknown if r["passed"] is None else ("yes" if r["passed"] else "no")
             lines.append(f"| {name} | `{r['agent']}` | {r['opponent']} | {runs_text(r['per_run'])} | {r['wins']} / "
                          f"{r['games']} | {r['win']:.1f} [{r['win_lo']:.1f}, {r['win_hi']:.1f}] | {bound} | "
                          f"{passed} |")  # fmt: skip

@@ -19,7 +19,7 @@ from ..model.config import SWITCH_LABELS, VARIANTS
 from ..products import makes
 from ..rungs import FIGHT_BAR, learning_check_frame, levels_frame, verdicts
 from ..stats import RATE_INTERVAL_METHOD, rate_over_runs
-from .gate import LEVEL_LABELS, gate_row, learning_gate, on_task, runs_text, suite_gates, where_trained
+from .gate import LEVEL_LABELS, NOT_COMPLETE, gate_row, learning_gate, on_task, runs_text, suite_gates, where_trained
 from .inputs import Inputs
 from .levels import read_levels
 from .runs import Runs, final_points, paper_results
@@ -146,7 +146,7 @@ def _gate_text(row: dict | None, levels: pd.DataFrame | None) -> str:
     if row is None:
         return "not evaluated against the heuristic team"
     if row["rung"] == "f":
-        return "yes" if row["passed"] else "no"
+        return NOT_COMPLETE if row["passed"] is None else ("yes" if row["passed"] else "no")
     if row["passed"] is None:
         return "levels not measured" if levels is None else "no always-stop level"
     return "yes" if row["passed"] else "no"
@@ -222,11 +222,12 @@ def write_table1(inputs: Inputs) -> list[Path]:
 
 
 def _write_tables(
-    out: Path, tables: list[tuple[str, pd.DataFrame, str]], gate: str = "beats always stop"
+    out: Path, tables: list[tuple[str, pd.DataFrame, str]], gate: str = "beats always stop", footer: str = ""
 ) -> list[Path]:
+    """Each table as .md (with `footer` under it), .tex and .csv."""
     written = []
     for name, df, cap in tables:
-        for suffix, text in ((".md", _markdown(df, cap, gate)), (".tex", _latex(df, cap)),
+        for suffix, text in ((".md", _markdown(df, cap, gate) + footer), (".tex", _latex(df, cap)),
                              (".csv", df.to_csv(index=False))):  # fmt: skip
             path = out / f"{name}{suffix}"
             path.write_text(text)
@@ -252,13 +253,18 @@ def check_lines(frame: pd.DataFrame) -> list[str]:
         cp = "-" if r["control_passes"] is None else ("yes" if r["control_passes"] else "no")
         lines.append(f"| `{r['learner']}` | {r['task']} | {r['opponent']} | {r['measure']} | {r['seed']} | "
                      f"{_cell(r, 'untrained')} | {_cell(r, 'random')} | {_cell(r, 'control')} | "
-                     f"{_cell(r, 'trained')} | {'yes' if r['passes'] else 'no'} | {cp} |")  # fmt: skip
+                     f"{_cell(r, 'trained')} | {_passes(r['passes'], r['complete'])} | {cp} |")  # fmt: skip
     if not frame.empty:
         lines += ["", "| learner | task | runs | check passes | control fails |", "|---|---|---|---|---|"]
         for v in verdicts(frame).to_dict("records"):
-            lines.append(f"| `{v['learner']}` | {v['task']} | {v['seeds']} | {'yes' if v['passes'] else 'no'} | "
-                         f"{'yes' if v['control_fails'] else 'no'} |")  # fmt: skip
+            lines.append(f"| `{v['learner']}` | {v['task']} | {v['seeds']} | {_passes(v['passes'], v['complete'])} | "
+                         f"{_passes(v['control_fails'], v['complete'])} |")  # fmt: skip
     return lines
+
+
+def _passes(value: bool, complete: bool) -> str:
+    """A check's verdict, or NOT_COMPLETE while its random team or control is still to play."""
+    return ("yes" if value else "no") if complete else NOT_COMPLETE
 
 
 def _write_table1_on_task(inputs: Inputs, name: str) -> list[Path]:
@@ -280,7 +286,6 @@ def _write_table1_on_task(inputs: Inputs, name: str) -> list[Path]:
         lacking = ", ".join(runs.missing[:6]) + (", ..." if len(runs.missing) > 6 else "")
         caption += f" Partial: {len(runs.missing)} of the suite's units have no results yet ({lacking})."
     frame = table1_frame(runs, suite.agents(), levels=levels_frame(suite, runs), gates=gates)
-    written = _write_tables(inputs.out, [(name, frame, caption)], gate="passes rung (f)")
     check = [
         "",
         "Rung (f) per run: the trained greedy team against its untrained point, the random team and its "
@@ -288,9 +293,7 @@ def _write_table1_on_task(inputs: Inputs, name: str) -> list[Path]:
         "",
         *check_lines(learning_check_frame(suite, runs)),
     ]
-    md = inputs.out / f"{name}.md"
-    md.write_text(md.read_text() + "\n".join(check) + "\n")
-    return written
+    return _write_tables(inputs.out, [(name, frame, caption)], gate="passes rung (f)", footer="\n".join(check) + "\n")
 
 
 def graph_loss_check_frame(runs: Runs) -> pd.DataFrame:
