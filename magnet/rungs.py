@@ -192,8 +192,9 @@ def fight_gate(suite: Suite, runs: Runs) -> pd.DataFrame:
     `learning_gate`, in its columns): per (agent, opponent, filtered) of the suite's fight groups with negative
     controls, the runs' pooled final greedy games, each run's win %, and passed: every run passes the learning
     check (at least MIN_SEEDS) and every control fails; None while a run, its control or the random team is still
-    to play (a suite stopped part way is not graded). `bar` names the bar; `random_hi` is the random team's Wilson
-    upper bound on the task (the highest over the groups' tasks), `static_hi` None (no level is read)."""
+    to play and nothing finished has failed yet (a suite stopped part way is not graded). `bar` names the bar;
+    `random_hi` is the random team's Wilson upper bound on the task (the highest over the groups' tasks),
+    `static_hi` None (no level is read)."""
     checked = learning_check_frame(suite, runs)
     checked = checked[checked["task"].isin(list(FIGHT_DISTANCES))] if len(checked) else checked
     rows = []
@@ -202,11 +203,14 @@ def fight_gate(suite: Suite, runs: Runs) -> pd.DataFrame:
         wins, games = int(g["trained_count"].sum()), int(g["trained_games"].sum())
         lo, hi = wilson(wins, games)
         complete = v["complete"] and not _fight_missing(suite, runs, agent, opponent, bool(filtered))
+        # a finished run that fails, or a control that passes, settles the rung whatever is still to play
+        settled = bool((g["complete"] & ~g["passes"].astype(bool)).any() or g["control_passes"].eq(True).any())
         rows.append({
             "agent": agent, "opponent": opponent, "filtered": bool(filtered), "runs": len(g), "wins": wins,
             "games": games, "win": 100 * wins / games, "win_lo": 100 * lo, "win_hi": 100 * hi,
             "per_run": [float(x) for x in g.sort_values("seed")["trained_rate"]], "static_hi": None,
-            "passed": bool(v["passes"] and v["control_fails"]) if complete else None, "rung": "f", "bar": FIGHT_BAR,
+            "passed": bool(v["passes"] and v["control_fails"]) if complete or settled else None, "rung": "f",
+            "bar": FIGHT_BAR,
             "random_hi": None if g["random_hi"].isna().all() else float(g["random_hi"].max()),
         })  # fmt: skip
     return pd.DataFrame(rows, columns=[*GATE_COLUMNS, "random_hi"])

@@ -150,6 +150,10 @@ def test_a_rung_with_a_run_or_control_still_to_play_is_not_graded():
         gates = suite_gates(SUITE, runs, None).set_index("agent")
         assert gates.loc[agent, "passed"] is None and gates.drop(index=agent)["passed"].all()
         assert all(claim["blocked"] == FIGHT_NOT_COMPLETE for claim in module_claims(runs).values())
+    failed = fight_runs(other_wins=10)  # a finished run below the random team settles the rung: still to play or not
+    failed.missing.append("magnet-vs-static-seed2")
+    settled = suite_gates(SUITE, failed, None).set_index("agent").loc["magnet", "passed"]
+    assert settled is not None and not settled
     lines = check_lines(learning_check_frame(SUITE, no_control))
     assert sum(NOT_COMPLETE in line for line in lines if line.startswith("| `magnet-mg` |")) == 2  # run and learner
     assert all(f"| `{agent}` | fight | 2 | yes | yes |" in lines for agent in VARIANTS if agent != "magnet-mg")
