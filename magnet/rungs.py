@@ -36,7 +36,7 @@ import pandas as pd
 from .harness.tasks import FIGHT_DISTANCES, MEASURES
 from .runs import Runs, final_points
 from .stats import wilson
-from .suite import Suite, TrainGroup, group_tag
+from .suite import Suite, TrainGroup, run_key_prefix
 
 LEVEL_COLUMNS = ["agent", "games", "wins", "ties", "losses", "win", "win_lo", "win_hi", "tie", "loss", "mean_length"]
 MIN_SEEDS = 2
@@ -178,13 +178,18 @@ def verdicts(frame: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def _fight_missing(suite: Suite, runs: Runs, agent: str, opponent: str, filtered: bool) -> bool:
-    """Whether a run or control of `agent` in one of the suite's fight groups against `opponent` (through the filter
-    or not) is still to play: its unit key, as `magnet.suite.group_units` names it, in `runs.missing`."""
-    prefixes = tuple(f"{agent}-vs-{g.opponent}{group_tag(suite, g, agent)}-seed" for g in suite.train
-                     if agent in g.agents and g.opponent == opponent and g.task in FIGHT_DISTANCES
-                     and g.filtered == filtered)  # fmt: skip
-    return any(key.startswith(prefixes) for key in runs.missing) if prefixes else False
+def waiting(suite: Suite, runs: Runs, group: TrainGroup, agent: str) -> bool:
+    """Some of `agent`'s runs or controls in `group` have no results yet (their unit keys in `runs.missing`)."""
+    prefix = run_key_prefix(suite, group, agent)
+    return any(k.startswith(prefix) for k in runs.missing)
+
+
+def _fight_waiting(suite: Suite, runs: Runs, agent: str, opponent: str, filtered: bool) -> bool:
+    """Some of `agent`'s runs in the suite's fight groups against `opponent` (through the filter or not) are
+    still to play."""
+    return any(waiting(suite, runs, g, agent) for g in suite.train
+               if agent in g.agents and g.opponent == opponent and g.task in FIGHT_DISTANCES
+               and g.filtered == filtered)  # fmt: skip
 
 
 def fight_gate(suite: Suite, runs: Runs) -> pd.DataFrame:
@@ -202,7 +207,7 @@ def fight_gate(suite: Suite, runs: Runs) -> pd.DataFrame:
         (v,) = verdicts(g).to_dict("records")
         wins, games = int(g["trained_count"].sum()), int(g["trained_games"].sum())
         lo, hi = wilson(wins, games)
-        complete = v["complete"] and not _fight_missing(suite, runs, agent, opponent, bool(filtered))
+        complete = v["complete"] and not _fight_waiting(suite, runs, agent, opponent, bool(filtered))
         # a finished run that fails, or a control that passes, settles the rung whatever is still to play
         settled = bool((g["complete"] & ~g["passes"].astype(bool)).any() or g["control_passes"].eq(True).any())
         rows.append({

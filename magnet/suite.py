@@ -400,6 +400,11 @@ def group_tag(suite: Suite, group: TrainGroup, agent: str) -> str:
     return f"-{slug(group.label)}"
 
 
+def run_key_prefix(suite: Suite, group: TrainGroup, agent: str) -> str:
+    """The unit keys of `agent`'s runs in `group` up to the seed's index: "<agent>-vs-<opponent><tag>-seed"."""
+    return f"{agent}-vs-{group.opponent}{group_tag(suite, group, agent)}-seed"
+
+
 def group_units(
     suite: Suite, group: TrainGroup, scale: str, results: Path = RESULTS_DIR, agents: Iterable[str] | None = None
 ) -> list[TrainUnit]:
@@ -419,7 +424,7 @@ def group_units(
                 overrides=overrides, opponent_learns=group.opponent_learns,
                 opponent_overrides=rival_overrides if group.opponent_learns else {}, task=group.task,
             )  # fmt: skip
-            key = f"{agent}-vs-{group.opponent}{group_tag(suite, group, agent)}-seed{k}"
+            key = f"{run_key_prefix(suite, group, agent)}{k}"
             runs = [(key, settings)] + ([(f"{key}-control", replace(settings, learn=False))] if group.controls else [])
             units += [TrainUnit(key, s, str(run_dir(key, s, scale, results).resolve())) for key, s in runs]
     return units

@@ -11,8 +11,8 @@ from pathlib import Path
 import pandas as pd
 
 from ..products import makes
-from ..rungs import RUNG_NAMES, RUNGS, group_results, rungs_of
-from ..suite import Suite, TrainGroup, group_tag
+from ..rungs import RUNG_NAMES, RUNGS, group_results, rungs_of, waiting
+from ..suite import Suite
 from .inputs import Inputs
 from .runs import Runs
 
@@ -20,18 +20,12 @@ NOT_RUN = "not run"  # a rung the learner may take whose runs have no results ye
 NO_GROUP = "no group"  # a rung the suite does not train this learner for (e.g. escape, for a filtered learner)
 
 
-def _waiting(suite: Suite, runs: Runs, group: TrainGroup, agent: str) -> bool:
-    """Some of `agent`'s runs in `group` have no results yet."""
-    prefix = f"{agent}-vs-{group.opponent}{group_tag(suite, group, agent)}-seed"
-    return any(k.startswith(prefix) for k in runs.missing)
-
-
 def ladder_frame(suite: Suite, runs: Runs) -> pd.DataFrame:
     """One row per learner: each rung passed / failed / not reached, the highest rung reached, its runs' seconds."""
     rows: dict[str, dict] = {}
     for group in suite.train:
         for agent, result in group_results(suite, runs, group).items():
-            if _waiting(suite, runs, group, agent):  # runs of this rung lack results: not graded on the rest
+            if waiting(suite, runs, group, agent):  # runs of this rung lack results: not graded on the rest
                 continue
             learner = group.learner(agent)  # filtered and unfiltered: a row each
             row = rows.setdefault(learner, {"agent": learner, **dict.fromkeys(RUNGS)})
@@ -49,7 +43,7 @@ def ladder_frame(suite: Suite, runs: Runs) -> pd.DataFrame:
                 seconds[learner] = seconds.get(learner, 0.0) + float(g["train_seconds"].max())
     names = [g.learner(a) for g in suite.train for a in g.agents]
     # an interrupted ladder: eligible, but not yet run
-    unfinished = {g.learner(a) for g in suite.train for a in g.agents if _waiting(suite, runs, g, a)}
+    unfinished = {g.learner(a) for g in suite.train for a in g.agents if waiting(suite, runs, g, a)}
     offered: dict[str, set[str]] = {}  # the rungs the suite has a group for, per learner
     for g in suite.train:
         for a in g.agents:
