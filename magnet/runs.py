@@ -36,7 +36,7 @@ def load_runs(suite: Suite, scale: str, results: Path) -> Runs:
     over an interrupted suite says what it lacks instead of failing. A unit stopped part way is missing too: its
     curve ends short of its budget (e.g. at the end of graph pre-training), and read as finished it would stand in
     a table as a run of that many episodes."""
-    from .harness.training import tables_episodes
+    from .harness.store import tables_episodes
 
     frames, extra, missing, seconds, played, controls = [], {}, [], 0.0, [], []
     grouped = [(group.label, unit) for group in suite.train for unit in group_units(suite, group, scale, results)]

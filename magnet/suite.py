@@ -445,7 +445,7 @@ def unit_done(unit: TrainUnit) -> bool:
     """A training unit is done when its newest checkpoint is at its budget and its tables show that checkpoint
     (a kill between the last checkpoint and its tables leaves the unit to a resume, which rewrites them)."""
     from .harness.checkpoint import checkpoint_episodes, list_checkpoints
-    from .harness.training import tables_episodes
+    from .harness.store import tables_episodes
 
     out = Path(unit.out)
     found = list_checkpoints(out / "checkpoints")

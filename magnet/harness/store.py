@@ -1,4 +1,5 @@
-"""The results store of a tournament: `manifest.json` plus per-game records as parquet.
+"""The results store of a tournament: `manifest.json` plus per-game records as parquet; the atomic writes every
+results folder uses, and the mark that says which checkpoint a training run's tables show.
 
 Layout of `results/tournaments/<name>/`:
 
@@ -318,3 +319,15 @@ class TournamentStore:
 
     def write_summary(self, summary: dict) -> None:
         atomic_write_json(self.path / SUMMARY, summary)
+
+
+TABLES_MARK = "tables.json"  # written after a training run's tables, naming the checkpoint they show
+
+
+def tables_episodes(path: Path) -> int | None:
+    """The episode of the checkpoint a run folder's tables show (None: never written, or unreadable); read by the
+    reports and the suite runner without loading the training code."""
+    try:
+        return int(json.loads((Path(path) / TABLES_MARK).read_text())["episodes_done"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None

@@ -14,7 +14,6 @@ docs/training.md#watching-a-run).
 
 from __future__ import annotations
 
-import json
 import numbers
 import sys
 import time
@@ -38,11 +37,10 @@ from .play import play_games
 from .rounds import TrainingRound, round_teams
 from .seeding import training_seed_text, training_seeds
 from .settings import CURRICULUM, PROMOTE_AT, TrainSettings
-from .store import WriteError, atomic_write_bytes, atomic_write_json
+from .store import TABLES_MARK, WriteError, atomic_write_bytes, atomic_write_json, tables_episodes
 
 __all__ = ["CURRICULUM", "PROMOTE_AT", "TIMING_COLUMNS", "TrainResult", "TrainSettings", "evaluate_agent",
            "evaluation_games", "tables_episodes", "train"]  # fmt: skip
-TABLES_MARK = "tables.json"  # written after a run's tables, naming the checkpoint they show
 CURVE_CSV = "curve.csv"  # the live log: one row per evaluation point, appended as it is measured
 TENSORBOARD = "tensorboard"  # the live log's TensorBoard event files, one folder per run folder
 
@@ -227,14 +225,6 @@ class RunFolder:
         if self.checkpoints is not None:
             save_checkpoint(self.checkpoints, state.done, payload)
             self.write_tables(state, learner)
-
-
-def tables_episodes(path: Path) -> int | None:
-    """The episode of the checkpoint a run folder's tables show (None: never written, or unreadable)."""
-    try:
-        return int(json.loads((path / TABLES_MARK).read_text())["episodes_done"])
-    except (OSError, ValueError, KeyError, TypeError):
-        return None
 
 
 def train(

@@ -34,6 +34,7 @@ from __future__ import annotations
 import contextlib
 import copy
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -79,6 +80,23 @@ _NONE = -1  # a link to no entry
 
 def _team_seats(seat0: np.ndarray) -> np.ndarray:
     return np.stack([seat0, seat0 + 2], axis=1).astype(np.int64)
+
+
+@dataclass
+class DecisionBatch:
+    """Stored entries as the decision networks read them, for learner `learners[n]` of entry n: the frames
+    (numpy [N, 2, ...]), both learners' E_M planes and graphs (torch [N, 2, 25, 11, 11], [N, 2, 125]), the acting
+    learner's graph input g [N, 250] and planes [N, 25, 11, 11], and the filter's mask (None: filter off)."""
+
+    maps: np.ndarray
+    scal: np.ndarray
+    seats: np.ndarray
+    planes: torch.Tensor
+    w: torch.Tensor
+    learners: np.ndarray
+    g: torch.Tensor
+    own_planes: torch.Tensor
+    safe: np.ndarray | None
 
 
 class MAGnetNets(nn.Module):
@@ -524,44 +542,59 @@ class MAGnetLearner(TeamActing, Learner):
         planes = self._tensor(encode_frames(maps, scal, seats, d["prev_action"][pos]))
         return maps, scal, seats, planes, self._tensor(d["w"][pos])
 
+    def decision_batch(self, pos: np.ndarray, learners: np.ndarray) -> DecisionBatch:
+        """What the actor and critic read of learner `learners[n]` at ring position `pos[n]`, with that entry's
+        own filter mask (so a transition's next state is masked as it was when it was played)."""
+        maps, scal, seats, planes, w = self._decision_inputs(pos)
+        jt = self._tensor(learners, torch.long)
+        alive = self._tensor(scal[:, :, S_ALIVE] == 1, torch.bool)
+        g = graph_input(w, jt, self.config.graph_sharing, alive)
+        safe = self.store.data["safe"][pos, learners] if self.config.action_filter else None
+        own = planes[torch.arange(len(pos), device=self.device), jt]
+        return DecisionBatch(maps, scal, seats, planes, w, np.asarray(learners), g, own, safe)
+
+    def actor_step(
+        self, actor: nn.Module, optimizer: torch.optim.Optimizer, critic: nn.Module, batch: DecisionBatch,
+        generator: torch.Generator,
+    ) -> torch.Tensor:  # fmt: skip
+        """One gradient step of the DDPG actor loss (docs/PROTOCOL.md#gumbel-ddpg): `actor`'s Gumbel-softmax
+        action on `batch`, scored by `critic`, which the step differentiates through and never trains."""
+        c = self.config
+        actor.train()
+        logits = self._logits(actor, batch.maps, batch.scal, batch.seats, batch.planes, batch.w, batch.learners)
+        y_pi = gumbel_softmax(self._masked(logits, batch.safe), generator, c.gumbel_tau, c.straight_through)
+        with frozen(critic):
+            q_pi = critic(batch.own_planes, batch.g, y_pi)
+            loss = -q_pi.mean() + c.logit_penalty * (logits**2).mean()  # unmasked: finite
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+        optimizer.step()
+        actor.eval()
+        return loss
+
     def _ddpg_update(self, candidates: np.ndarray) -> dict:
         c, d = self.config, self.store.data
         pick = candidates[self.rng.integers(0, len(candidates), size=c.batch_size)]
         pos, j = pick // 2, pick % 2
         terminal = d["terminal"][pos, j]
         nxt = np.where(terminal, pos, self._pos(np.maximum(d["next"][pos], 0)))
-        jt = self._tensor(j, torch.long)
-        rows = torch.arange(len(pos), device=self.device)
-        maps, scal, seats, planes, w = self._decision_inputs(pos)
-        maps2, scal2, seats2, planes2, w2 = self._decision_inputs(nxt)
-        alive, alive2 = (self._tensor(x[:, :, S_ALIVE] == 1, torch.bool) for x in (scal, scal2))
-        g, g2 = graph_input(w, jt, c.graph_sharing, alive), graph_input(w2, jt, c.graph_sharing, alive2)
+        now, after = self.decision_batch(pos, j), self.decision_batch(nxt, j)
         y = self._tensor(d["y"][pos, j])
         r = self._tensor(d["reward"][pos, j])
         notdone = self._tensor(~terminal)
-        safe, safe2 = (d["safe"][pos, j], d["safe"][nxt, j]) if c.action_filter else (None, None)
         with torch.no_grad():
-            logits2 = self._logits(self.target_actor, maps2, scal2, seats2, planes2, w2, j)
-            y2 = gumbel_softmax(self._masked(logits2, safe2), self.gumbel, c.gumbel_tau, c.straight_through)
-            target = r + c.gamma * notdone * self.target_critic(planes2[rows, jt], g2, y2)
+            logits2 = self._logits(self.target_actor, after.maps, after.scal, after.seats, after.planes, after.w, j)
+            y2 = gumbel_softmax(self._masked(logits2, after.safe), self.gumbel, c.gumbel_tau, c.straight_through)
+            target = r + c.gamma * notdone * self.target_critic(after.own_planes, after.g, y2)
         with self._dropout_rng():
             self.critic.train()
-            q = self.critic(planes[rows, jt], g, y)
+            q = self.critic(now.own_planes, now.g, y)
             critic_loss = ((q - target) ** 2).mean()
             self.critic_opt.zero_grad(set_to_none=True)
             critic_loss.backward()
             self.critic_opt.step()
         self.critic.eval()
-        self.actor.train()
-        logits = self._logits(self.actor, maps, scal, seats, planes, w, j)
-        y_pi = gumbel_softmax(self._masked(logits, safe), self.gumbel, c.gumbel_tau, c.straight_through)
-        with frozen(self.critic):  # the actor loss differentiates through the critic, not into it
-            q_pi = self.critic(planes[rows, jt], g, y_pi)
-            actor_loss = -q_pi.mean() + c.logit_penalty * (logits**2).mean()  # unmasked: finite
-            self.actor_opt.zero_grad(set_to_none=True)
-            actor_loss.backward()
-        self.actor_opt.step()
-        self.actor.eval()
+        actor_loss = self.actor_step(self.actor, self.actor_opt, self.critic, now, self.gumbel)
         polyak(self.target_actor, self.actor, c.tau)
         polyak(self.target_critic, self.critic, c.tau)
         return {
