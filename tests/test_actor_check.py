@@ -15,7 +15,7 @@ from magnet.model.actorcheck import ACTOR_KINDS, ActorCheckSettings, actor_check
 torch.set_num_threads(1)
 SMALL = {"graph_batch": 4, "graph_update_every": 16, "warmup_steps": 20, "batch_size": 16, "probe_games": 0,
          "actor_lr": 1e-3}  # fmt: skip
-CHECK = ActorCheckSettings(steps=60, held_out=64, games=4)
+CHECK = ActorCheckSettings(steps=60, held_out=64, games=4, seed=1)  # fresh actors that start off both targets
 
 
 @pytest.fixture(scope="module")
@@ -28,18 +28,20 @@ def run(tmp_path_factory):
     return out
 
 
-def test_fresh_actors_of_both_kinds_follow_the_frozen_critic_and_leave_the_run_as_it_was(run):
+def test_fresh_actors_of_both_kinds_follow_the_frozen_critic_and_imitate_the_run_and_leave_it_as_it_was(run):
     path = checkpoint_path(run / "checkpoints", 5)
     stored = load_checkpoint(path)["learner"]["nets"]
     figures = actor_check(path, CHECK)
-    assert figures["agent"] == "magnet-mg" and set(ACTOR_KINDS) <= set(figures)
-    for kind in ("mlp", "message-passing"):
-        row = figures[kind]
-        # the step follows the critic: its regret on states it never trained on falls, its agreement rises
-        assert row["after"]["regret"] < 0.5 * row["before"]["regret"], (kind, row)
-        assert row["after"]["agreement"] > row["before"]["agreement"], (kind, row)
-        assert row["wins"] + row["ties"] + row["losses"] == CHECK.games
-    assert "after" not in figures["run"]  # the run's own actor is scored as it is
+    assert figures["agent"] == "magnet-mg"
+    for kind in ACTOR_KINDS:
+        follow, imitate = figures[f"{kind}/follow"], figures[f"{kind}/imitate"]
+        # following the critic: the regret on states it never trained on falls, the critic's choice is met more often
+        assert follow["after"]["regret"] < 0.5 * follow["before"]["regret"], (kind, follow)
+        assert follow["after"]["critic_agreement"] > follow["before"]["critic_agreement"], (kind, follow)
+        # imitating the run's greedy actor: its choice is met more often on those states
+        assert imitate["after"]["run_agreement"] > imitate["before"]["run_agreement"] + 0.2, (kind, imitate)
+        for row in (follow, imitate):
+            assert row["wins"] + row["ties"] + row["losses"] == CHECK.games
     assert sum(figures["critic_best_action_share"]) == pytest.approx(1.0)
     learner, _ = load_run(path)  # the check trained copies: the checkpoint's critic and actor are untouched
     for name, value in learner.nets.state_dict().items():
@@ -50,7 +52,7 @@ def test_fresh_actors_of_both_kinds_follow_the_frozen_critic_and_leave_the_run_a
 def test_the_command_prints_the_figures_and_refuses_what_it_cannot_check(run, tmp_path, capsys):
     main([str(checkpoint_path(run / "checkpoints", 5)), "--steps", "2", "--held-out", "16", "--games", "2"])
     printed = json.loads(capsys.readouterr().out)
-    assert printed["steps"] == 2 and printed["message-passing"]["after"]["agreement"] >= 0
+    assert printed["steps"] == 2 and 0 <= printed["message-passing/imitate"]["after"]["run_agreement"] <= 1
     stage1 = checkpoint_path(run / "checkpoints", 1)  # the end of graph pre-training: no critic trained yet
     corrupt = tmp_path / "corrupt.pt"
     corrupt.write_bytes(b"not a checkpoint")

@@ -1,14 +1,20 @@
-"""The actor check (docs/PROTOCOL.md#actor-check): does an actor follow a fixed critic?
+"""The actor check (docs/PROTOCOL.md#actor-check): can an actor of each kind follow a run's critic, and can it
+play the run's own policy?
 
-A MAGnet run whose greedy team does not learn has two suspects: its critic (the values carry no sign of how to
-win) and its actor (it cannot follow the critic). The check takes one of the run's checkpoints, freezes the
-critic and the graph network, and trains a fresh actor of each kind (the MLP actor and the message-passing
-actor of the variant with the same graph modules) against that critic on the run's own replay, with the run's
-DDPG actor loss; the run's own actor is scored beside them untrained. Each actor is scored on held-out replay
-states (how often its greedy action is the critic's best one-hot action, and the critic's regret of it) and on
-the run's fixed evaluation games, played greedily. Actors of both kinds that follow the critic alike and win
-alike put the fault on the critic; an MLP actor that wins where the message-passing one does not puts it on
-the actor.
+A MAGnet run whose greedy team does not learn has two suspects: the critic, whose values may carry no sign of
+how to win, and the actor, which may be unable to follow the critic or to express a winning policy. The check
+takes one of the run's checkpoints, freezes its critic and graph network, and trains two fresh actors of each
+kind (the MLP actor and the message-passing actor of the variant with the same graph modules) on the run's own
+replay:
+
+- "follow": the run's DDPG actor loss against the frozen critic. Scored on held-out replay states by how often
+  the greedy action is the critic's best one-hot action, and by the critic's regret of it.
+- "imitate": cross-entropy towards the run's own greedy actions. Scored by how often it picks the same action
+  on the held-out states.
+
+Every actor, and the run's own, then plays the run's fixed evaluation games greedily. A kind that imitates a
+winning run's actor and wins as that actor does can express the policy, so its failure to learn one lies in the
+learning, not in the network.
 
 `python -m magnet.model.actorcheck <checkpoint> [--steps N] [--games N]` prints the figures as JSON.
 """
@@ -27,7 +33,8 @@ from ..agents import registry
 from ..pommerman.constants import NUM_ACTIONS
 from .config import VARIANTS
 
-ACTOR_KINDS = ("run", "mlp", "message-passing")  # the run's own actor (untrained here), then the fresh ones
+ACTOR_KINDS = ("mlp", "message-passing")  # the fresh actors' kinds
+MODES = ("follow", "imitate")  # what a fresh actor is trained towards: the frozen critic, or the run's greedy actor
 
 
 @dataclasses.dataclass(frozen=True)
@@ -72,68 +79,91 @@ def _critic_values(run, batch) -> torch.Tensor:
                             for a in range(NUM_ACTIONS)], dim=1)  # fmt: skip
 
 
-def _follow(learner, actor, batch, q: torch.Tensor) -> dict:
-    """How the greedy actions of `actor` on `batch` stand against the critic's values `q`."""
+def _greedy(learner, actor, batch) -> torch.Tensor:
+    """The greedy actions of `actor` (eval mode, masked by the filter where the run has it) on `batch`."""
     with torch.no_grad():
         actor.eval()
         logits = learner._logits(actor, batch.maps, batch.scal, batch.seats, batch.planes, batch.w, batch.learners)
-        greedy = learner._masked(logits, batch.safe).argmax(dim=1)
-    best = q.argmax(dim=1)
+        return learner._masked(logits, batch.safe).argmax(dim=1)
+
+
+def _scores(greedy: torch.Tensor, q: torch.Tensor, teacher: torch.Tensor) -> dict:
+    """Greedy actions on the held-out states against the critic's values `q` and the run's greedy actions."""
     share = np.bincount(greedy.cpu().numpy(), minlength=NUM_ACTIONS) / len(greedy)
     return {
-        "agreement": float((greedy == best).float().mean()),
+        "critic_agreement": float((greedy == q.argmax(dim=1)).float().mean()),
         "regret": float((q.max(dim=1).values - q.gather(1, greedy[:, None])[:, 0]).mean()),
+        "run_agreement": float((greedy == teacher).float().mean()),
         "modal_share": float(share.max()),
     }
 
 
+def _train_step(learner, actor, optimizer, run, mode: str, batch, generator: torch.Generator) -> None:
+    if mode == "follow":
+        learner.actor_step(actor, optimizer, run.critic, batch, generator)
+        return
+    target = _greedy(run, run.actor, batch)
+    actor.train()
+    logits = learner._logits(actor, batch.maps, batch.scal, batch.seats, batch.planes, batch.w, batch.learners)
+    loss = torch.nn.functional.cross_entropy(learner._masked(logits, batch.safe), target)
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    optimizer.step()
+    actor.eval()
+
+
 def actor_check(checkpoint: str | Path, settings: ActorCheckSettings = ActorCheckSettings()) -> dict:
-    """The check's figures: per actor kind, its agreement and regret on the held-out states before and after
-    `steps` actor steps against the frozen critic, and its greedy wins on the run's evaluation games."""
+    """The check's figures: the run's own actor, then per fresh actor kind and mode, its scores on the held-out
+    states before and after `steps` steps, and every actor's greedy games on the run's evaluation games."""
     from ..harness.evaluation import evaluate_agent
     from ..harness.learners import learner_for
 
     run, run_settings = load_run(checkpoint)
     run.critic.eval()
     candidates = run._transition_candidates()
-    rng = np.random.default_rng(settings.seed)
-    order = rng.permutation(len(candidates))
     if len(candidates) <= settings.held_out:
         raise ValueError(f"{checkpoint}: {len(candidates)} stored transitions, not more than the {settings.held_out} "
                          "held out")  # fmt: skip
+    rng = np.random.default_rng(settings.seed)
+    order = rng.permutation(len(candidates))
     held, train = candidates[order[: settings.held_out]], candidates[order[settings.held_out :]]
     held_batch = run.decision_batch(held // 2, held % 2)
     q = _critic_values(run, held_batch)
-    best = np.bincount(q.argmax(dim=1).cpu().numpy(), minlength=NUM_ACTIONS) / len(held)
+    teacher = _greedy(run, run.actor, held_batch)
     opponent = registry.make(run_settings.opponent)
+
+    def games(learner) -> dict:
+        s = evaluate_agent(learner.greedy_agent(), opponent, settings.games, run_settings.eval_seed,
+                           run_settings.eval_batch, run_settings.task)  # fmt: skip
+        return {"wins": s["wins"], "ties": s["ties"], "losses": s["losses"], "win_ci": list(s["win_ci"]),
+                "opponent_kills": s["opponent_kills"], "bombs_per_agent": s["bombs_per_agent"]}  # fmt: skip
+
+    best = np.bincount(q.argmax(dim=1).cpu().numpy(), minlength=NUM_ACTIONS) / len(held)
     out = {"checkpoint": str(checkpoint), "agent": run_settings.agent, "steps": settings.steps,
            "held_out": settings.held_out, "games": settings.games,
            "critic_best_action_share": best.round(4).tolist(),
-           "critic_gap": float((q.max(dim=1).values - q.mean(dim=1)).mean())}  # fmt: skip
+           "critic_gap": float((q.max(dim=1).values - q.mean(dim=1)).mean()),
+           "run": _scores(teacher, q, teacher) | games(run)}  # fmt: skip
+    # fresh weights from the check's seed and the run's, so no fresh actor starts as the run's own actor started
+    fresh_seed = int(np.random.SeedSequence([settings.seed, run_settings.seed]).generate_state(1)[0])
     for kind in ACTOR_KINDS:
-        if kind == "run":
-            learner = run
-        else:
-            sibling = dataclasses.replace(run_settings, agent=_sibling(run_settings.agent, kind == "message-passing"))
+        agent = _sibling(run_settings.agent, kind == "message-passing")
+        sibling = dataclasses.replace(run_settings, agent=agent, seed=fresh_seed)
+        for mode in MODES:
             learner = learner_for(sibling, str(run.device))
             learner.graph.load_state_dict(run.graph.state_dict())
             learner.store = run.store
-        actor = learner.actor
-        row = {"before": _follow(learner, actor, held_batch, q)}
-        if kind != "run":
+            actor = learner.actor
+            row = {"before": _scores(_greedy(learner, actor, held_batch), q, teacher)}
             lr = learner.config.actor_lr if settings.lr is None else settings.lr
             optimizer = torch.optim.Adam(actor.parameters(), lr=lr)
             generator = torch.Generator(device=run.device).manual_seed(settings.seed)
             for _ in range(settings.steps):
                 pick = train[rng.integers(0, len(train), size=learner.config.batch_size)]
-                learner.actor_step(actor, optimizer, run.critic, learner.decision_batch(pick // 2, pick % 2), generator)
-            row["after"] = _follow(learner, actor, held_batch, q)
-        summary = evaluate_agent(learner.greedy_agent(), opponent, settings.games, run_settings.eval_seed,
-                                 run_settings.eval_batch, run_settings.task)  # fmt: skip
-        row |= {"wins": summary["wins"], "ties": summary["ties"], "losses": summary["losses"],
-                "win_ci": list(summary["win_ci"]), "opponent_kills": summary["opponent_kills"],
-                "bombs_per_agent": summary["bombs_per_agent"]}  # fmt: skip
-        out[kind] = row
+                _train_step(learner, actor, optimizer, run, mode, learner.decision_batch(pick // 2, pick % 2),
+                            generator)  # fmt: skip
+            row["after"] = _scores(_greedy(learner, actor, held_batch), q, teacher)
+            out[f"{kind}/{mode}"] = row | games(learner)
     return out
 
 
