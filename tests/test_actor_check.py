@@ -8,9 +8,9 @@ import json
 import pytest
 import torch
 
+from magnet.harness.actorcheck import ACTOR_KINDS, ActorCheckSettings, actor_check, load_run, main
 from magnet.harness.checkpoint import checkpoint_path, load_checkpoint
 from magnet.harness.training import TrainSettings, train
-from magnet.model.actorcheck import ACTOR_KINDS, ActorCheckSettings, actor_check, load_run, main
 
 torch.set_num_threads(1)
 SMALL = {"graph_batch": 4, "graph_update_every": 16, "warmup_steps": 20, "batch_size": 16, "probe_games": 0,

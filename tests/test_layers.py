@@ -7,7 +7,7 @@ is real only if no lazy import reaches upward either. The rooms, lowest first:
   0  the game (`magnet.pommerman`) and the utilities `magnet.stats`, `magnet.provenance`, `magnet.workers`
   1  agents: the interface and registry (`magnet.agents`), MAGnet (`magnet.model`), `baselines`
   2  recorded games (`magnet.replay`): the replay format, the reference's replays, viewers, terminal play
-  3  the harness (`magnet.harness`): the game loop, tournaments, training, checkpoints, the store
+  3  the harness (`magnet.harness`): the game loop, tournaments, training, checkpoints, the store, the actor check
   4  suites (`magnet.suite`): suite files and their units; the table of what a suite can produce
      (`magnet.products`); its runs read back (`magnet.runs`) and the ladder's rungs judged on them (`magnet.rungs`)
   5  reports (`magnet.report`): tables, figures and checks read from stored runs

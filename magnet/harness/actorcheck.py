@@ -16,7 +16,7 @@ Every actor, and the run's own, then plays the run's fixed evaluation games gree
 winning run's actor and wins as that actor does can express the policy, so its failure to learn one lies in the
 learning, not in the network.
 
-`python -m magnet.model.actorcheck <checkpoint> [--steps N] [--games N]` prints the figures as JSON.
+`python -m magnet.harness.actorcheck <checkpoint> [--steps N] [--games N]` prints the figures as JSON.
 """
 
 from __future__ import annotations
@@ -25,13 +25,21 @@ import argparse
 import dataclasses
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
 from ..agents import registry
+from ..model.config import VARIANTS
 from ..pommerman.constants import NUM_ACTIONS
-from .config import VARIANTS
+from .checkpoint import CheckpointError, load_checkpoint
+from .evaluation import evaluate_agent
+from .learners import learner_for, resolved
+from .settings import TrainSettings
+
+if TYPE_CHECKING:
+    from ..model.learner import MAGnetLearner
 
 ACTOR_KINDS = ("mlp", "message-passing")  # the fresh actors' kinds
 MODES = ("follow", "imitate")  # what a fresh actor is trained towards: the frozen critic, or the run's greedy actor
@@ -54,12 +62,8 @@ def _sibling(agent: str, message_generation: bool) -> str:
     return next(name for name, s in VARIANTS.items() if s == (sa, gs, message_generation))
 
 
-def load_run(checkpoint: str | Path):
+def load_run(checkpoint: str | Path) -> tuple[MAGnetLearner, TrainSettings]:
     """The run's learner at `checkpoint`, with its settings (a MAGnet run's checkpoint, else a ValueError)."""
-    from ..harness.checkpoint import load_checkpoint
-    from ..harness.learners import learner_for, resolved
-    from ..harness.settings import TrainSettings
-
     payload = load_checkpoint(Path(checkpoint))
     settings = resolved(TrainSettings.from_json(payload["settings"]))
     if settings.agent not in VARIANTS:
@@ -71,7 +75,7 @@ def load_run(checkpoint: str | Path):
     return learner, settings
 
 
-def _critic_values(run, batch) -> torch.Tensor:
+def _critic_values(run: MAGnetLearner, batch) -> torch.Tensor:
     """Q of the run's critic (eval mode) for every one-hot action: [N, 6]."""
     eye = torch.eye(NUM_ACTIONS, device=run.device)
     with torch.no_grad():
@@ -115,9 +119,6 @@ def _train_step(learner, actor, optimizer, run, mode: str, batch, generator: tor
 def actor_check(checkpoint: str | Path, settings: ActorCheckSettings = ActorCheckSettings()) -> dict:
     """The check's figures: the run's own actor, then per fresh actor kind and mode, its scores on the held-out
     states before and after `steps` steps, and every actor's greedy games on the run's evaluation games."""
-    from ..harness.evaluation import evaluate_agent
-    from ..harness.learners import learner_for
-
     run, run_settings = load_run(checkpoint)
     run.critic.eval()
     candidates = run._transition_candidates()
@@ -168,7 +169,7 @@ def actor_check(checkpoint: str | Path, settings: ActorCheckSettings = ActorChec
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m magnet.model.actorcheck", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m magnet.harness.actorcheck", description=__doc__.splitlines()[0])
     parser.add_argument("checkpoint", help="a checkpoint of a MAGnet run in stage 2 (<run>/checkpoints/*.pt)")
     defaults = ActorCheckSettings()
     parser.add_argument("--steps", type=int, default=defaults.steps, help="actor steps against the frozen critic")
@@ -177,8 +178,6 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--games", type=int, default=defaults.games, help="fixed evaluation games per actor")
     parser.add_argument("--seed", type=int, default=defaults.seed, help="the split, the minibatches and Gumbel noise")
     args = parser.parse_args(argv)
-    from ..harness.checkpoint import CheckpointError
-
     torch.set_num_threads(1)
     settings = ActorCheckSettings(args.steps, args.lr, args.held_out, args.games, args.seed)
     try:
