@@ -169,14 +169,18 @@ def actor_check(checkpoint: str | Path, settings: ActorCheckSettings = ActorChec
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m magnet.harness.actorcheck", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m magnet.harness.actorcheck",
+        description="Fresh MLP and message-passing actors trained on a MAGnet run's replay against its frozen critic "
+        "(follow) and towards its greedy actions (imitate), scored on held-out states and the fixed games.",
+    )
     parser.add_argument("checkpoint", help="a checkpoint of a MAGnet run in stage 2 (<run>/checkpoints/*.pt)")
     defaults = ActorCheckSettings()
-    parser.add_argument("--steps", type=int, default=defaults.steps, help="actor steps against the frozen critic")
+    parser.add_argument("--steps", type=int, default=defaults.steps, help="training steps of each fresh actor")
     parser.add_argument("--lr", type=float, default=None, help="actor rate (default: the run's actor_lr)")
     parser.add_argument("--held-out", type=int, default=defaults.held_out, help="replay states kept for scoring")
     parser.add_argument("--games", type=int, default=defaults.games, help="fixed evaluation games per actor")
-    parser.add_argument("--seed", type=int, default=defaults.seed, help="the split, the minibatches and Gumbel noise")
+    parser.add_argument("--seed", type=int, default=defaults.seed, help="split, batches, noise, fresh weights")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     settings = ActorCheckSettings(args.steps, args.lr, args.held_out, args.games, args.seed)
