@@ -50,7 +50,7 @@ def fight_runs(sa_wins: int = 80, other_wins: int = 50, control_wins: int = 0, r
 def module_claims(runs: Runs) -> dict[str, dict]:
     claims = gated_claims({"table1-fight": (SUITE, runs)}, "cpu", None)  # no heuristic levels: rung (f) needs none
     return {c["claim"].split(" module")[0].removeprefix("the "): c for c in claims
-            if "module raises" in c["claim"] and "table1-fight" in c["claim"]}  # fmt: skip
+            if "variants with vs without" in c["claim"] and "table1-fight" in c["claim"]}  # fmt: skip
 
 
 def test_every_variant_that_learns_to_fight_passes_rung_f_and_the_module_claims_are_tested():
@@ -157,3 +157,48 @@ def test_a_rung_with_a_run_or_control_still_to_play_is_not_graded():
     lines = check_lines(learning_check_frame(SUITE, no_control))
     assert sum(NOT_COMPLETE in line for line in lines if line.startswith("| `magnet-mg` |")) == 2  # run and learner
     assert all(f"| `{agent}` | fight | 2 | yes | yes |" in lines for agent in VARIANTS if agent != "magnet-mg")
+
+
+def _mg_fails(runs: Runs) -> Runs:
+    """The variants with MG at 0 of 100 at their final points: below the random team, so they fail rung (f)."""
+    curves = runs.curves.copy()
+    mg = curves["agent"].map(lambda a: VARIANTS[a].message_generation) & (curves["episodes"] > 0)
+    curves.loc[mg, ["wins", "win_rate", "win_lo", "win_hi"]] = [0, 0.0, *wilson(0, GAMES)]
+    return dataclasses.replace(runs, curves=curves)
+
+
+def test_where_some_variants_do_not_learn_each_claim_is_also_read_over_the_pairs_that_both_learn():
+    """MG's variants fail: SA and GS are read on the four variants without MG, matched pair by pair; MG has no
+    pair and stays blocked. The full rows stay as they were, blocked."""
+    claims = gated_claims({"table1-fight": (SUITE, _mg_fails(fight_runs()))}, "cpu", None)
+    modules = [c for c in claims if "module raises" in c["claim"] and "table1-fight" in c["claim"]]
+    full = [c for c in modules if "variants with vs without" in c["claim"]]
+    assert len(full) == 3 and all(c["blocked"] == NO_FIGHT_LEARNING for c in full)
+    pairs = {c["switch"]: c for c in modules if "pairs that differ only in" in c["claim"]}
+    assert set(pairs) == {"sa", "gs"}  # no MG pair: every variant with MG fails
+    sa, gs = pairs["sa"], pairs["gs"]
+    assert "`magnet-sa` vs `magnet`, `magnet-sa-gs` vs `magnet-gs`" in sa["claim"] and "blocked" not in sa
+    assert {a for _, a, _ in sa["compares"]} == {"magnet", "magnet-gs", "magnet-sa", "magnet-sa-gs"}
+    assert sa["test"]["n"] == [4, 4]  # two pairs, 2 runs each
+    assert sa["test"]["difference"] == pytest.approx(0.3)  # 80 of 100 against 50
+    assert "graph gate" in sa["test"]["test"]
+    assert gs["test"]["difference"] == pytest.approx(0.0)  # GS changes nothing between the pairs
+    assert "`magnet-gs` vs `magnet`, `magnet-sa-gs` vs `magnet-sa`" in gs["claim"]
+
+
+def test_pairs_are_read_on_the_variants_that_have_run_and_not_where_every_variant_learns():
+    every = gated_claims({"table1-fight": (SUITE, fight_runs())}, "cpu", None)
+    assert not any("pairs that differ" in c["claim"] for c in every)  # every variant passes: the full rows are read
+    runs = fight_runs()
+    keep = ~runs.curves["agent"].isin(["magnet-sa-mg", "magnet-gs-mg", "magnet-sa-gs-mg"])  # not run yet
+    partial = dataclasses.replace(runs, curves=runs.curves[keep], controls=runs.controls[
+        ~runs.controls["agent"].isin(["magnet-sa-mg", "magnet-gs-mg", "magnet-sa-gs-mg"])])  # fmt: skip
+    claims = {c["switch"]: c for c in gated_claims({"table1-fight": (SUITE, partial)}, "cpu", None)
+              if "pairs that differ" in c["claim"]}  # fmt: skip
+    assert set(claims) == {"sa", "gs", "mg"}
+    full = [c for c in gated_claims({"table1-fight": (SUITE, partial)}, "cpu", None)
+            if "table1-fight" in c["claim"] and "variants with vs without" in c["claim"]]  # fmt: skip
+    assert all(c["blocked"].startswith("not testable: no learning check") and "magnet-sa-mg" in c["blocked"]
+               for c in full)  # a variant not run yet leaves the full claim untested, not read on the rest  # fmt: skip
+    assert "`magnet-mg` vs `magnet`" in claims["mg"]["claim"] and "magnet-sa-mg" not in claims["mg"]["claim"]
+    assert claims["mg"]["test"]["n"] == [2, 2]  # one pair, 2 runs a side

@@ -29,6 +29,7 @@ from pathlib import Path
 import pandas as pd
 
 from ..aggregates import INTERVAL_METHOD as AGGREGATE_METHOD
+from ..model.config import VARIANTS
 from ..model.graphgate import EVENT_SHARE_MIN, REACH_MIN
 from ..products import PRODUCTS
 from ..provenance import provenance
@@ -158,35 +159,81 @@ def graph_blocked(graph: pd.DataFrame, agents: list[str]) -> str | None:
 
 
 def gated_claims(loaded: dict[str, tuple[Suite, Runs]], scale: str, levels: pd.DataFrame | None) -> list[dict]:
-    """The paper's claims as REPORT.md judges them: each tested, or blocked by the learning or the graph gate."""
+    """The paper's claims as REPORT.md judges them: each tested, or blocked by the learning or the graph gate; a
+    module claim blocked because some of its variants do not learn is followed by the same claim over the pairs of
+    variants that both learn (`_pairs_that_learn`)."""
     gates = learning_gates(loaded, levels)
-    return [_gate_claim(c, gates, levels, scale) for c in _claims(loaded, scale, levels)]
+    claims = []
+    for claim in _claims(loaded, scale, levels):
+        claims.append(_gate_claim(claim, gates, levels, scale))
+        within = _pairs_that_learn(claim, gates, loaded, scale)
+        if within is not None:
+            claims.append(_gate_claim(within, gates, levels, scale))
+    return claims
 
 
 def _module_claims(name: str, loaded: dict[str, tuple[Suite, Runs]], scale: str) -> list[dict]:
     """Table 1's SA, GS and MG claims on suite `name`'s runs (each variant with the module against those without),
-    on the runs that pass the graph gate where every variant has one; labelled by task where it is not Table 1's."""
-    claims = []
-    curves = loaded[name][1].curves if name in loaded else pd.DataFrame()
-    agents = sorted(set(curves["agent"])) if not curves.empty else []
-    graph = graph_gates(curves) if agents else pd.DataFrame()
-    tested = passing_runs(curves, graph) if agents else pd.DataFrame()  # the runs whose graphs pass
-    opponents = dict(zip(curves["agent"], curves["opponent"], strict=True)) if agents else {}
+    on the runs that pass the graph gate where every variant has one; labelled by task where it is not Table 1's.
+    Every variant the suite trains is compared, so one with no runs yet leaves the claim not testable."""
+    if name not in loaded:
+        return [{"claim": f"the {label} module raises the win rate (Table 1, variants with vs without)",
+                 "test": None} for _, label in SWITCHES]  # fmt: skip
+    suite, runs = loaded[name]
+    opponents = {a: g.opponent for g in suite.train for a in g.agents if a in VARIANTS}
     where = _where(name, "table1", loaded, scale)
-    for key, label in SWITCHES:
-        test = better = None
-        if agents:
-            on = [a for a in agents if switches(a)[key]]
-            off = [a for a in agents if not switches(a)[key]]
-            gated = len(tested) and set(tested["agent"]) >= set(agents)  # every variant has a run the gate passes
-            runs = tested if gated else curves
-            test, better = _compare_agents(runs, on, off), improvement(runs, on, off)
-            if gated and test is not None:
-                test = test | {"test": f"{test['test']}, on the runs that pass the graph gate"}
-        claims.append({"claim": f"the {label} module raises the win rate (Table 1{where}, variants with vs without)",
-                       "test": test, "improvement": better, "graph": graph,
-                       "compares": [(name, a, opponents[a]) for a in agents]})  # fmt: skip
-    return claims
+    return [_module_claim(name, runs.curves, opponents, key, f"the {label} module raises the win rate (Table 1"
+                          f"{where}, variants with vs without)") for key, label in SWITCHES]  # fmt: skip
+
+
+def _module_claim(name: str, curves: pd.DataFrame, opponents: dict[str, str], key: str, text: str) -> dict:
+    """One module claim over the runs of the variants `opponents` names (each with the team it trained against):
+    those with switch `key` on against those with it off, on the runs that pass the graph gate where each of them
+    has one."""
+    test = better = None
+    agents = sorted(set(opponents) & set(curves["agent"])) if not curves.empty else []
+    graph = graph_gates(curves[curves["agent"].isin(agents)]) if agents else pd.DataFrame()
+    if agents:
+        tested = passing_runs(curves, graph)  # the runs whose graphs pass
+        on = [a for a in agents if switches(a)[key]]
+        off = [a for a in agents if not switches(a)[key]]
+        gated = len(tested) and set(tested["agent"]) >= set(agents)  # every variant has a run the gate passes
+        runs = tested if gated else curves
+        test, better = _compare_agents(runs, on, off), improvement(runs, on, off)
+        if gated and test is not None:
+            test = test | {"test": f"{test['test']}, on the runs that pass the graph gate"}
+    return {"claim": text, "test": test, "improvement": better, "graph": graph, "switch": key, "suite": name,
+            "compares": [(name, a, opp) for a, opp in sorted(opponents.items())]}  # fmt: skip
+
+
+def _pairs_that_learn(claim: dict, gates: dict[str, pd.DataFrame], loaded: dict[str, tuple[Suite, Runs]],
+                      scale: str) -> dict | None:  # fmt: skip
+    """Where some of a module claim's variants do not pass their learning gate (or have not run), the same claim
+    over the pairs of variants that differ only in that module and both pass (docs/PROTOCOL.md#pairs-that-learn);
+    None where every variant passes or no pair does."""
+    if "switch" not in claim or claim["test"] is None:
+        return None
+    key, name = claim["switch"], claim["suite"]
+    passing = {agent for where, agent, opp in claim["compares"]
+               if (row := _find_gate(gates, where, agent, opp)) is not None and row["passed"]}  # fmt: skip
+    if passing >= {agent for _, agent, _ in claim["compares"]}:
+        return None
+    by_switches = {tuple(flags): agent for agent, flags in VARIANTS.items()}
+    pairs = []
+    for agent in sorted(passing):
+        if switches(agent)[key]:
+            partner = by_switches[tuple(not v if k == key else v for k, v in switches(agent).items())]
+            if partner in passing:
+                pairs.append((agent, partner))
+    if not pairs:
+        return None
+    label = dict(SWITCHES)[key]
+    where = _where(name, "table1", loaded, scale)
+    shown = ", ".join(f"`{a}` vs `{b}`" for a, b in pairs)
+    text = (f"the {label} module raises the win rate (Table 1{where}, over the pairs that differ only in {label} and "
+            f"both pass their learning gate: {shown})")  # fmt: skip
+    opponents = {a: opp for _, a, opp in claim["compares"] if any(a in pair for pair in pairs)}
+    return _module_claim(name, loaded[name][1].curves, opponents, key, text)
 
 
 def _baseline_claims(name: str, loaded: dict[str, tuple[Suite, Runs]], scale: str) -> list[dict]:
