@@ -42,8 +42,8 @@ test: $(STAMP)
 	$(PY) -m pytest -n auto --dist loadgroup -q --durations=15  # the slowest tests, to keep CI's time in view
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check magnet baselines tests
-	$(VENV)/bin/ruff format --check magnet baselines tests
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .  # the README's and docs' python blocks too
 
 bench: $(STAMP)
 	$(PY) -m magnet.bench
