@@ -201,4 +201,9 @@ def test_pairs_are_read_on_the_variants_that_have_run_and_not_where_every_varian
     assert all(c["blocked"].startswith("not testable: no learning check") and "magnet-sa-mg" in c["blocked"]
                for c in full)  # a variant not run yet leaves the full claim untested, not read on the rest  # fmt: skip
     assert "`magnet-mg` vs `magnet`" in claims["mg"]["claim"] and "magnet-sa-mg" not in claims["mg"]["claim"]
+    failing = [c for c in gated_claims({"table1-fight": (SUITE, _mg_fails(partial))}, "cpu", None)
+               if "table1-fight" in c["claim"] and "variants with vs without" in c["claim"]]  # fmt: skip
+    for c in failing:  # a variant that fails settles the claim; the row still names what has not run
+        assert c["blocked"].startswith(f"{NO_FIGHT_LEARNING}; no learning check with negative controls yet for ")
+        assert "magnet-gs-mg (vs static), magnet-sa-gs-mg (vs static), magnet-sa-mg (vs static)" in c["blocked"]
     assert claims["mg"]["test"]["n"] == [2, 2]  # one pair, 2 runs a side

@@ -116,15 +116,16 @@ def _gate_claim(claim: dict, gates: dict[str, pd.DataFrame], levels: pd.DataFram
     pooled = [f"`{name}` {r['win']:.1f} [{r['win_lo']:.1f}, {r['win_hi']:.1f}]" for name, r in rows.items() if r]
     claim["shown"] = ("levels: " + ", ".join(shown) + "; " if shown else "") + "pooled win %: " + ", ".join(pooled)
     absent = [name for name, r in rows.items() if r is None]
-    if absent:
-        gated_by = "learning check with negative controls" if fight else "evaluation against the heuristic team"
+    gated_by = "learning check with negative controls" if fight else "evaluation against the heuristic team"
+    if any(r["passed"] is False for r in found):  # a compared agent that fails settles it, whatever has not run
+        claim["blocked"] = (NO_FIGHT_LEARNING if fight else NO_LEARNING) + (
+            f"; no {gated_by} yet for {', '.join(absent)}" if absent else "")  # fmt: skip
+    elif absent:
         claim["blocked"] = f"not testable: no {gated_by} for {', '.join(absent)}"
     elif fight and any(r["passed"] is None for r in found):
         claim["blocked"] = FIGHT_NOT_COMPLETE
     elif not fight and (levels is None or any(r["passed"] is None for r in found)):
         claim["blocked"] = levels_not_measured(scale)
-    elif not all(r["passed"] for r in found):
-        claim["blocked"] = NO_FIGHT_LEARNING if fight else NO_LEARNING
     elif "graph" in claim:
         claim["blocked"] = graph_blocked(claim["graph"], [agent for _, agent, _ in claim["compares"]])
         if claim["blocked"] is None:
