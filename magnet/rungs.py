@@ -45,8 +45,9 @@ COMPARED = ("untrained", "trained", "random", "control")
 CHECK_COLUMNS = [
     *("agent", "learner", "filtered", "opponent", "task", "measure", "seed", "episodes"),
     *(f"{name}_{k}" for name in COMPARED for k in ("count", "games", "rate", "lo", "hi")),
-    *("passes", "control_passes", "complete"),  # complete: the random team and the control have been played
-]
+    *("passes", "control_passes", "complete", "decided"),  # complete: the random team and the control have been
+]  # played; decided: complete, or the trained policy is not above its untrained policy and the random team, a
+# run that fails whatever its control shows
 RUNGS = ("a", "f", "b", "c", "d")  # in the order a learner takes them
 # the gates' columns (`learning_gate`, `fight_gate`): the rung that gates and the bar it sets, in words
 GATE_COLUMNS = [*("agent", "opponent", "filtered", "runs", "wins", "games", "win", "win_lo", "win_hi", "per_run"),
@@ -158,23 +159,29 @@ def learning_check_frame(suite: Suite, runs: Runs) -> pd.DataFrame:
                     for k in ("count", "games", "rate", "lo", "hi"):
                         row[f"{name}_{k}"] = None if p is None else p[k]
                 complete = rand is not None and control is not None
-                row["passes"] = bool(complete and trained["lo"] > max([*bars, control["hi"]]))
+                above = trained["lo"] > max(bars)
+                row["passes"] = bool(complete and above and trained["lo"] > control["hi"])
                 row["control_passes"] = None if control is None else bool(control["lo"] > max(bars))
                 row["complete"] = complete
+                row["decided"] = complete or (rand is not None and not above)
                 rows.append(row)
     return pd.DataFrame(rows, columns=CHECK_COLUMNS)
 
 
 def verdicts(frame: pd.DataFrame) -> pd.DataFrame:
     """Per learner: the check passes (every run, at least MIN_SEEDS) and its control fails (every run); complete:
-    every run's random team and control were played (a verdict short of them is not one yet)."""
+    every run's random team and control were played (a verdict short of them is not one yet); settled: a run
+    that fails (`decided`, with or without its control) or a control that passes already fails the learner,
+    whatever is still to play."""
     rows = []
     for (agent, learner, task), g in frame.groupby(["agent", "learner", "task"], sort=False):
         controls = g["control_passes"]
+        fails = g["decided"].astype(bool) & ~g["passes"].astype(bool)
         rows.append({"agent": agent, "learner": learner, "task": task, "seeds": len(g),
                      "passes": bool(len(g) >= MIN_SEEDS and g["passes"].all()),
                      "control_fails": bool(controls.notna().all() and not controls.fillna(False).any()),
-                     "complete": bool(g["complete"].all())})  # fmt: skip
+                     "complete": bool(g["complete"].all()),
+                     "settled": bool(fails.any() or controls.eq(True).any())})  # fmt: skip
     return pd.DataFrame(rows)
 
 
@@ -197,7 +204,8 @@ def fight_gate(suite: Suite, runs: Runs) -> pd.DataFrame:
     `learning_gate`, in its columns): per (agent, opponent, filtered) of the suite's fight groups with negative
     controls, the runs' pooled final greedy games, each run's win %, and passed: every run passes the learning
     check (at least MIN_SEEDS) and every control fails; None while a run, its control or the random team is still
-    to play and nothing finished has failed yet (a suite stopped part way is not graded). `bar` names the bar;
+    to play and nothing has failed yet (a suite stopped part way is not graded; a finished run below its
+    untrained policy or the random team fails without its control). `bar` names the bar;
     `random_hi` is the random team's Wilson upper bound on the task (the highest over the groups' tasks),
     `static_hi` None (no level is read)."""
     checked = learning_check_frame(suite, runs)
@@ -208,8 +216,7 @@ def fight_gate(suite: Suite, runs: Runs) -> pd.DataFrame:
         wins, games = int(g["trained_count"].sum()), int(g["trained_games"].sum())
         lo, hi = wilson(wins, games)
         complete = v["complete"] and not _fight_waiting(suite, runs, agent, opponent, bool(filtered))
-        # a finished run that fails, or a control that passes, settles the rung whatever is still to play
-        settled = bool((g["complete"] & ~g["passes"].astype(bool)).any() or g["control_passes"].eq(True).any())
+        settled = v["settled"]  # a run that fails, or a control that passes, settles the rung
         rows.append({
             "agent": agent, "opponent": opponent, "filtered": bool(filtered), "runs": len(g), "wins": wins,
             "games": games, "win": 100 * wins / games, "win_lo": 100 * lo, "win_hi": 100 * hi,

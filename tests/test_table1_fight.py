@@ -159,6 +159,27 @@ def test_a_rung_with_a_run_or_control_still_to_play_is_not_graded():
     assert all(f"| `{agent}` | fight | 2 | yes | yes |" in lines for agent in VARIANTS if agent != "magnet-mg")
 
 
+def test_a_run_below_the_random_team_fails_before_its_control_has_played():
+    """A control can only fail a run, never pass one: a finished run that does not clear the random team reads "no"
+    at once, its row and its variant's gate, while a run above it still waits on its control."""
+    runs = fight_runs(sa_wins=80, other_wins=10)  # the variants without SA end below the random team (21 of 400)
+    c = runs.controls
+    runs = dataclasses.replace(runs, controls=c[~c["agent"].isin(["magnet", "magnet-sa"]) | (c["seed"] != 1)])
+    check = learning_check_frame(SUITE, runs).set_index(["agent", "seed"])
+    assert not check.loc[("magnet", 1), "complete"] and check.loc[("magnet", 1), "decided"]
+    assert not check.loc[("magnet-sa", 1), "decided"]  # 80 of 100 clears the random team: its control decides
+    gates = suite_gates(SUITE, runs, None).set_index("agent")
+    assert gates.loc["magnet", "passed"] is not None and not gates.loc["magnet", "passed"]
+    assert gates.loc["magnet-sa", "passed"] is None
+    lines = check_lines(learning_check_frame(SUITE, runs))
+    magnet = [line for line in lines if line.startswith("| `magnet` |")]
+    assert len(magnet) == 3 and magnet[0].endswith("| no | no |")
+    assert magnet[1].endswith("| no | - |")  # seed 1: no control, and "no" all the same
+    assert magnet[-1] == "| `magnet` | fight | 2 | no | not complete |"  # the missing control's own verdict waits
+    sa = [line for line in lines if line.startswith("| `magnet-sa` |")]
+    assert sum(NOT_COMPLETE in line for line in sa) == 2  # the run without its control, and the learner
+
+
 def _mg_fails(runs: Runs) -> Runs:
     """The variants with MG at 0 of 100 at their final points: below the random team, so they fail rung (f)."""
     curves = runs.curves.copy()

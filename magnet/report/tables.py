@@ -253,18 +253,21 @@ def check_lines(frame: pd.DataFrame) -> list[str]:
         cp = "-" if r["control_passes"] is None else ("yes" if r["control_passes"] else "no")
         lines.append(f"| `{r['learner']}` | {r['task']} | {r['opponent']} | {r['measure']} | {r['seed']} | "
                      f"{_cell(r, 'untrained')} | {_cell(r, 'random')} | {_cell(r, 'control')} | "
-                     f"{_cell(r, 'trained')} | {_passes(r['passes'], r['complete'])} | {cp} |")  # fmt: skip
+                     f"{_cell(r, 'trained')} | {_passes(r['passes'], r['decided'])} | {cp} |")  # fmt: skip
     if not frame.empty:
         lines += ["", "| learner | task | runs | check passes | control fails |", "|---|---|---|---|---|"]
         for v in verdicts(frame).to_dict("records"):
-            lines.append(f"| `{v['learner']}` | {v['task']} | {v['seeds']} | {_passes(v['passes'], v['complete'])} | "
-                         f"{_passes(v['control_fails'], v['complete'])} |")  # fmt: skip
+            controls = frame[(frame["learner"] == v["learner"]) & (frame["task"] == v["task"])]["control_passes"]
+            control_decided = v["complete"] or bool(controls.eq(True).any())  # a control that passes: "no" now
+            lines.append(f"| `{v['learner']}` | {v['task']} | {v['seeds']} | "
+                         f"{_passes(v['passes'], v['complete'] or v['settled'])} | "
+                         f"{_passes(v['control_fails'], control_decided)} |")  # fmt: skip
     return lines
 
 
-def _passes(value: bool, complete: bool) -> str:
-    """A check's verdict, or NOT_COMPLETE while its random team or control is still to play."""
-    return ("yes" if value else "no") if complete else NOT_COMPLETE
+def _passes(value: bool, decided: bool) -> str:
+    """A check's verdict, or NOT_COMPLETE while it waits on its random team or control."""
+    return ("yes" if value else "no") if decided else NOT_COMPLETE
 
 
 def _write_table1_on_task(inputs: Inputs, name: str) -> list[Path]:
