@@ -42,12 +42,13 @@ LEVEL_COLUMNS = ["agent", "games", "wins", "ties", "losses", "win", "win_lo", "w
 MIN_SEEDS = 2
 RANDOM_TEAM = "random"
 COMPARED = ("untrained", "trained", "random", "control")
+# complete: the random team and the control have been played; decided: complete, or the trained policy is not
+# above its untrained policy and the random team, a run that fails whatever its control shows
 CHECK_COLUMNS = [
     *("agent", "learner", "filtered", "opponent", "task", "measure", "seed", "episodes"),
     *(f"{name}_{k}" for name in COMPARED for k in ("count", "games", "rate", "lo", "hi")),
-    *("passes", "control_passes", "complete", "decided"),  # complete: the random team and the control have been
-]  # played; decided: complete, or the trained policy is not above its untrained policy and the random team, a
-# run that fails whatever its control shows
+    *("passes", "control_passes", "complete", "decided"),
+]
 RUNGS = ("a", "f", "b", "c", "d")  # in the order a learner takes them
 # the gates' columns (`learning_gate`, `fight_gate`): the rung that gates and the bar it sets, in words
 GATE_COLUMNS = [*("agent", "opponent", "filtered", "runs", "wins", "games", "win", "win_lo", "win_hi", "per_run"),
@@ -170,18 +171,19 @@ def learning_check_frame(suite: Suite, runs: Runs) -> pd.DataFrame:
 
 def verdicts(frame: pd.DataFrame) -> pd.DataFrame:
     """Per learner: the check passes (every run, at least MIN_SEEDS) and its control fails (every run); complete:
-    every run's random team and control were played (a verdict short of them is not one yet); settled: a run
-    that fails (`decided`, with or without its control) or a control that passes already fails the learner,
-    whatever is still to play."""
+    every run's random team and control were played (a verdict short of them is not one yet); control_settled: a
+    control that passes, which fails the learner whatever is still to play; settled: that, or a run that fails
+    (`decided`, with or without its control)."""
     rows = []
     for (agent, learner, task), g in frame.groupby(["agent", "learner", "task"], sort=False):
         controls = g["control_passes"]
         fails = g["decided"].astype(bool) & ~g["passes"].astype(bool)
+        control_settled = bool(controls.eq(True).any())
         rows.append({"agent": agent, "learner": learner, "task": task, "seeds": len(g),
                      "passes": bool(len(g) >= MIN_SEEDS and g["passes"].all()),
                      "control_fails": bool(controls.notna().all() and not controls.fillna(False).any()),
-                     "complete": bool(g["complete"].all()),
-                     "settled": bool(fails.any() or controls.eq(True).any())})  # fmt: skip
+                     "complete": bool(g["complete"].all()), "control_settled": control_settled,
+                     "settled": bool(fails.any()) or control_settled})  # fmt: skip
     return pd.DataFrame(rows)
 
 

@@ -257,8 +257,7 @@ def check_lines(frame: pd.DataFrame) -> list[str]:
     if not frame.empty:
         lines += ["", "| learner | task | runs | check passes | control fails |", "|---|---|---|---|---|"]
         for v in verdicts(frame).to_dict("records"):
-            controls = frame[(frame["learner"] == v["learner"]) & (frame["task"] == v["task"])]["control_passes"]
-            control_decided = v["complete"] or bool(controls.eq(True).any())  # a control that passes: "no" now
+            control_decided = v["complete"] or v["control_settled"]  # a control that passes: "no" now
             lines.append(f"| `{v['learner']}` | {v['task']} | {v['seeds']} | "
                          f"{_passes(v['passes'], v['complete'] or v['settled'])} | "
                          f"{_passes(v['control_fails'], control_decided)} |")  # fmt: skip
