@@ -301,6 +301,13 @@ class Rollout:
         return out
 
 
+def acting_flat(obs: Observations, seats: np.ndarray, acting: np.ndarray) -> np.ndarray:
+    """float32[acting seats, 372]: E_flat of the acting seats only, in np.nonzero order (a round's finished games
+    and dead seats are not encoded)."""
+    g, j = np.nonzero(acting)
+    return encode_flat(obs, np.asarray(seats)[g, j][:, None], games=g)[:, 0]
+
+
 def check_shaping(config: PPOConfig) -> None:
     """Refuse shaping settings that cannot mean what they say (a string for the switch, an annealing length
     under one episode, a coefficient that is not a finite number)."""
@@ -332,7 +339,7 @@ class PPOGreedy(Agent):
         acting = np.asarray(acting, np.bool_)
         out = np.zeros(seats.shape, np.int64)
         if acting.any():
-            x = torch.from_numpy(encode_flat(obs, seats)[acting]).to(self.device)
+            x = torch.from_numpy(acting_flat(obs, seats, acting)).to(self.device)
             safe = acting_safe(obs, seats, acting, self.action_filter)
             mask = None if safe is None else torch.from_numpy(safe).to(self.device)
             out[acting] = masked(self.policy(x), mask).argmax(-1).cpu().numpy()
@@ -393,7 +400,7 @@ class PPOLearner(Learner):
         out = np.zeros(seats.shape, np.int64)
         if not acting.any():
             return out
-        flat = encode_flat(obs, seats)[acting]  # [acting seats, 372], in np.nonzero order
+        flat = acting_flat(obs, seats, acting)
         x = torch.from_numpy(flat).to(self.device)
         safe = acting_safe(obs, seats, acting, self.config.action_filter)
         logits = masked(self.policy(x), None if safe is None else torch.from_numpy(safe).to(self.device))
@@ -407,10 +414,11 @@ class PPOLearner(Learner):
             B = seats.shape[0]
             shaping = Shaping(self.config, B) if self.config.shaping else None
             self.rollout = Rollout(B, B if self.games is None else self.games, shaping)
-        self.rollout.add(acting, flat, action.cpu().numpy(), logp.cpu().numpy(), value.cpu().numpy(), safe)
+        chosen = action.cpu().numpy()
+        self.rollout.add(acting, flat, chosen, logp.cpu().numpy(), value.cpu().numpy(), safe)
         if self.rollout.shaping is not None:
             self.rollout.shaping.stand(obs, seats, acting)
-        out[acting] = action.cpu().numpy()
+        out[acting] = chosen
         return out
 
     def observe(self, step: TrainStep) -> None:
@@ -438,7 +446,8 @@ class PPOLearner(Learner):
         for _ in range(c.epochs):
             order = torch.randperm(n, generator=self.update_gen).to(dev)
             for mb in torch.tensor_split(order, min(c.minibatches, n)):
-                logits = masked(self.policy(b["obs"][mb]), b["safe"][mb] if "safe" in b else None)
+                obs = b["obs"][mb]
+                logits = masked(self.policy(obs), b["safe"][mb] if "safe" in b else None)
                 log_probs = torch.log_softmax(logits, -1)
                 logp = log_probs.gather(1, b["action"][mb][:, None])[:, 0]
                 entropy = -(log_probs.exp() * log_probs).sum(-1).mean()
@@ -448,7 +457,7 @@ class PPOLearner(Learner):
                 if c.norm_adv and len(mb) > 1:
                     adv = (adv - adv.mean()) / (adv.std() + 1e-8)
                 policy_loss = torch.max(-adv * ratio, -adv * ratio.clamp(1 - c.clip_coef, 1 + c.clip_coef)).mean()
-                value_loss = 0.5 * ((self.critic(b["obs"][mb])[:, 0] - b["return"][mb]) ** 2).mean()
+                value_loss = 0.5 * ((self.critic(obs)[:, 0] - b["return"][mb]) ** 2).mean()
                 loss = policy_loss - c.ent_coef * entropy + c.vf_coef * value_loss
                 self.optimizer.zero_grad(set_to_none=True)
                 loss.backward()

@@ -258,3 +258,22 @@ def test_filter_cuts_deaths_by_own_bomb():
     print("games with an own-bomb death of", n, ":", games)
     test = two_proportions(games["filtered"], n, games["plain"], n)
     assert test["difference"] < 0 and test["p"] < 0.01
+
+
+def test_chosen_seats_get_the_whole_batch_answer():
+    """The filter asked for some games' seats only (a learner's acting seats) answers as for the whole batch, on
+    positions of real games with bombs and flames about; a row outside the batch is refused by name."""
+    env = BatchedPommerman(16, seed=3, auto_reset=False)
+    env.reset()
+    rng = np.random.default_rng(1)
+    seats = np.tile(np.arange(4), (16, 1))
+    compared = 0
+    for _ in range(40):
+        whole = safe_actions(env.observations, seats)
+        g, s = np.nonzero(rng.random((16, 4)) < 0.5)
+        np.testing.assert_array_equal(safe_actions(env.observations, s[:, None], games=g)[:, 0], whole[g, s])
+        compared += int((~whole[g, s]).any(-1).sum())  # seats where the filter removes something
+        env.step(rng.integers(0, 6, size=(16, 4)))
+    assert compared >= 20, compared
+    with pytest.raises(ValueError, match="games must be int"):
+        safe_actions(env.observations, np.zeros((1, 1), np.int64), games=np.array([16]))

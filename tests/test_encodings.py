@@ -207,3 +207,16 @@ def test_match_literal_reference_with_kicked_bombs():
         for s in range(4):
             o = observation_dict(env, g, s)
             np.testing.assert_array_equal(m[g, s], ref_magnet(o, s, int(prev[g, s])))
+
+
+def test_flat_of_chosen_rows_is_those_rows_of_the_whole_batch(state):
+    """A learner encodes only its acting seats (`games`): the same bytes as the whole batch's at those seats."""
+    env, _ = state
+    obs = env.observations
+    rng = np.random.default_rng(3)
+    games = np.sort(rng.integers(0, N_GAMES, size=9))  # repeats and skipped games, as acting seats give
+    seats = rng.integers(0, 4, size=(9, 1))
+    whole = encode_flat(obs, ALL_SEATS)
+    np.testing.assert_array_equal(encode_flat(obs, seats, games), whole[games[:, None], seats])
+    with pytest.raises(ValueError, match="one row of the batch per row of seats"):
+        encode_flat(obs, seats, games[:5])

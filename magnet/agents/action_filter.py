@@ -172,9 +172,9 @@ def _survives(start, deadly, free_after, bomb_at, kick, last, cur, nxt):
 
 
 @njit(cache=True)
-def _safe_batch(board, bbs, life, moving, flame_life, position, ammo, blast, can_kick, alive, seats, out):
-    """out[g, j, a] for agent seats[g, j] of every game (maps as int8[B, 4, 121]); see the module docstring."""
-    B, k = seats.shape
+def _safe_batch(board, bbs, life, moving, flame_life, position, ammo, blast, can_kick, alive, games, seats, out):
+    """out[i, j, a] for agent seats[i, j] of game games[i] (maps as int8[B, 4, 121]); see the module docstring."""
+    n, k = seats.shape
     bomb_cell = np.empty(NUM_CELLS + 1, dtype=np.int64)
     bomb_life = np.empty(NUM_CELLS + 1, dtype=np.int64)
     bomb_str = np.empty(NUM_CELLS + 1, dtype=np.int64)
@@ -184,11 +184,12 @@ def _safe_batch(board, bbs, life, moving, flame_life, position, ammo, blast, can
     free_after = np.empty(NUM_CELLS, dtype=np.int64)
     cur = np.empty(NUM_CELLS, dtype=np.bool_)
     nxt = np.empty(NUM_CELLS, dtype=np.bool_)
-    for g in range(B):
+    for i in range(n):
+        g = games[i]
         for j in range(k):
-            s = seats[g, j]
+            s = seats[i, j]
             for a in range(NUM_ACTIONS):
-                out[g, j, a] = True
+                out[i, j, a] = True
             if not alive[g, s]:
                 continue
             me = np.int64(position[g, s, 0]) * N + position[g, s, 1]
@@ -208,45 +209,51 @@ def _safe_batch(board, bbs, life, moving, flame_life, position, ammo, blast, can
                 for a in range(1, 5):
                     q = _STEP[me, a]
                     if q != OFF and b_board[q] != RIGID and b_board[q] != WOOD and flame_life[g, s, q] >= 2:
-                        out[g, j, a] = False
+                        out[i, j, a] = False
             else:
                 last = _danger(b_board, flame_life[g, s], bomb_cell, bomb_life, bomb_str, nb, bomb_at, deadly,
                                free_after, queue)  # fmt: skip
                 stay = last < 1 or _survives(me, deadly, free_after, bomb_at, kick, last, cur, nxt)
-                out[g, j, 0] = stay
+                out[i, j, 0] = stay
                 for a in range(1, 5):
                     q = _STEP[me, a]
                     if kick and q != OFF and bomb_at[q] >= 0:
-                        out[g, j, a] = True  # a kick: not modelled
+                        out[i, j, a] = True  # a kick: not modelled
                     elif q == OFF or free_after[q] >= 1:
-                        out[g, j, a] = stay  # a blocked move is Stop
+                        out[i, j, a] = stay  # a blocked move is Stop
                     else:
                         here = last < 1 or _survives(q, deadly, free_after, bomb_at, kick, last, cur, nxt)
                         occupied = b_board[q] >= 9  # an agent there: the move may bounce
-                        out[g, j, a] = here or (occupied and stay)
+                        out[i, j, a] = here or (occupied and stay)
                 if ammo[g, s] >= 1 and life[g, s, me] == 0:
                     bomb_cell[nb] = me
                     bomb_life[nb] = BOMB_LIFE
                     bomb_str[nb] = blast[g, s]
                     last = _danger(b_board, flame_life[g, s], bomb_cell, bomb_life, bomb_str, nb + 1, bomb_at,
                                    deadly, free_after, queue)  # fmt: skip
-                    out[g, j, LAY_BOMB] = _survives(me, deadly, free_after, bomb_at, kick, last, cur, nxt)
+                    out[i, j, LAY_BOMB] = _survives(me, deadly, free_after, bomb_at, kick, last, cur, nxt)
                 else:
-                    out[g, j, LAY_BOMB] = stay
+                    out[i, j, LAY_BOMB] = stay
             any_safe = False
             for a in range(NUM_ACTIONS):
-                any_safe |= out[g, j, a]
+                any_safe |= out[i, j, a]
             if not any_safe:  # never remove every action
                 for a in range(NUM_ACTIONS):
-                    out[g, j, a] = True
+                    out[i, j, a] = True
 
 
-def safe_actions(obs: Observations, seats: np.ndarray) -> np.ndarray:
-    """bool[B, k, 6]: which actions of agent seats[g, j] do not lead to certain death (see the module docstring)."""
+def safe_actions(obs: Observations, seats: np.ndarray, games: np.ndarray | None = None) -> np.ndarray:
+    """bool[n, k, 6]: which actions of agent seats[i, j] in game games[i] do not lead to certain death (see the
+    module docstring); `games` int[n] rows of `obs`, every game (n = B) when None. A learner asks for its acting
+    seats only, so a round's finished games cost nothing."""
     B = obs.board.shape[0]
+    games = np.arange(B, dtype=np.int64) if games is None else np.ascontiguousarray(games, dtype=np.int64)
     seats = np.ascontiguousarray(seats, dtype=np.int64)
-    if seats.ndim != 2 or seats.shape[0] != B or seats.size and (seats.min() < 0 or seats.max() > 3):
-        raise ValueError(f"seats must be int[{B}, k] in 0..3, got shape {seats.shape}")
+    n = len(games)
+    if games.ndim != 1 or games.size and (games.min() < 0 or games.max() >= B):
+        raise ValueError(f"games must be int[n] rows of the {B} games, got {games!r}")
+    if seats.ndim != 2 or seats.shape[0] != n or seats.size and (seats.min() < 0 or seats.max() > 3):
+        raise ValueError(f"seats must be int[{n}, k] in 0..3, got shape {seats.shape}")
     out = np.empty((*seats.shape, NUM_ACTIONS), dtype=np.bool_)
 
     def flat(m: np.ndarray) -> np.ndarray:
@@ -254,7 +261,7 @@ def safe_actions(obs: Observations, seats: np.ndarray) -> np.ndarray:
 
     _safe_batch(
         flat(obs.board), flat(obs.bomb_blast_strength), flat(obs.bomb_life), flat(obs.bomb_moving_direction),
-        flat(obs.flame_life), obs.position, obs.ammo, obs.blast_strength, obs.can_kick, obs.alive, seats, out,
+        flat(obs.flame_life), obs.position, obs.ammo, obs.blast_strength, obs.can_kick, obs.alive, games, seats, out,
     )  # fmt: skip
     return out
 

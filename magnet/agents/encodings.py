@@ -36,9 +36,9 @@ _ACTION_ONE_HOT = np.vstack([np.zeros((1, NUM_ACTIONS), _F), np.eye(NUM_ACTIONS,
 _PLANE_CODES = np.arange(9, dtype=np.int8)[:, None, None]
 
 
-def _gather(field: np.ndarray, seats: np.ndarray) -> np.ndarray:
-    """field[g, seats[g, j]] for every game g and column j: [B, k, ...]."""
-    return field[np.arange(field.shape[0])[:, None], seats]
+def _gather(field: np.ndarray, seats: np.ndarray, games: np.ndarray | None = None) -> np.ndarray:
+    """field[g, seats[i, j]] for every row i, game g = games[i] (every game when None), and column j: [n, k, ...]."""
+    return field[(np.arange(field.shape[0]) if games is None else games)[:, None], seats]
 
 
 def _relative_board(board: np.ndarray, seats: np.ndarray) -> np.ndarray:
@@ -108,22 +108,25 @@ def encode_e4(obs: Observations, seats: np.ndarray, prev_actions: np.ndarray) ->
 FLAT_DIVISOR = np.concatenate([np.full(121, 12), np.full(242, 10), [10, 10, 10, 10, 1, 13, 13, 13, 13]]).astype(_F)
 
 
-def flat_numerators(obs: Observations, seats: np.ndarray) -> np.ndarray:
-    """int8[B, k, 372]: E_flat's numerators, so that E_flat = numerators / FLAT_DIVISOR in float32 exactly.
+def flat_numerators(obs: Observations, seats: np.ndarray, games: np.ndarray | None = None) -> np.ndarray:
+    """int8[B, k, 372]: E_flat's numerators, so that E_flat = numerators / FLAT_DIVISOR in float32 exactly
+    (int8[n, k, 372] of the rows `games` of the batch, when given: a learner encodes only its acting seats).
 
     A learner that stores observations (MADDPG's replay) keeps these bytes and divides when it reads them."""
     seats = _check(seats)
     B, k = seats.shape
+    if games is not None and np.shape(games) != (B,):
+        raise ValueError(f"games must be int[{B}], one row of the batch per row of seats, got {np.shape(games)}")
     out = np.empty((B, k, FLAT_SIZE), np.int8)
     n = 121
-    out[:, :, 0:n] = _relative_board(_gather(obs.board, seats), seats).reshape(B, k, n)
-    out[:, :, n : 2 * n] = _gather(obs.bomb_blast_strength, seats).reshape(B, k, n)
-    out[:, :, 2 * n : 3 * n] = _gather(obs.bomb_life, seats).reshape(B, k, n)
+    out[:, :, 0:n] = _relative_board(_gather(obs.board, seats, games), seats).reshape(B, k, n)
+    out[:, :, n : 2 * n] = _gather(obs.bomb_blast_strength, seats, games).reshape(B, k, n)
+    out[:, :, 2 * n : 3 * n] = _gather(obs.bomb_life, seats, games).reshape(B, k, n)
     i = 3 * n
-    out[:, :, i : i + 2] = _gather(obs.position, seats)
-    out[:, :, i + 2] = _gather(obs.ammo, seats)
-    out[:, :, i + 3] = _gather(obs.blast_strength, seats)
-    out[:, :, i + 4] = _gather(obs.can_kick, seats)
+    out[:, :, i : i + 2] = _gather(obs.position, seats, games)
+    out[:, :, i + 2] = _gather(obs.ammo, seats, games)
+    out[:, :, i + 3] = _gather(obs.blast_strength, seats, games)
+    out[:, :, i + 4] = _gather(obs.can_kick, seats, games)
     out[:, :, i + 5] = AGENT0 + (seats + 2) % 4
     odd = seats % 2  # even seats face agents 1, 3 (codes 11, 13); odd seats agents 0, 2
     out[:, :, i + 6] = AGENT0 + 1 - odd
@@ -132,11 +135,12 @@ def flat_numerators(obs: Observations, seats: np.ndarray) -> np.ndarray:
     return out
 
 
-def encode_flat(obs: Observations, seats: np.ndarray) -> np.ndarray:
-    """E_flat: float32[B, k, 372], the playground's featurisation with relative agent codes.
+def encode_flat(obs: Observations, seats: np.ndarray, games: np.ndarray | None = None) -> np.ndarray:
+    """E_flat: float32[B, k, 372], the playground's featurisation with relative agent codes (float32[n, k, 372]
+    of the rows `games` int[n] of the batch, with seats int[n, k], when given).
 
     Layout: board (121, relative codes / 12), bomb_blast_strength (121, / 10),
     bomb_life (121, / 10), position (2, / 10), ammo / 10, blast_strength / 10,
     can_kick, teammate code / 13, enemies (two real codes ascending, then 9) / 13.
     """
-    return flat_numerators(obs, seats).astype(_F) / FLAT_DIVISOR
+    return flat_numerators(obs, seats, games).astype(_F) / FLAT_DIVISOR

@@ -57,8 +57,16 @@ def masked(logits: torch.Tensor, safe: torch.Tensor | None) -> torch.Tensor:
 
 
 def acting_safe(obs: Observations, seats: np.ndarray, acting: np.ndarray, on: bool) -> np.ndarray | None:
-    """bool[acting seats, 6] of the action filter, in np.nonzero order (None when the filter is off)."""
-    return safe_actions(obs, seats)[acting] if on else None
+    """The action filter's mask, None when it is off: bool[acting seats, 6] in np.nonzero order for `acting`
+    bool[B, k]; bool[acting games, k, 6] for a mask of games bool[B]. Only those seats are searched."""
+    if not on:
+        return None
+    acting, seats = np.asarray(acting, np.bool_), np.asarray(seats)
+    if acting.ndim == 1:
+        games = np.flatnonzero(acting)
+        return safe_actions(obs, seats[games], games=games)
+    g, j = np.nonzero(acting)
+    return safe_actions(obs, seats[g, j][:, None], games=g)[:, 0]
 
 
 def seed_sequence(seed: int, *key: int) -> np.random.SeedSequence:

@@ -10,7 +10,10 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
-BENCHMARKS = ("engine", "heuristic", "tournament", "workers", "training", "mctsnet", "magnet", "profile", "stacking")
+BENCHMARKS = (
+    *("engine", "heuristic", "tournament", "workers", "training", "ppo_compare", "mctsnet", "magnet", "profile"),
+    "stacking",
+)
 # Run only when named (`make bench-gpu`): measures nothing without a CUDA device.
 ON_REQUEST = ("gpu",)
 
