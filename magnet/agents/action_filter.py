@@ -132,42 +132,85 @@ def _danger(board, flame_life, bomb_cell, bomb_life, bomb_str, nb, bomb_at, dead
                         if free_after[cur] == NEVER:
                             free_after[cur] = t
                         break
-    last = 0
+    burning = np.int64(0)  # bit t: some cell burns at the end of step t
     for c in range(NUM_CELLS):
-        for t in range(last + 1, HORIZON + 1):
-            if (deadly[c] >> t) & 1:
-                last = t
+        burning |= deadly[c]
+    last = 0
+    for t in range(1, HORIZON + 1):
+        if (burning >> t) & 1:
+            last = t
     return last
 
 
+ROW = (1 << N) - 1  # the bits of one board row in a row mask (bit c: column c)
+
+
 @njit(cache=True)
-def _survives(start, deadly, free_after, bomb_at, kick, last, cur, nxt):
-    """Whether some path of moves from `start` at the end of step 1 stays off burning cells through step `last`
-    (with `kick`, or reaches a kick: a move into a standing bomb)."""
-    if (deadly[start] >> 1) & 1:
-        return False
+def _row_masks(deadly, free_after, bomb_at, last, burn, block, kick_into, always_block, always_kick):
+    """For each step t of 1..`last`, row masks (int64[HORIZON + 1, 11], bit c of row r: cell r * 11 + c) of the
+    cells burning at the end of step t (`burn`), of those a move cannot enter at t (`block`: free_after >= t) and
+    of the standing bombs a move into kicks (`kick_into`), from `_danger`'s per-cell answer."""
+    for r in range(N):
+        always_block[r] = 0
+        always_kick[r] = 0
+        for t in range(last + 1):
+            burn[t, r] = 0
+            block[t, r] = 0
+            kick_into[t, r] = 0
     for c in range(NUM_CELLS):
-        cur[c] = False
-    cur[start] = True
+        r = c // N
+        bit = np.int64(1) << (c % N)
+        d = deadly[c]
+        if d != 0:
+            for t in range(1, last + 1):
+                if (d >> t) & 1:
+                    burn[t, r] |= bit
+        f = free_after[c]
+        bomb = bomb_at[c] >= 0
+        if f >= last:  # walls, and bombs still standing at the last step
+            always_block[r] |= bit
+            if bomb:
+                always_kick[r] |= bit
+        else:
+            for t in range(1, f + 1):
+                block[t, r] |= bit
+                if bomb:
+                    kick_into[t, r] |= bit
+    for t in range(1, last + 1):
+        for r in range(N):
+            block[t, r] |= always_block[r]
+            kick_into[t, r] |= always_kick[r]
+
+
+@njit(cache=True)
+def _survives(start, burn, block, kick_into, kick, last, cur, nxt):
+    """Whether some path of moves from `start` at the end of step 1 stays off burning cells through step `last`
+    (with `kick`, or reaches a kick: a move into a standing bomb). The cells a path can be on at step t are a row
+    mask: each step they spread to their neighbours not blocked, and stay, except where the step burns."""
+    r0 = start // N
+    bit0 = np.int64(1) << (start % N)
+    if burn[1, r0] & bit0:
+        return False
+    for r in range(N):
+        cur[r] = 0
+    cur[r0] = bit0
     for t in range(2, last + 1):
-        alive = False
-        for c in range(NUM_CELLS):
-            nxt[c] = False
-        for c in range(NUM_CELLS):
-            if not cur[c]:
-                continue
-            for a in range(5):
-                q = _STEP[c, a]
-                if kick and a > 0 and q != OFF and bomb_at[q] >= 0 and free_after[q] >= t:
-                    return True
-                if q == OFF or (a > 0 and free_after[q] >= t) or (deadly[q] >> t) & 1:
-                    continue
-                nxt[q] = True
-                alive = True
-        if not alive:
+        alive = np.int64(0)
+        for r in range(N):
+            row = cur[r]
+            near = ((row << 1) | (row >> 1)) & ROW
+            if r > 0:
+                near |= cur[r - 1]
+            if r < N - 1:
+                near |= cur[r + 1]
+            if kick and near & kick_into[t, r]:
+                return True
+            nxt[r] = (row | (near & ~block[t, r])) & ~burn[t, r]
+            alive |= nxt[r]
+        if alive == 0:
             return False
-        for c in range(NUM_CELLS):
-            cur[c] = nxt[c]
+        for r in range(N):
+            cur[r] = nxt[r]
     return True
 
 
@@ -182,8 +225,13 @@ def _safe_batch(board, bbs, life, moving, flame_life, position, ammo, blast, can
     queue = np.empty(NUM_CELLS + 1, dtype=np.int64)
     deadly = np.empty(NUM_CELLS, dtype=np.int64)
     free_after = np.empty(NUM_CELLS, dtype=np.int64)
-    cur = np.empty(NUM_CELLS, dtype=np.bool_)
-    nxt = np.empty(NUM_CELLS, dtype=np.bool_)
+    burn = np.empty((HORIZON + 1, N), dtype=np.int64)
+    block = np.empty((HORIZON + 1, N), dtype=np.int64)
+    kick_into = np.empty((HORIZON + 1, N), dtype=np.int64)
+    always_block = np.empty(N, dtype=np.int64)
+    always_kick = np.empty(N, dtype=np.int64)
+    cur = np.empty(N, dtype=np.int64)
+    nxt = np.empty(N, dtype=np.int64)
     for i in range(n):
         g = games[i]
         for j in range(k):
@@ -213,7 +261,9 @@ def _safe_batch(board, bbs, life, moving, flame_life, position, ammo, blast, can
             else:
                 last = _danger(b_board, flame_life[g, s], bomb_cell, bomb_life, bomb_str, nb, bomb_at, deadly,
                                free_after, queue)  # fmt: skip
-                stay = last < 1 or _survives(me, deadly, free_after, bomb_at, kick, last, cur, nxt)
+                if last >= 1:
+                    _row_masks(deadly, free_after, bomb_at, last, burn, block, kick_into, always_block, always_kick)
+                stay = last < 1 or _survives(me, burn, block, kick_into, kick, last, cur, nxt)
                 out[i, j, 0] = stay
                 for a in range(1, 5):
                     q = _STEP[me, a]
@@ -222,7 +272,7 @@ def _safe_batch(board, bbs, life, moving, flame_life, position, ammo, blast, can
                     elif q == OFF or free_after[q] >= 1:
                         out[i, j, a] = stay  # a blocked move is Stop
                     else:
-                        here = last < 1 or _survives(q, deadly, free_after, bomb_at, kick, last, cur, nxt)
+                        here = last < 1 or _survives(q, burn, block, kick_into, kick, last, cur, nxt)
                         occupied = b_board[q] >= 9  # an agent there: the move may bounce
                         out[i, j, a] = here or (occupied and stay)
                 if ammo[g, s] >= 1 and life[g, s, me] == 0:
@@ -231,7 +281,8 @@ def _safe_batch(board, bbs, life, moving, flame_life, position, ammo, blast, can
                     bomb_str[nb] = blast[g, s]
                     last = _danger(b_board, flame_life[g, s], bomb_cell, bomb_life, bomb_str, nb + 1, bomb_at,
                                    deadly, free_after, queue)  # fmt: skip
-                    out[i, j, LAY_BOMB] = _survives(me, deadly, free_after, bomb_at, kick, last, cur, nxt)
+                    _row_masks(deadly, free_after, bomb_at, last, burn, block, kick_into, always_block, always_kick)
+                    out[i, j, LAY_BOMB] = _survives(me, burn, block, kick_into, kick, last, cur, nxt)
                 else:
                     out[i, j, LAY_BOMB] = stay
             any_safe = False
