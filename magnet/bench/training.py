@@ -9,7 +9,8 @@ and forward functions wrapped inside them (the rest of the loop is the
 harness's bookkeeping, `loop_rest`).
 For PPO: training against the heuristic team through the same loop, with
 and without the action filter, on 64 games a round (as PPO's suites) and on
-256, beside the target of 20,000 team steps per second on one core; its act
+256, and a smaller configuration with the filter on 256 (`SMALL_PPO`, docs/PROTOCOL.md#ppo-throughput),
+beside the target of 20,000 team steps per second on one core; its act
 is split into the encoding, the action filter and the networks' forwards, its
 update into the rollout's batch (GAE) and the epochs of minibatch steps.
 Untimed warm-up rounds come first, with the learner's warm-up lowered to what
@@ -52,6 +53,8 @@ CLOCKS = ("wall", "cpu")
 # The project's aim for PPO: team steps per second consumed by training against the heuristic team on one core
 # (acting, the heuristic, the engine and the updates together). Measured here, never asserted in a test.
 PPO_TARGET = 20_000
+# A smaller PPO configuration, timed beside the cpu profile: a quarter of its update's arithmetic.
+SMALL_PPO = {"hidden": (64, 64), "epochs": 2}
 # What a PPO act and update are split into: {label: function timed inside the phase}.
 PPO_ACT = {"encoding": "encode_flat", "action_filter": "acting_safe", "forward": "forward"}
 PPO_UPDATE = {"rollout_batch": "batch", "learn": "learn"}
@@ -295,15 +298,18 @@ def ppo_figures(quick: bool) -> dict:
     figures: dict = {"profile": "cpu", "torch_threads": torch.get_num_threads(), "target_team_steps_per_s": PPO_TARGET}
     plan = [(64, 1)] if quick else [(64, 4), (256, 1)]  # (games per round, timed rounds); in full, 256 episodes each
     figures["training"] = [_ppo_training(games, rounds, on) for games, rounds in plan for on in (False, True)]
+    if not quick:  # the smaller configuration of docs/PROTOCOL.md#ppo-throughput, whose update costs a quarter
+        figures["training"].append(_ppo_training(256, 1, True, **SMALL_PPO))
     figures["harness"] = _harness("ppo", 64, 128, {}, "includes the first round and the 1-game evaluations")
     return figures
 
 
-def _ppo_training(batch_games: int, rounds: int, action_filter: bool) -> dict:
-    """One untimed round (its update included), then `rounds` timed rounds of PPO against the heuristic team."""
+def _ppo_training(batch_games: int, rounds: int, action_filter: bool, **config) -> dict:
+    """One untimed round (its update included), then `rounds` timed rounds of PPO against the heuristic team
+    (`config` overrides the cpu profile)."""
     from baselines import ppo
 
-    overrides = {"action_filter": True} if action_filter else {}
+    overrides = ({"action_filter": True} if action_filter else {}) | config
     trainer = ppo.PPOLearner(profile="cpu", seed=0, **overrides)
     env = BatchedPommerman(batch_games, auto_reset=False)
     first = play_rounds(trainer, make("heuristic"), env, 0, 1)["next"]
@@ -398,7 +404,9 @@ def ppo_table(d: dict) -> str:
     target = d["target_team_steps_per_s"]
 
     def name(t: dict) -> str:
-        return f"PPO{' + filter' if t['overrides'] else ''}, B={t['batch_games']}"
+        config = {k: v for k, v in t["overrides"].items() if k != "action_filter"}
+        shown = "".join(f", {k} {list(v) if isinstance(v, tuple) else v}" for k, v in config.items())
+        return f"PPO{' + filter' if t['overrides'].get('action_filter') else ''}{shown}, B={t['batch_games']}"
 
     def verdict(met: dict) -> str:
         return f"target {target:,}: " + ", ".join(f"{k} {'met' if met[k] else 'not met'}" for k in ("cpu", "wall"))
