@@ -1,23 +1,22 @@
-"""The PPO side-by-side benchmark's own arithmetic and its refusal of a base it cannot check out (the timed runs
-themselves are `make bench`'s, never a test's)."""
+"""The PPO side-by-side benchmark's own measurement script and arithmetic, and its refusal of a base it cannot check
+out (the timed comparison itself is `make bench`'s, never a test's)."""
 
 from __future__ import annotations
 
 import pytest
 
 from magnet.bench import ppo_compare
-from magnet.bench.training import _ppo_training, one_thread
 
 
-def test_parts_per_team_step_add_up_to_the_loop():
-    """Each part of a real PPO loop (4 games a round, the filter on) in us per team step, and the parts sum to the
-    loop's own total."""
-    with one_thread():
-        timed = _ppo_training(4, 1, True)
-    parts = ppo_compare.per_step(timed)
+def test_the_measurement_runs_in_a_fresh_process_and_its_parts_add_up():
+    """The script each tree runs (here: this checkout, 4 games a round, one timed round): a real PPO loop with the
+    filter, each part in us per team step summing to the loop's total, and the seeded run's weights digest."""
+    got = ppo_compare.measure(ppo_compare.ROOT, 4, 1)
+    parts = ppo_compare.per_step(got["timed"])
     total = parts.pop("total")
     assert {"engine", "heuristic", "encoding", "action_filter", "forward", "learn", "loop_rest"} <= set(parts)
     assert total > 0 and sum(parts.values()) == pytest.approx(total, rel=1e-3, abs=0.05)
+    assert len(got["digest"]) == 64 and len(got["history"]) == 2  # two rounds, one update each
 
 
 def test_a_base_outside_the_history_is_named_and_nothing_is_measured(monkeypatch):
