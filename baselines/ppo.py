@@ -51,8 +51,9 @@ import torch
 from torch import nn
 
 from magnet.agents import Agent, GameStreams, Learner, TrainStep
-from magnet.agents.encodings import FLAT_SIZE, encode_flat
+from magnet.agents.encodings import FLAT_DIVISOR, FLAT_SIZE, flat_numerators
 from magnet.agents.learning import (
+    acting_rows,
     acting_safe,
     check_switch,
     checkpoint_parts,
@@ -81,7 +82,14 @@ class PPOConfig:
 
     profile: str = "cpu"
     hidden: tuple[int, ...] = (128, 128)  # tanh layers of the policy and of the value network
+    # One torso for both: the hidden layers are shared and only the two output layers are the policy's and the
+    # value's own (CleanRL's Atari PPO), which halves the networks' cost per transition
+    # (docs/PROTOCOL.md#ppo-throughput)
+    shared_torso: bool = False
     learning_rate: float = 3e-4  # Adam (eps 1e-5), one optimiser for both networks
+    # 0: constant; else the rate falls linearly from learning_rate at episode 0 to 0 at this episode, as CleanRL's
+    # anneal_lr does over its run (a round's update uses the rate at the round's first episode)
+    lr_anneal_episodes: int = 0
     gamma: float = 0.99
     gae_lambda: float = 0.95
     epochs: int = 4  # passes over each rollout
@@ -117,6 +125,15 @@ def mlp(sizes: tuple[int, ...], out_std: float) -> nn.Sequential:
         nn.init.zeros_(layer.bias)
         layers += [layer] if last else [layer, nn.Tanh()]
     return nn.Sequential(*layers)
+
+
+def networks(hidden: tuple[int, ...], shared: bool) -> tuple[nn.Sequential, nn.Sequential]:
+    """The policy (E_flat -> logits) and the value network (E_flat -> V): two MLPs, or with `shared` one torso of
+    tanh layers that both Sequentials hold as their first module, each with its own output layer after it."""
+    if not shared:
+        return mlp((FLAT_SIZE, *hidden, NUM_ACTIONS), out_std=0.01), mlp((FLAT_SIZE, *hidden, 1), out_std=1.0)
+    torso = nn.Sequential(*mlp((FLAT_SIZE, *hidden), out_std=np.sqrt(2)), nn.Tanh())
+    return nn.Sequential(torso, mlp((hidden[-1], NUM_ACTIONS), 0.01)), nn.Sequential(torso, mlp((hidden[-1], 1), 1.0))
 
 
 def gae(
@@ -233,7 +250,7 @@ class Rollout:
         self.reward = np.zeros(shape, np.float32)
         self.done = np.zeros(shape, np.bool_)  # the transition is terminal
         self.completed = np.zeros(shape, np.bool_)
-        self.obs: list[np.ndarray] = []  # per step: float32[seats that acted, 372]
+        self.obs: list[np.ndarray] = []  # per step: int8[seats that acted, 372], E_flat's numerators
         self.safe: list[np.ndarray] = []  # per step, with the action filter: bool[seats that acted, 6]
         self.open = np.full((slots, 2), -1, np.int64)  # the step of each seat's transition not yet completed
         self.ended = np.zeros(slots, np.bool_)
@@ -291,7 +308,7 @@ class Rollout:
             raise RuntimeError("the rollout holds transitions that never completed: was the round played out?")
         reward, value, done = (x[:T].reshape(T, -1) for x in (self.rewards(), self.value, self.done))
         adv, ret = (x.reshape(valid.shape)[valid] for x in gae(reward, value, done, gamma, lam))
-        obs = np.concatenate(self.obs) if self.obs else np.zeros((0, FLAT_SIZE), np.float32)
+        obs = np.concatenate(self.obs) if self.obs else np.zeros((0, FLAT_SIZE), np.int8)
         out = {"obs": obs, "action": self.action[:T][valid], "logp": self.logp[:T][valid],
                "value": self.value[:T][valid], "advantage": adv, "return": ret}  # fmt: skip
         if self.safe:
@@ -301,11 +318,21 @@ class Rollout:
         return out
 
 
-def acting_flat(obs: Observations, seats: np.ndarray, acting: np.ndarray) -> np.ndarray:
-    """float32[acting seats, 372]: E_flat of the acting seats only, in np.nonzero order (a round's finished games
-    and dead seats are not encoded)."""
-    g, j = np.nonzero(acting)
-    return encode_flat(obs, np.asarray(seats)[g, j][:, None], games=g)[:, 0]
+def acting_numerators(obs: Observations, seats: np.ndarray, acting: np.ndarray) -> np.ndarray:
+    """int8[acting seats, 372]: E_flat's numerators of the acting seats only, in np.nonzero order (a round's
+    finished games and dead seats are not encoded); `flat_rows` makes them E_flat."""
+    chosen, games = acting_rows(seats, acting)
+    return flat_numerators(obs, chosen, games=games)[:, 0]
+
+
+def flat_rows(rows: np.ndarray | torch.Tensor) -> torch.Tensor:
+    """float32 E_flat of stored rows: int8 numerators divided by FLAT_DIVISOR (the float32 encode_flat gives,
+    exactly), or rows that are E_flat already. The rollout keeps numerators: a quarter of the bytes to copy."""
+    rows = torch.as_tensor(rows)
+    return rows.float() / DIVISOR.to(rows.device) if rows.dtype == torch.int8 else rows
+
+
+DIVISOR = torch.from_numpy(FLAT_DIVISOR)
 
 
 def check_shaping(config: PPOConfig) -> None:
@@ -339,7 +366,7 @@ class PPOGreedy(Agent):
         acting = np.asarray(acting, np.bool_)
         out = np.zeros(seats.shape, np.int64)
         if acting.any():
-            x = torch.from_numpy(acting_flat(obs, seats, acting)).to(self.device)
+            x = flat_rows(acting_numerators(obs, seats, acting)).to(self.device)
             safe = acting_safe(obs, seats, acting, self.action_filter)
             mask = None if safe is None else torch.from_numpy(safe).to(self.device)
             out[acting] = masked(self.policy(x), mask).argmax(-1).cpu().numpy()
@@ -357,6 +384,10 @@ class PPOLearner(Learner):
         for name in ("epochs", "minibatches"):
             if int(getattr(cfg, name)) < 1:
                 raise ValueError(f"{name} must be at least 1, got {getattr(cfg, name)}")
+        anneal = cfg.lr_anneal_episodes
+        if isinstance(anneal, bool) or not isinstance(anneal, int) or anneal < 0:
+            raise ValueError(f"lr_anneal_episodes must be a whole number of episodes (0: no annealing), got "
+                             f"{anneal!r}")  # fmt: skip
         check_switch("action_filter", cfg.action_filter)
         if cfg.action_filter:
             self.description = f"{self.description}; with the action filter"
@@ -365,11 +396,13 @@ class PPOLearner(Learner):
             self.description = f"{self.description}; with reward shaping (kills, power-ups, exploration)"
         self.seed = int(seed)
         self.device = resolve_device(device)
+        check_switch("shared_torso", cfg.shared_torso)
+        if cfg.shared_torso:
+            self.description = f"{self.description}; one torso for policy and value"
         with seeded_init(self.seed, INIT_KEY):
-            self.policy = mlp((FLAT_SIZE, *cfg.hidden, NUM_ACTIONS), out_std=0.01).to(self.device)
-            self.critic = mlp((FLAT_SIZE, *cfg.hidden, 1), out_std=1.0).to(self.device)
-        params = [*self.policy.parameters(), *self.critic.parameters()]
-        self.optimizer = torch.optim.Adam(params, lr=cfg.learning_rate, eps=1e-5)
+            self.policy, self.critic = (net.to(self.device) for net in networks(tuple(cfg.hidden), cfg.shared_torso))
+        self.params = list(dict.fromkeys([*self.policy.parameters(), *self.critic.parameters()]))  # a torso once
+        self.optimizer = torch.optim.Adam(self.params, lr=cfg.learning_rate, eps=1e-5)
         self.act_gen = torch_generator(self.seed, ACT_KEY, device=self.device)
         self.update_gen = torch_generator(self.seed, UPDATE_KEY)  # minibatch order, drawn on the CPU
         self.training = True
@@ -400,26 +433,35 @@ class PPOLearner(Learner):
         out = np.zeros(seats.shape, np.int64)
         if not acting.any():
             return out
-        flat = acting_flat(obs, seats, acting)
-        x = torch.from_numpy(flat).to(self.device)
+        numerators = acting_numerators(obs, seats, acting)
+        x = flat_rows(numerators).to(self.device)
         safe = acting_safe(obs, seats, acting, self.config.action_filter)
-        logits = masked(self.policy(x), None if safe is None else torch.from_numpy(safe).to(self.device))
+        mask = None if safe is None else torch.from_numpy(safe).to(self.device)
         if not self.training:
-            out[acting] = logits.argmax(-1).cpu().numpy()
+            out[acting] = masked(self.policy(x), mask).argmax(-1).cpu().numpy()
             return out
+        logits, value = self.heads(x)
+        logits = masked(logits, mask)
         action = torch.multinomial(torch.softmax(logits, -1), 1, generator=self.act_gen)[:, 0]
         logp = torch.log_softmax(logits, -1).gather(1, action[:, None])[:, 0]
-        value = self.critic(x)[:, 0]
+        value = value[:, 0]
         if self.rollout is None:
             B = seats.shape[0]
             shaping = Shaping(self.config, B) if self.config.shaping else None
             self.rollout = Rollout(B, B if self.games is None else self.games, shaping)
         chosen = action.cpu().numpy()
-        self.rollout.add(acting, flat, chosen, logp.cpu().numpy(), value.cpu().numpy(), safe)
+        self.rollout.add(acting, numerators, chosen, logp.cpu().numpy(), value.cpu().numpy(), safe)
         if self.rollout.shaping is not None:
             self.rollout.shaping.stand(obs, seats, acting)
         out[acting] = chosen
         return out
+
+    def heads(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The policy's logits and the value of a batch of E_flat rows; a shared torso is run once for both."""
+        if not self.config.shared_torso:
+            return self.policy(x), self.critic(x)
+        hidden = self.policy[0](x)
+        return self.policy[1](hidden), self.critic[1](hidden)
 
     def observe(self, step: TrainStep) -> None:
         if self.training and self.rollout is not None:
@@ -440,14 +482,18 @@ class PPOLearner(Learner):
             raise ValueError("with the action filter on, learn needs each transition's mask (the batch's 'safe')")
         b = {k: torch.from_numpy(v).to(dev) for k, v in batch.items()}
         n = len(b["action"])
-        params = [*self.policy.parameters(), *self.critic.parameters()]
+        if c.lr_anneal_episodes:
+            first = self.episodes - (self.games or 0)  # the round's first episode
+            for group in self.optimizer.param_groups:
+                group["lr"] = c.learning_rate * max(0.0, 1.0 - first / c.lr_anneal_episodes)
+        params = self.params
         sums = {k: 0.0 for k in ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction")}
         steps = 0
         for _ in range(c.epochs):
             order = torch.randperm(n, generator=self.update_gen).to(dev)
             for mb in torch.tensor_split(order, min(c.minibatches, n)):
-                obs = b["obs"][mb]
-                logits = masked(self.policy(obs), b["safe"][mb] if "safe" in b else None)
+                logits, value = self.heads(flat_rows(b["obs"][mb]))
+                logits = masked(logits, b["safe"][mb] if "safe" in b else None)
                 log_probs = torch.log_softmax(logits, -1)
                 logp = log_probs.gather(1, b["action"][mb][:, None])[:, 0]
                 entropy = -(log_probs.exp() * log_probs).sum(-1).mean()
@@ -457,7 +503,7 @@ class PPOLearner(Learner):
                 if c.norm_adv and len(mb) > 1:
                     adv = (adv - adv.mean()) / (adv.std() + 1e-8)
                 policy_loss = torch.max(-adv * ratio, -adv * ratio.clamp(1 - c.clip_coef, 1 + c.clip_coef)).mean()
-                value_loss = 0.5 * ((self.critic(obs)[:, 0] - b["return"][mb]) ** 2).mean()
+                value_loss = 0.5 * ((value[:, 0] - b["return"][mb]) ** 2).mean()
                 loss = policy_loss - c.ent_coef * entropy + c.vf_coef * value_loss
                 self.optimizer.zero_grad(set_to_none=True)
                 loss.backward()
@@ -476,6 +522,8 @@ class PPOLearner(Learner):
         row = {"updates": self.updates, "episodes": self.episodes, "gradient_steps": self.gradient_steps,
                "samples": n, **{k: v / steps for k, v in sums.items()},
                "explained_variance": None if spread == 0 else 1 - float(np.var(returns - values)) / spread}  # fmt: skip
+        if c.lr_anneal_episodes:  # the rate this update used (only when annealed: the row is unchanged)
+            row["learning_rate"] = self.optimizer.param_groups[0]["lr"]
         if "shaped" in batch:  # the mean shaped reward per transition (only with shaping on: the row is unchanged)
             row["shaped_reward"] = float(batch["shaped"].astype(np.float64).mean())
         self.history.append(row)

@@ -189,14 +189,20 @@ def _train(args: argparse.Namespace, parser: argparse.ArgumentParser, argv: list
 
 
 def _train_summary(settings, result) -> str:
-    """The run's last evaluation in one line (and the curriculum's stages reached)."""
+    """The run's last evaluation in one line (a line more per eval_also team, and the curriculum's stages)."""
+    from .harness.settings import column_slug
+
     last = result.curve.iloc[-1]
     win = _pct(last["win_rate"], [last["win_lo"], last["win_hi"]])
     s = settings
-    against = s.eval_opponent or ("heuristic" if s.opponent_learns else (s.curriculum or (s.opponent,))[-1])
+    against = s.evaluation_team
     changed = f", set {', '.join(f'{k}={v}' for k, v in s.overrides.items())}" if s.overrides else ""
     lines = [f"{s.agent} ({s.profile} profile{changed}, seed {s.seed}): {int(last['episodes'])} episodes; greedy vs "
              f"{against} over {int(last['games'])} games: win % {win.strip()}"]  # fmt: skip
+    for team in s.eval_also:
+        prefix = column_slug(team)
+        also = _pct(last[f"{prefix}_win_rate"], [last[f"{prefix}_win_lo"], last[f"{prefix}_win_hi"]])
+        lines.append(f"  the same games vs {team}: win % {also.strip()}")
     if s.curriculum:
         reached = list(dict.fromkeys(result.episodes["opponent"]))
         lines.append(f"curriculum {' > '.join(s.curriculum)} (promotion above {100 * s.promote_at:g}% wins): trained "

@@ -41,7 +41,7 @@ _KEYS = {
     "suite": {"name", "title", "description", "produces", "seed", "gated"},
     "train": {
         *("agents", "opponent", "config", "label", "opponent_learns", "opponent_config", "budget", "scale_config"),
-        *("task", "controls"),
+        *("task", "controls", "eval_also", "pool", "pool_snapshots"),
     },
     "tournament": {"label", "team_a", "team_b", "task"},
     "scale": {
@@ -100,6 +100,10 @@ class TrainGroup:
     scale_config: dict = field(default_factory=dict)
     task: str = "standard"  # how its games start (magnet.harness.tasks)
     controls: bool = False  # also train each run's negative control: the same run with no update at all
+    eval_also: tuple[str, ...] = ()  # more teams every evaluation point plays the same games against
+    # opponents drawn per round instead of `opponent` (docs/PROTOCOL.md#opponent-pool)
+    pool: tuple[str, ...] | None = None
+    pool_snapshots: int = 8
 
     @property
     def filtered(self) -> bool:
@@ -256,10 +260,21 @@ def _train_group(file: _SuiteFile, group: dict, known_agents: set[str]) -> Train
         if not isinstance(tables, dict) or not all(isinstance(t, dict) for t in tables.values()):
             raise file.fail(key, f"{key} must be a table of scale tables, e.g. {example}", "train")
     task = file.check_task(group, "train")
+    also = group.get("eval_also", [])
+    if not isinstance(also, list) or not all(isinstance(t, str) and t.split(":")[0] in known_agents for t in also):
+        raise file.fail("eval_also", f"eval_also must be a list of known agents' team specs, got {also!r}", "train")
+    pool = group.get("pool")
+    if pool is not None and (not isinstance(pool, list) or not all(
+            isinstance(t, str) and (t == "self" or t.split(":")[0] in known_agents) for t in pool)):  # fmt: skip
+        raise file.fail("pool", f"pool must be a list of known agents' team specs and self, got {pool!r}", "train")
+    if type(group.get("pool_snapshots", 8)) is not int:
+        raise file.fail("pool_snapshots", "pool_snapshots must be a whole number", "train")
     return TrainGroup(tuple(names), group.get("opponent", "heuristic"), dict(group.get("config", {})),
                       str(group.get("label", "")), bool(group.get("opponent_learns", False)),
                       dict(group.get("opponent_config", {})), dict(group.get("budget", {})),
-                      dict(group.get("scale_config", {})), task, bool(group.get("controls", False)))  # fmt: skip
+                      dict(group.get("scale_config", {})), task, bool(group.get("controls", False)),
+                      tuple(also), None if pool is None else tuple(pool),
+                      int(group.get("pool_snapshots", 8)))  # fmt: skip
 
 
 def _match(file: _SuiteFile, match: dict, known_agents: set[str]) -> Match:
@@ -373,7 +388,7 @@ class TrainUnit:
 def run_dir(key: str, settings: TrainSettings, scale: str, results: Path = RESULTS_DIR) -> Path:
     """results/<scale>/runs/<key>-<digest of the run's settings>: suites that train the same run (Table 1 and
     Fig. 2b, the paper's one experiment) share it, and a run with other settings never takes its place."""
-    digest = hashlib.sha256(json.dumps(settings.to_json(), sort_keys=True).encode()).hexdigest()[:10]
+    digest = hashlib.sha256(json.dumps(settings.identity(), sort_keys=True).encode()).hexdigest()[:10]
     return Path(results) / scale / "runs" / f"{key}-{digest}"
 
 
@@ -423,6 +438,7 @@ def group_units(
                 eval_games=budget.eval_games, eval_batch=budget.eval_batch, opponent=group.opponent,
                 overrides=overrides, opponent_learns=group.opponent_learns,
                 opponent_overrides=rival_overrides if group.opponent_learns else {}, task=group.task,
+                eval_also=group.eval_also, pool=group.pool, pool_snapshots=group.pool_snapshots,
             )  # fmt: skip
             key = f"{run_key_prefix(suite, group, agent)}{k}"
             runs = [(key, settings)] + ([(f"{key}-control", replace(settings, learn=False))] if group.controls else [])

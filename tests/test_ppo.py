@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 import torch
 
-from baselines.ppo import PPOLearner, gae
+from baselines.ppo import PPOLearner, acting_numerators, flat_rows, gae
 from magnet.agents import describe, make, register
+from magnet.agents.encodings import encode_flat
 from magnet.harness.checkpoint import list_checkpoints, load_checkpoint
 from magnet.harness.learners import load_learner
 from magnet.harness.training import TIMING_COLUMNS, TrainSettings, train
@@ -138,7 +139,7 @@ def test_one_update_moves_the_policy_toward_positive_advantages():
                            "advantage": adv, "return": adv})  # fmt: skip
     assert not same(before, weights(learner)) and stats["gradient_steps"] == 16
     with torch.no_grad():
-        new = torch.log_softmax(learner.policy(torch.from_numpy(obs)), -1).gather(1, torch.from_numpy(
+        new = torch.log_softmax(learner.policy(flat_rows(obs)), -1).gather(1, torch.from_numpy(
             actions.reshape(-1, 1)))[:, 0].numpy()  # fmt: skip
     assert (new[adv > 0] > logp[adv > 0]).all() and (new[adv < 0] < logp[adv < 0]).all()
     with pytest.raises(RuntimeError, match="between rounds"):
@@ -178,3 +179,16 @@ def test_checkpoint_loads_with_the_safe_loader(runs):
         learner.greedy_agent().act(env.observations, seats, acting, env.streams),
         a.learner.greedy_agent().act(env.observations, seats, acting, env.streams),
     )
+
+
+def test_the_rollout_keeps_numerators_that_give_exactly_the_encoding():
+    env = BatchedPommerman(8, seed=6)
+    env.reset()
+    for _ in range(30):
+        env.step(np.random.default_rng(0).integers(0, 6, (8, 4)))
+    seats = np.tile([[0, 2], [1, 3]], (4, 1))
+    acting = np.random.default_rng(1).random((8, 2)) < 0.6
+    rows = acting_numerators(env.observations, seats, acting)
+    assert rows.dtype == np.int8 and len(rows) == acting.sum()
+    assert torch.equal(flat_rows(rows), torch.from_numpy(encode_flat(env.observations, seats)[acting]))
+    assert torch.equal(flat_rows(flat_rows(rows)), flat_rows(rows))  # E_flat rows pass as they are

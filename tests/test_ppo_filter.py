@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import torch
 
-from baselines.ppo import PPOGreedy, PPOLearner, masked
+from baselines.ppo import PPOGreedy, PPOLearner, flat_rows, masked
 from magnet.agents import Agent, make, register
 from magnet.agents.action_filter import mask_logits, safe_actions
 from magnet.harness.training import TIMING_COLUMNS, TrainSettings, evaluate_agent, train
@@ -51,7 +51,7 @@ class CheckedPPO(PPOLearner):
 
     def learn(self, batch):
         with torch.no_grad():
-            logits = self.policy(torch.from_numpy(batch["obs"]))
+            logits = self.policy(flat_rows(batch["obs"]))
             action = torch.from_numpy(batch["action"])[:, None]
             plain = torch.log_softmax(logits, -1).gather(1, action)[:, 0].numpy()
             safe = torch.from_numpy(batch["safe"]) if "safe" in batch else None

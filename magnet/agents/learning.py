@@ -65,8 +65,14 @@ def acting_safe(obs: Observations, seats: np.ndarray, acting: np.ndarray, on: bo
     if acting.ndim == 1:
         games = np.flatnonzero(acting)
         return safe_actions(obs, seats[games], games=games)
+    return safe_actions(obs, *acting_rows(seats, acting))[:, 0]
+
+
+def acting_rows(seats: np.ndarray, acting: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The acting seats of bool[B, k] `acting` as the batch-row readers take them (`games`, then int[n, 1] seats),
+    in np.nonzero order: the encoders and the filter read only those rows."""
     g, j = np.nonzero(acting)
-    return safe_actions(obs, seats[g, j][:, None], games=g)[:, 0]
+    return np.asarray(seats)[g, j][:, None], g
 
 
 def seed_sequence(seed: int, *key: int) -> np.random.SeedSequence:

@@ -9,8 +9,8 @@ step. The same short seeded run (two rounds of 16 games, filter on) is played in
 weights' digest tells whether the learning is the same bit for bit (docs/PROTOCOL.md#ppo-throughput).
 
 The base is `BASE` unless `MAGNET_BENCH_BASE` names another commit; it must have
-`magnet.bench.training._ppo_training` and `play_rounds`. Outside a git checkout, or where the base is not in
-the history, nothing is measured and the figures say why.
+`magnet.bench.training.ppo_training` (`_ppo_training` before it was public) and `play_rounds`. Outside a git
+checkout, or where the base is not in the history, nothing is measured and the figures say why.
 """
 
 from __future__ import annotations
@@ -35,10 +35,14 @@ import torch
 torch.set_num_threads(1)
 from baselines import ppo
 from magnet.agents import make
-from magnet.bench.training import _ppo_training, play_rounds
+from magnet.bench.training import play_rounds
+try:
+    from magnet.bench.training import ppo_training
+except ImportError:  # a base from before it was public
+    from magnet.bench.training import _ppo_training as ppo_training
 from magnet.pommerman import BatchedPommerman
 games, rounds = int(sys.argv[1]), int(sys.argv[2])
-timed = _ppo_training(games, rounds, True)
+timed = ppo_training(games, rounds, True)
 learner = ppo.PPOLearner(profile="cpu", seed=0, action_filter=True)
 play_rounds(learner, make("heuristic"), BatchedPommerman(16, auto_reset=False), 0, 2)
 digest = hashlib.sha256()

@@ -9,7 +9,8 @@ and forward functions wrapped inside them (the rest of the loop is the
 harness's bookkeeping, `loop_rest`).
 For PPO: training against the heuristic team through the same loop, with
 and without the action filter, on 64 games a round (as PPO's suites) and on
-256, and a smaller configuration with the filter on 256 (`SMALL_PPO`, docs/PROTOCOL.md#ppo-throughput),
+256, and two smaller configurations with the filter on 256 (`SMALL_PPO`, and `SHARED_PPO` with one torso for
+policy and value, docs/PROTOCOL.md#ppo-throughput),
 beside the target of 20,000 team steps per second on one core; its act
 is split into the encoding, the action filter and the networks' forwards, its
 update into the rollout's batch (GAE) and the epochs of minibatch steps.
@@ -55,8 +56,9 @@ CLOCKS = ("wall", "cpu")
 PPO_TARGET = 20_000
 # A smaller PPO configuration, timed beside the cpu profile: a quarter of its update's arithmetic.
 SMALL_PPO = {"hidden": (64, 64), "epochs": 2}
+SHARED_PPO = {**SMALL_PPO, "shared_torso": True}  # the same with one torso for policy and value
 # What a PPO act and update are split into: {label: function timed inside the phase}.
-PPO_ACT = {"encoding": "encode_flat", "action_filter": "acting_safe", "forward": "forward"}
+PPO_ACT = {"encoding": "flat_numerators", "action_filter": "acting_safe", "forward": "heads"}  # heads: both networks
 PPO_UPDATE = {"rollout_batch": "batch", "learn": "learn"}
 
 
@@ -297,14 +299,14 @@ def ppo_figures(quick: bool) -> dict:
     team in one game (the loop's `game_steps`: one learner team per game)."""
     figures: dict = {"profile": "cpu", "torch_threads": torch.get_num_threads(), "target_team_steps_per_s": PPO_TARGET}
     plan = [(64, 1)] if quick else [(64, 4), (256, 1)]  # (games per round, timed rounds); in full, 256 episodes each
-    figures["training"] = [_ppo_training(games, rounds, on) for games, rounds in plan for on in (False, True)]
-    if not quick:  # the smaller configuration of docs/PROTOCOL.md#ppo-throughput, whose update costs a quarter
-        figures["training"].append(_ppo_training(256, 1, True, **SMALL_PPO))
+    figures["training"] = [ppo_training(games, rounds, on) for games, rounds in plan for on in (False, True)]
+    if not quick:  # the smaller configurations of docs/PROTOCOL.md#ppo-throughput, whose update costs a quarter
+        figures["training"] += [ppo_training(256, 1, True, **config) for config in (SMALL_PPO, SHARED_PPO)]
     figures["harness"] = _harness("ppo", 64, 128, {}, "includes the first round and the 1-game evaluations")
     return figures
 
 
-def _ppo_training(batch_games: int, rounds: int, action_filter: bool, **config) -> dict:
+def ppo_training(batch_games: int, rounds: int, action_filter: bool, **config) -> dict:
     """One untimed round (its update included), then `rounds` timed rounds of PPO against the heuristic team
     (`config` overrides the cpu profile)."""
     from baselines import ppo
@@ -313,7 +315,7 @@ def _ppo_training(batch_games: int, rounds: int, action_filter: bool, **config) 
     trainer = ppo.PPOLearner(profile="cpu", seed=0, **overrides)
     env = BatchedPommerman(batch_games, auto_reset=False)
     first = play_rounds(trainer, make("heuristic"), env, 0, 1)["next"]
-    patches = [(ppo, ["encode_flat", "acting_safe"]), (trainer.policy, ["forward"]), (trainer.critic, ["forward"]),
+    patches = [(ppo, ["flat_numerators", "acting_safe"]), (trainer, ["heads"]),
                (ppo.Rollout, ["batch"]), (ppo.PPOLearner, ["learn"])]  # fmt: skip
     t = _training(trainer, env, first, rounds, patches, overrides, lambda: trainer.updates, (PPO_ACT, PPO_UPDATE))
     t["seconds_by_phase"] = {k: _phases(t["seconds_by_part"][k]) for k in CLOCKS}

@@ -19,7 +19,7 @@ from ..pommerman.constants import ACTION_NAMES
 from ..stats import summarize
 from .play import GameSpec, play_games
 from .seeding import EVALUATION_ROOT, evaluation_seeds
-from .settings import TrainSettings
+from .settings import TrainSettings, column_slug
 from .tasks import stage_parts
 
 TIMING_COLUMNS = ["train_seconds", "eval_seconds"]  # a curve's wall-clock columns; the rest is reproducible
@@ -74,6 +74,17 @@ def curve_row(episodes: int, summary: dict, seconds: float) -> dict:
     return row
 
 
+# per team of eval_also, after its prefix
+ALSO_COLUMNS = ("wins", "games", "win_rate", "win_lo", "win_hi", "tie_rate", "loss_rate", "bombs_per_agent",
+                "own_bomb_deaths", "opponent_kills")  # fmt: skip
+
+
+def also_columns(team: str, summary: dict) -> dict:
+    """The curve columns of the same games against one more team (`eval_also`): `vs_<team>_win_rate`, ..."""
+    row = curve_row(0, summary, 0.0)
+    return {f"{column_slug(team)}_{key}": row[key] for key in ALSO_COLUMNS}
+
+
 def named(cache: dict[str, Agent], name: str) -> Agent:
     """The team spec `name`'s agent, made on first use and kept in `cache` (agents keep per-slot state sized to
     one batch: one instance per use)."""
@@ -117,8 +128,9 @@ class Evaluator:
 
     def __init__(self, settings: TrainSettings, curriculum: Curriculum, rival: Learner | None) -> None:
         self.settings, self.curriculum, self.rival = settings, curriculum, rival
-        self.against = settings.eval_opponent or ("heuristic" if rival is not None else curriculum.stages[-1][0])
+        self.against = settings.evaluation_team
         self.opponent = registry.build(self.against)
+        self.also = {team: registry.build(team) for team in settings.eval_also}
         self.stage_opponents: dict[str, Agent] = {}
 
     def _summary(self, agent: Agent, opponent: Agent, task: str | None = None) -> dict:
@@ -135,6 +147,8 @@ class Evaluator:
         s = self.settings
         row |= learner.evaluation_columns(self.opponent, evaluation_games(s.eval_seed, s.eval_games), s.eval_batch,
                                           play_games, s.task)  # fmt: skip
+        for team, opponent in self.also.items():  # the same games against each further team
+            row |= also_columns(team, self._summary(greedy, opponent))
         if self.curriculum.staged:  # the same games against the current stage decide promotion
             name, task = self.curriculum.current, self.curriculum.current_task
             same = (name, task) == (self.against, self.settings.task)

@@ -44,6 +44,7 @@ GAME_PURPOSES = (TOURNAMENT, TRAINING, EVALUATION)  # purposes whose children ar
 # Units: the second word.
 GAMES = 0  # a run's training games, its evaluation games, and a tournament's default pairing
 RIVAL = 1  # under TRAINING: the run seed of a head-to-head run's learning rival
+POOL = 2  # under TRAINING: each round's draw from an opponent pool (magnet.harness.pool)
 
 EVALUATION_ROOT = 0  # the root of the fixed evaluation games (common random numbers across agents)
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import re
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -25,6 +26,7 @@ CURRICULUM = ("static", "mover", "random", "heuristic")  # the default curriculu
 # Promotion above 80% wins against the stage: four games in five, well clear of chance even on 100 evaluation
 # games (Wilson lower bound 71%), yet short of 100% so a stage's own randomness cannot hold training back.
 PROMOTE_AT = 0.8
+ADDED_LATER = {"eval_also": (), "pool": None, "pool_snapshots": 8}  # settings newer than stored runs: their defaults
 
 
 def _option(default: Any = dataclasses.MISSING, help: str = "", **cli: Any) -> Any:
@@ -79,6 +81,10 @@ class TrainSettings:
                                        parse=_key_values)  # fmt: skip
     eval_opponent: str | None = _option(None, "the evaluation curve's team (default: the fixed team, or the "
                                         "curriculum's last; the heuristic team head to head)")  # fmt: skip
+    eval_also: tuple[str, ...] = _option(
+        (), "more teams every evaluation point plays the same games against, in the curve's vs_TEAM_ columns (e.g. "
+        "filtered:agent=heuristic, the filtered levels' best)", parse=_names, metavar="A,B,...",
+    )  # fmt: skip
     task: str = _option("standard", "how games start (escape: all four agents on a fresh bomb, a learning check)",
                         choices=TASKS)  # fmt: skip
     learn: bool = _option(True, "the negative control: play the same run, never update", flag="--no-learning")
@@ -89,10 +95,18 @@ class TrainSettings:
         parse=_names, metavar="A,B,...",
     )  # fmt: skip
     promote_at: float = _option(PROMOTE_AT, "the curriculum's promotion threshold, a win rate", metavar="RATE")
+    pool: tuple[str, ...] | None = _option(
+        None, "opponents drawn per round, replacing --opponent in training (which still names the curve's team): "
+        "fixed teams, and self for one of the learner's own past greedy players (an entry twice is drawn twice as "
+        "often)", parse=_names, metavar="A,B,...",
+    )  # fmt: skip
+    pool_snapshots: int = _option(8, "the newest past greedy players `self` draws from (a snapshot at the start and "
+                                  "at each evaluation point)")  # fmt: skip
 
     def __post_init__(self) -> None:
-        if self.curriculum is not None:  # JSON and checkpoints give a list back
-            object.__setattr__(self, "curriculum", tuple(self.curriculum))
+        for name in ("curriculum", "eval_also", "pool"):  # JSON and checkpoints give a list back
+            if getattr(self, name) is not None:
+                object.__setattr__(self, name, tuple(getattr(self, name)))
 
     @property
     def stage1(self) -> int:
@@ -107,6 +121,15 @@ class TrainSettings:
     @property
     def first_evaluation(self) -> int:
         return self.stage1 if self.eval_start is None else int(self.eval_start)
+
+    @property
+    def evaluation_team(self) -> str:
+        """The evaluation curve's team: `eval_opponent`, else the heuristic head to head, else the fixed team (the
+        curriculum's last)."""
+        if self.eval_opponent:
+            return self.eval_opponent
+        return "heuristic" if self.opponent_learns else stage_parts((self.curriculum or (self.opponent,))[-1],
+                                                                    self.task)[0]  # fmt: skip
 
     def check(self) -> TrainSettings:
         from .. import agents as registry
@@ -141,10 +164,34 @@ class TrainSettings:
                 if (task in OWN_OUTCOME) != (self.task in OWN_OUTCOME):
                     raise ValueError(f"the curriculum's stage {team}@{task}: a learner's reward rule is set once per "
                                      "run, so the escape task cannot share a curriculum with other tasks")  # fmt: skip
+        also = [team for team in self.eval_also if not team or team.partition(":")[0] not in registry.names()]
+        if also:
+            raise ValueError(f"unknown agent(s) in eval_also: {', '.join(map(repr, also))}; known agents: "
+                             f"{', '.join(registry.names())}")  # fmt: skip
+        for team in self.eval_also:
+            registry.parse_team(team)
+        if len({column_slug(team) for team in self.eval_also}) < len(self.eval_also):
+            raise ValueError(f"eval_also names a team twice: {', '.join(self.eval_also)}")
+        self._check_pool(registry.names())
         if not float(self.promote_at) >= 0:
             raise ValueError(f"promote_at must be a win rate of at least 0 (above 1: never promote), got "
                              f"{self.promote_at}")  # fmt: skip
         return self
+
+    def _check_pool(self, known: list[str]) -> None:
+        if self.pool is None:
+            return
+        if not self.pool:
+            raise ValueError("the pool needs at least one opponent")
+        if self.curriculum is not None or self.opponent_learns:
+            raise ValueError("a pool replaces the training opponent: it cannot go with a curriculum or a learning "
+                             "opponent")  # fmt: skip
+        unknown = [team for team in self.pool if team != "self" and team.partition(":")[0] not in known]
+        if unknown:
+            raise ValueError(f"unknown agent(s) in the pool: {', '.join(map(repr, unknown))}; known agents: "
+                             f"{', '.join(known)}, and self")  # fmt: skip
+        if isinstance(self.pool_snapshots, bool) or int(self.pool_snapshots) < 1:
+            raise ValueError(f"pool_snapshots must be at least 1, got {self.pool_snapshots}")
 
     def evaluation_points(self) -> list[int]:
         """Episode counts (of all episodes) at which the greedy agent is evaluated and a checkpoint is taken."""
@@ -156,6 +203,12 @@ class TrainSettings:
     def to_json(self) -> dict:
         return dataclasses.asdict(self)
 
+    def identity(self) -> dict:
+        """The settings that name a run (its folder's digest): `to_json` without the settings added later while
+        they are at their defaults, so a run stored before they existed keeps its name."""
+        stored = self.to_json()
+        return {k: v for k, v in stored.items() if not (k in ADDED_LATER and v == ADDED_LATER[k])}
+
     @classmethod
     def from_json(cls, data: dict) -> TrainSettings:
         """Settings stored by a run (its manifest or a checkpoint); unknown keys are an error naming them."""
@@ -166,6 +219,12 @@ class TrainSettings:
         if unknown:
             raise ValueError(f"unknown run setting(s) {', '.join(unknown)}")
         return cls(**data)
+
+
+def column_slug(team: str) -> str:
+    """A team spec as a curve column's prefix: `vs_` and its words joined by `_` (filtered:agent=heuristic ->
+    vs_filtered_agent_heuristic)."""
+    return "vs_" + "_".join(re.findall(r"[A-Za-z0-9.]+", team)).replace(".", "p")
 
 
 def _named_stages(data: dict) -> dict:
@@ -216,7 +275,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                 kwargs["required"] = True
             else:
                 kwargs["default"] = default
-                if default is not None:
+                if default not in (None, ()):
                     help_text += f" (default {default:g})" if isinstance(default, float) else f" (default {default})"
         parser.add_argument(_flag(f), help=help_text, **kwargs)
 

@@ -34,6 +34,7 @@ from .checkpoint import CheckpointError, compare, list_checkpoints, load_checkpo
 from .evaluation import TIMING_COLUMNS, Curriculum, Evaluator, evaluate_agent, evaluation_games, named
 from .learners import learner_for, resolved, rival_settings, run_config, stored_config
 from .play import play_games
+from .pool import OpponentPool
 from .rounds import TrainingRound, round_teams
 from .seeding import training_seed_text, training_seeds
 from .settings import CURRICULUM, PROMOTE_AT, TrainSettings
@@ -65,6 +66,7 @@ class RunState:
     episode_records: list[dict] = field(default_factory=list)
     elapsed: float = 0.0  # training seconds before this call
     stage: int = 0  # the curriculum's stage for the next round
+    pool: dict[int, dict] = field(default_factory=dict)  # the opponent pool's snapshots: episode -> learner state
 
     @classmethod
     def resume(cls, checkpoints: Path, settings: TrainSettings, learner: Learner, rival: Learner | None) -> RunState:
@@ -92,7 +94,8 @@ class RunState:
         except Exception as e:  # noqa: BLE001 - a learner's state that does not fit is the file's fault
             raise CheckpointError(f"{newest}: the learner state does not load ({type(e).__name__}: {e})") from e
         return cls(int(payload["episodes_done"]), list(payload["curve"]), list(payload["episode_records"]),
-                   float(payload.get("elapsed", 0.0)), int(payload.get("curriculum_stage", 0)))  # fmt: skip
+                   float(payload.get("elapsed", 0.0)), int(payload.get("curriculum_stage", 0)),
+                   {int(k): v for k, v in payload.get("pool_snapshots", {}).items()})  # fmt: skip
 
     def payload(self, settings: TrainSettings, config: dict, learner: Learner, rival: Learner | None,
                 elapsed: float) -> dict:  # fmt: skip
@@ -101,6 +104,8 @@ class RunState:
             "learner": learner.state_dict(), "curve": self.curve, "episode_records": self.episode_records,
             "elapsed": elapsed, "curriculum_stage": self.stage, "provenance": provenance(),
         }  # fmt: skip
+        if self.pool:
+            payload["pool_snapshots"] = self.pool
         if rival is not None:
             payload["opponent_learner"] = rival.state_dict()
         return payload
@@ -264,7 +269,16 @@ def train(
     def probe(at: int) -> None:
         learner.probe(at, probe_opponent, probe_games, settings.eval_batch, play_games)
 
-    loop = _RunLoop(settings, learner, rival, curriculum, evaluator, folder, state, config, probe)
+    pool = None
+    if settings.pool is not None:
+
+        def rebuild(snapshot: dict) -> Learner:
+            past = learner_for(settings, str(torch_device))
+            past.load_state_dict(snapshot)
+            return past
+
+        pool = OpponentPool(settings.pool, settings.pool_snapshots, settings.seed, state.pool, rebuild)
+    loop = _RunLoop(settings, learner, rival, curriculum, evaluator, folder, state, config, probe, pool)
     folder.open_live_log(state)
     try:
         steps, seconds = loop.run(progress, stop_after)
@@ -279,8 +293,9 @@ class _RunLoop:
 
     def __init__(self, settings: TrainSettings, learner: Learner, rival: Learner | None, curriculum: Curriculum,
                  evaluator: Evaluator, folder: RunFolder, state: RunState, config: dict,
-                 probe: Callable[[int], None]) -> None:  # fmt: skip
+                 probe: Callable[[int], None], pool: OpponentPool | None = None) -> None:  # fmt: skip
         self.settings, self.learner, self.rival, self.curriculum = settings, learner, rival, curriculum
+        self.pool = pool
         self.evaluator, self.folder, self.state, self.config, self.probe = evaluator, folder, state, config, probe
         self.points = settings.evaluation_points()
         own = [*learner.milestones(), *(rival.milestones() if rival is not None else [])]
@@ -297,14 +312,20 @@ class _RunLoop:
     def evaluate(self, at: int) -> None:
         self.state.curve.append(self.evaluator.row(self.learner, at, self.seconds()))
         self.state.stage = self.curriculum.stage
+        if self.pool is not None:
+            self.pool.snapshot(at, self.learner)
         self.folder.log_point(self.state, self.learner)
 
     def play_round(self) -> int:
         """Play the next round (up to the next milestone); the episodes played."""
         state, s = self.state, self.settings
         n = min(s.batch_games, next(m for m in self.milestones if m > state.done) - state.done)
-        against = self.curriculum.current
-        opponent = self.rival if self.rival is not None else named(self.opponents, against)
+        if self.pool is not None:
+            against = self.pool.draw(state.done)
+            opponent = self.pool.agent(against)
+        else:
+            against = self.curriculum.current
+            opponent = self.rival if self.rival is not None else named(self.opponents, against)
         teams = round_teams((self.learner, opponent), state.done, n, self.behaviours)
         seeds = training_seeds(s.seed, range(state.done, state.done + n))
         task = self.curriculum.current_task
@@ -323,6 +344,8 @@ class _RunLoop:
             if self.rival is not None:
                 self.rival.train()
             if state.done == 0 and not state.curve:
+                if self.pool is not None:  # the pool's first snapshot: the learner before any update
+                    self.pool.snapshot(0, self.learner)
                 self.probe(0)
                 if self.points[0] == 0:
                     self.evaluate(0)
