@@ -203,6 +203,10 @@ def _train_summary(settings, result) -> str:
         prefix = column_slug(team)
         also = _pct(last[f"{prefix}_win_rate"], [last[f"{prefix}_win_lo"], last[f"{prefix}_win_hi"]])
         lines.append(f"  the same games vs {team}: win % {also.strip()}")
+    if s.pool is not None:  # how many training games each entry of the pool played (the snapshots as self)
+        played = result.episodes["opponent"].str.partition("@")[0].value_counts()
+        lines.append(f"pool {', '.join(s.pool)}: trained against "
+                     + ", ".join(f"{name} in {int(n):,} games" for name, n in played.items()))  # fmt: skip
     if s.curriculum:
         reached = list(dict.fromkeys(result.episodes["opponent"]))
         lines.append(f"curriculum {' > '.join(s.curriculum)} (promotion above {100 * s.promote_at:g}% wins): trained "

@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pandas as pd
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -98,3 +100,18 @@ def test_train_runs_on_one_torch_thread_unless_told_and_the_manifest_says_how_ma
         assert json.loads((out / "manifest.json").read_text())["torch_threads"] == threads
     r = _cli(*tiny, "--out", str(tmp_path / "none"), "--threads", "0")
     assert r.returncode == 2 and "--threads must be at least 1, got 0" in r.stderr
+
+
+def test_train_says_how_often_each_entry_of_its_pool_and_each_further_team_played(tmp_path):
+    r = _cli("train", "ppo", "--episodes", "32", "--batch-games", "8", "--eval-every", "16", "--eval-games", "4",
+             "--task", "escape", "--opponent", "static", "--pool", "static,self", "--eval-also", "mover",
+             "--out", str(tmp_path / "run"), "--no-progress")  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    episodes = pd.read_parquet(tmp_path / "run" / "episodes.parquet")
+    played = episodes["opponent"].str.partition("@")[0].value_counts()
+    want = ", ".join(f"{name} in {n:,} games" for name, n in played.items())
+    assert f"pool static, self: trained against {want}" in r.stdout
+    assert "the same games vs mover: win %" in r.stdout
+    r = _cli("train", "ppo", "--episodes", "8", "--pool", "static,heuristc", "--out", str(tmp_path / "bad"))
+    assert r.returncode != 0 and "unknown agent(s) in the pool: 'heuristc'" in r.stderr
+    assert not (tmp_path / "bad").exists()
