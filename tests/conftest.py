@@ -54,6 +54,25 @@ batch_games = 2
 """
 
 
+def one_group_suite(group: str) -> str:
+    """A suite of one [[train]] table (`group`: its lines) at a smoke scale of one 8-episode run, 4 games a round:
+    for the tests of a group's keys."""
+    return f"""
+[suite]
+name = "one-group"
+
+[[train]]
+{group}
+
+[scale.smoke]
+episodes = 8
+seeds = 1
+eval_games = 4
+eval_every = 8
+batch_games = 4
+"""
+
+
 def untrained_dqn_suite(name: str, produces: list[str], seeds: int) -> str:
     """A suite of `seeds` runs of a DQN that does not get to learn (2 episodes, learning starts at 64 steps) against
     the heuristic team, evaluated on 4 games at episodes 0 and 2: real runs on disk for the reports' tests."""

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import pytest
 import torch
+from conftest import one_group_suite
 
 from magnet import agents as registry
 from magnet.harness.checkpoint import list_checkpoints
@@ -85,22 +86,7 @@ def test_settings_keep_the_further_teams_through_json():
     assert again == settings and again.eval_also == ALSO
 
 
-SUITE = """
-[suite]
-name = "also"
-
-[[train]]
-agents = ["ppo"]
-opponent = "static"
-eval_also = ["filtered:agent=heuristic"]
-
-[scale.smoke]
-episodes = 8
-seeds = 1
-eval_games = 4
-eval_every = 8
-batch_games = 4
-"""
+SUITE = one_group_suite('agents = ["ppo"]\nopponent = "static"\neval_also = ["filtered:agent=heuristic"]')
 
 
 def test_a_suite_group_names_its_further_teams(tmp_path):

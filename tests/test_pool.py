@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import pytest
 import torch
+from conftest import one_group_suite
 
 from magnet.harness.checkpoint import list_checkpoints, load_checkpoint
 from magnet.harness.pool import OpponentPool, pool_generator
@@ -95,23 +96,10 @@ def test_bad_pools_are_named(change, message):
         TrainSettings("ppo", **{**RUN, **change}).check()
 
 
-SUITE = """
-[suite]
-name = "pool"
-
-[[train]]
-agents = ["ppo"]
-opponent = "heuristic"
-pool = ["heuristic", "self", "filtered:agent=dodger"]
-pool_snapshots = 3
-
-[scale.smoke]
-episodes = 8
-seeds = 1
-eval_games = 4
-eval_every = 8
-batch_games = 4
-"""
+SUITE = one_group_suite(
+    'agents = ["ppo"]\nopponent = "heuristic"\npool = ["heuristic", "self", "filtered:agent=dodger"]\n'
+    "pool_snapshots = 3"
+)
 
 
 def test_a_suite_group_trains_against_its_pool(tmp_path):
