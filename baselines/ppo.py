@@ -38,6 +38,14 @@ kill is credited to the team whose bomb's blast killed the opponent, as the game
 nothing. Pick-ups are the engine's step events (`TrainStep.events`), the cell is the seat's own observed position.
 The cells stood on are kept for the round's games only and the weight follows from the episode index, so the
 shaping has no state in a checkpoint and a resumed run is the uninterrupted one.
+
+`imitate` (off by default, in no suite) is a warm start by imitation (docs/PROTOCOL.md#ppo-imitation): for the
+run's first `imitate_episodes` episodes the team spec `imitate` (e.g. `filtered:agent=heuristic`) plays the
+learner's seats, through `behaviour()` as MAGnet's stage 1 lets the heuristic play, and each of those rounds is
+learned from the executed actions: `imitate_epochs` x `imitate_minibatches` steps of the policy's cross-entropy
+towards them (under the filter's mask) plus `vf_coef` times the value's squared error to the rounds' returns.
+PPO's own rounds follow from the same weights and optimiser. Rounds never straddle `imitate_episodes`, and an
+imitation round keeps no more state than a PPO round, so a resumed run is the uninterrupted one.
 """
 
 from __future__ import annotations
@@ -50,7 +58,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from magnet.agents import Agent, GameStreams, Learner, TrainStep
+from magnet.agents import Agent, GameStreams, Learner, TrainStep, parse_team
 from magnet.agents.encodings import FLAT_DIVISOR, FLAT_SIZE, flat_numerators
 from magnet.agents.learning import (
     acting_rows,
@@ -106,6 +114,12 @@ class PPOConfig:
     shape_powerup: float = 0.05  # per power-up picked: more bombs, range or kick make kills possible
     shape_explore: float = 0.01  # per new cell: leaving the start corner, where the sparse reward gives no signal
     shape_anneal_episodes: int = 1000  # the exploration bonus falls to 0 by this episode, leaving the game's goal
+    # Imitation warm start, an addition (module docstring): "" none, else a team spec that plays the learner's
+    # seats, and whose actions the policy learns, for the run's first `imitate_episodes` episodes
+    imitate: str = ""
+    imitate_episodes: int = 0
+    imitate_epochs: int = 4  # an imitation round's passes over its transitions: supervised steps, smaller and more
+    imitate_minibatches: int = 64  # than PPO's, since cross-entropy towards fixed targets is safe to take often
 
 
 # Not one of the paper's agents, so no `paper` profile: `cpu` is the only one.
@@ -274,6 +288,12 @@ class Rollout:
         self.open[acting] = t
         self.steps += 1
 
+    def executed(self, step: TrainStep) -> None:
+        """The actions the seats that acted at `step` executed become their transitions' actions (a behaviour
+        policy, the imitation's teacher, played them instead of the learner)."""
+        g, j = np.nonzero(step.acted)
+        self.action[self.open[g, j], g, j] = step.actions[g, step.seats[g, j]]
+
     def observe(self, step: TrainStep) -> None:
         """Complete the transitions `step` completes (reward and terminal flag at the step they started); with
         shaping, give the transitions that start at this step their shaped reward."""
@@ -335,13 +355,34 @@ def flat_rows(rows: np.ndarray | torch.Tensor) -> torch.Tensor:
 DIVISOR = torch.from_numpy(FLAT_DIVISOR)
 
 
+def check_episodes(name: str, value: object, minimum: int, zero: str = "") -> None:
+    """Refuse an episode count that is not a whole number of at least `minimum` (`zero`: what 0 means, if
+    allowed)."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        allowed = f"({zero})" if zero else f"at least {minimum}"
+        raise ValueError(f"{name} must be a whole number of episodes, {allowed}, got {value!r}")
+
+
+def check_imitation(config: PPOConfig) -> None:
+    """Refuse an imitation warm start that cannot mean what it says: a length without a teacher or the reverse,
+    or a teacher that is no team spec of the registry."""
+    check_episodes("imitate_episodes", config.imitate_episodes, 0, "0: no imitation")
+    if not isinstance(config.imitate, str):
+        raise ValueError(f"imitate must be a team spec (a string), got {config.imitate!r}")
+    if bool(config.imitate) != bool(config.imitate_episodes):
+        raise ValueError(
+            "imitate and imitate_episodes go together (a teacher's team spec and how many episodes it plays), got "
+            f"imitate={config.imitate!r}, imitate_episodes={config.imitate_episodes}"
+        )
+    if config.imitate:
+        parse_team(config.imitate)  # an unknown agent or a malformed spec is refused now, not at the first round
+
+
 def check_shaping(config: PPOConfig) -> None:
     """Refuse shaping settings that cannot mean what they say (a string for the switch, an annealing length
     under one episode, a coefficient that is not a finite number)."""
     check_switch("shaping", config.shaping)
-    anneal = config.shape_anneal_episodes
-    if isinstance(anneal, bool) or not isinstance(anneal, int) or anneal < 1:
-        raise ValueError(f"shape_anneal_episodes must be a whole number of episodes, at least 1, got {anneal!r}")
+    check_episodes("shape_anneal_episodes", config.shape_anneal_episodes, 1)
     for name in ("shape_kill", "shape_powerup", "shape_explore"):
         value = getattr(config, name)
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
@@ -381,13 +422,10 @@ class PPOLearner(Learner):
 
     def __init__(self, profile: str = "cpu", seed: int = 0, device: str = "cpu", **overrides) -> None:
         self.config = cfg = make_config(PROFILES, profile, overrides)
-        for name in ("epochs", "minibatches"):
+        for name in ("epochs", "minibatches", "imitate_epochs", "imitate_minibatches"):
             if int(getattr(cfg, name)) < 1:
                 raise ValueError(f"{name} must be at least 1, got {getattr(cfg, name)}")
-        anneal = cfg.lr_anneal_episodes
-        if isinstance(anneal, bool) or not isinstance(anneal, int) or anneal < 0:
-            raise ValueError(f"lr_anneal_episodes must be a whole number of episodes (0: no annealing), got "
-                             f"{anneal!r}")  # fmt: skip
+        check_episodes("lr_anneal_episodes", cfg.lr_anneal_episodes, 0, "0: no annealing")
         check_switch("action_filter", cfg.action_filter)
         if cfg.action_filter:
             self.description = f"{self.description}; with the action filter"
@@ -396,6 +434,11 @@ class PPOLearner(Learner):
             self.description = f"{self.description}; with reward shaping (kills, power-ups, exploration)"
         self.seed = int(seed)
         self.device = resolve_device(device)
+        check_imitation(cfg)
+        if cfg.imitate:
+            self.description = (
+                f"{self.description}; imitating {cfg.imitate} for its first {cfg.imitate_episodes} episodes"
+            )
         check_switch("shared_torso", cfg.shared_torso)
         if cfg.shared_torso:
             self.description = f"{self.description}; one torso for policy and value"
@@ -412,6 +455,7 @@ class PPOLearner(Learner):
         self.history: list[dict] = []  # one row per update (the learner's own curve)
         self.rollout: Rollout | None = None
         self.games = None  # games of the round being played (start_round); None: every slot
+        self.imitating = False  # this round's seats are played by the teacher, and `update` imitates it
 
     # -- Learner hooks ------------------------------------------------------------
 
@@ -425,6 +469,15 @@ class PPOLearner(Learner):
         """A new round: a new rollout (any unused one, as after a run without updates, is dropped)."""
         self.rollout, self.games = None, int(num_episodes)
         self.episodes = int(first_episode) + int(num_episodes)
+        self.imitating = int(first_episode) < self.config.imitate_episodes
+
+    def behaviour(self) -> str | None:
+        """The teacher, in an imitation round."""
+        return self.config.imitate if self.imitating and self.training else None
+
+    def milestones(self) -> list[int]:
+        """Imitation ends where a round ends."""
+        return [self.config.imitate_episodes] if self.config.imitate else []
 
     @torch.no_grad()
     def act(self, obs: Observations, seats: np.ndarray, acting: np.ndarray, streams: GameStreams) -> np.ndarray:
@@ -441,10 +494,14 @@ class PPOLearner(Learner):
             out[acting] = masked(self.policy(x), mask).argmax(-1).cpu().numpy()
             return out
         logits, value = self.heads(x)
-        logits = masked(logits, mask)
-        action = torch.multinomial(torch.softmax(logits, -1), 1, generator=self.act_gen)[:, 0]
-        logp = torch.log_softmax(logits, -1).gather(1, action[:, None])[:, 0]
         value = value[:, 0]
+        if self.imitating:  # the teacher acts (the harness plays its actions, `observe` stores them): no draw
+            action = torch.zeros(len(x), dtype=torch.int64)
+            logp = torch.zeros(len(x))
+        else:
+            logits = masked(logits, mask)
+            action = torch.multinomial(torch.softmax(logits, -1), 1, generator=self.act_gen)[:, 0]
+            logp = torch.log_softmax(logits, -1).gather(1, action[:, None])[:, 0]
         if self.rollout is None:
             B = seats.shape[0]
             shaping = Shaping(self.config, B) if self.config.shaping else None
@@ -465,6 +522,8 @@ class PPOLearner(Learner):
 
     def observe(self, step: TrainStep) -> None:
         if self.training and self.rollout is not None:
+            if self.imitating:
+                self.rollout.executed(step)
             self.rollout.observe(step)
 
     def update(self) -> dict:
@@ -473,7 +532,72 @@ class PPOLearner(Learner):
             return {}
         batch = self.rollout.batch(self.config.gamma, self.config.gae_lambda)
         self.rollout = None
-        return self.learn(batch) if len(batch["action"]) else {}
+        if not len(batch["action"]):
+            return {}
+        return self.imitate(batch) if self.imitating else self.learn(batch)
+
+    def imitate(self, batch: dict[str, np.ndarray]) -> dict:
+        """An imitation round's update, on the teacher's transitions: `imitate_epochs` x `imitate_minibatches` steps of
+        cross-entropy towards the teacher's actions plus `vf_coef` times the value's squared error to the
+        returns, so the critic knows the teacher's returns when PPO takes over. With the action filter, the
+        policy's distribution is the masked one it plays, and a teacher action the filter removes (a teacher
+        that is not filtered) is left out of the cross-entropy: the learner could never take it."""
+        c, dev = self.config, self.device
+        b = {k: torch.from_numpy(v).to(dev) for k, v in batch.items()}
+        n = len(b["action"])
+        self.set_learning_rate()
+        sums = {k: 0.0 for k in ("imitation_loss", "imitation_accuracy", "value_loss", "entropy")}
+        steps = 0
+        for _ in range(c.imitate_epochs):
+            order = torch.randperm(n, generator=self.update_gen).to(dev)
+            for mb in torch.tensor_split(order, min(c.imitate_minibatches, n)):
+                logits, value = self.heads(flat_rows(b["obs"][mb]))
+                safe = b["safe"][mb] if "safe" in b else None
+                log_probs = torch.log_softmax(masked(logits, safe), -1)
+                teacher = b["action"][mb]
+                logp = log_probs.gather(1, teacher[:, None])[:, 0]
+                allowed = (
+                    torch.ones_like(logp, dtype=torch.bool) if safe is None else safe.gather(1, teacher[:, None])[:, 0]
+                )
+                imitation_loss = -logp[allowed].mean() if allowed.any() else logp.new_zeros(())
+                value_loss = 0.5 * ((value[:, 0] - b["return"][mb]) ** 2).mean()
+                loss = imitation_loss + c.vf_coef * value_loss
+                self.optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                nn.utils.clip_grad_norm_(self.params, c.max_grad_norm)
+                self.optimizer.step()
+                with torch.no_grad():
+                    entropy = -(log_probs.exp() * log_probs).sum(-1).mean()
+                    sums["imitation_accuracy"] += float((log_probs.argmax(-1) == teacher).float().mean())
+                for k, v in (("imitation_loss", imitation_loss), ("value_loss", value_loss), ("entropy", entropy)):
+                    sums[k] += float(v.detach())
+                steps += 1
+        return self.record(batch, n, sums, steps)
+
+    def set_learning_rate(self) -> None:
+        """With `lr_anneal_episodes`, the rate at the round's first episode."""
+        c = self.config
+        if c.lr_anneal_episodes:
+            first = self.episodes - (self.games or 0)  # the round's first episode
+            for group in self.optimizer.param_groups:
+                group["lr"] = c.learning_rate * max(0.0, 1.0 - first / c.lr_anneal_episodes)
+
+    def record(self, batch: dict[str, np.ndarray], n: int, sums: dict[str, float], steps: int) -> dict:
+        """The update's row of the learner's curve: counters, the mean of each summed figure, the value's
+        explained variance, and the options' own figures."""
+        self.updates += 1
+        self.gradient_steps += steps
+        returns, values = batch["return"], batch["value"]
+        spread = float(np.var(returns))
+        row = {"updates": self.updates, "episodes": self.episodes, "gradient_steps": self.gradient_steps,
+               "samples": n, **{k: v / steps for k, v in sums.items()},
+               "explained_variance": None if spread == 0 else 1 - float(np.var(returns - values)) / spread}  # fmt: skip
+        if self.config.lr_anneal_episodes:  # the rate this update used (only when annealed: the row is unchanged)
+            row["learning_rate"] = self.optimizer.param_groups[0]["lr"]
+        if "shaped" in batch:  # the mean shaped reward per transition (only with shaping on: the row is unchanged)
+            row["shaped_reward"] = float(batch["shaped"].astype(np.float64).mean())
+        self.history.append(row)
+        return row
 
     def learn(self, batch: dict[str, np.ndarray]) -> dict:
         """PPO's update on one rollout's transitions (`Rollout.batch`); its losses and statistics."""
@@ -482,10 +606,7 @@ class PPOLearner(Learner):
             raise ValueError("with the action filter on, learn needs each transition's mask (the batch's 'safe')")
         b = {k: torch.from_numpy(v).to(dev) for k, v in batch.items()}
         n = len(b["action"])
-        if c.lr_anneal_episodes:
-            first = self.episodes - (self.games or 0)  # the round's first episode
-            for group in self.optimizer.param_groups:
-                group["lr"] = c.learning_rate * max(0.0, 1.0 - first / c.lr_anneal_episodes)
+        self.set_learning_rate()
         params = self.params
         sums = {k: 0.0 for k in ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction")}
         steps = 0
@@ -515,19 +636,7 @@ class PPOLearner(Learner):
                 for k, v in (("policy_loss", policy_loss), ("value_loss", value_loss), ("entropy", entropy)):
                     sums[k] += float(v.detach())
                 steps += 1
-        self.updates += 1
-        self.gradient_steps += steps
-        returns, values = batch["return"], batch["value"]
-        spread = float(np.var(returns))
-        row = {"updates": self.updates, "episodes": self.episodes, "gradient_steps": self.gradient_steps,
-               "samples": n, **{k: v / steps for k, v in sums.items()},
-               "explained_variance": None if spread == 0 else 1 - float(np.var(returns - values)) / spread}  # fmt: skip
-        if c.lr_anneal_episodes:  # the rate this update used (only when annealed: the row is unchanged)
-            row["learning_rate"] = self.optimizer.param_groups[0]["lr"]
-        if "shaped" in batch:  # the mean shaped reward per transition (only with shaping on: the row is unchanged)
-            row["shaped_reward"] = float(batch["shaped"].astype(np.float64).mean())
-        self.history.append(row)
-        return row
+        return self.record(batch, n, sums, steps)
 
     # -- evaluation, curves and checkpoints ------------------------------------------
 

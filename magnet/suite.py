@@ -263,9 +263,11 @@ def _train_group(file: _SuiteFile, group: dict, known_agents: set[str]) -> Train
     also = group.get("eval_also", [])
     if not isinstance(also, list) or not all(isinstance(t, str) and t.split(":")[0] in known_agents for t in also):
         raise file.fail("eval_also", f"eval_also must be a list of known agents' team specs, got {also!r}", "train")
+    from .harness.settings import SELF
+
     pool = group.get("pool")
     if pool is not None and (not isinstance(pool, list) or not all(
-            isinstance(t, str) and (t == "self" or t.split(":")[0] in known_agents) for t in pool)):  # fmt: skip
+            isinstance(t, str) and (t == SELF or t.split(":")[0] in known_agents) for t in pool)):  # fmt: skip
         raise file.fail("pool", f"pool must be a list of known agents' team specs and self, got {pool!r}", "train")
     if type(group.get("pool_snapshots", 8)) is not int:
         raise file.fail("pool_snapshots", "pool_snapshots must be a whole number", "train")

@@ -131,6 +131,20 @@ def test_the_figures_draw_the_levels_as_labelled_lines(stored):
     }  # fmt: skip
 
 
+def test_a_filtered_figure_draws_the_filtered_levels_and_the_filtered_heuristic():
+    """The stored cpu levels (results/cpu/levels.csv, filtered teams included), drawn for a filtered learner."""
+    levels = read_levels(Path(__file__).resolve().parents[1] / "results", "cpu")
+    fig, ax = plt.subplots()
+    level_lines(ax, levels, filtered=True)
+    labels = [line.get_label() for line in ax.get_lines()]
+    plt.close(fig)
+    names = ["static", "dodger", "filtered:agent=static", "filtered:agent=dodger", "filtered:agent=heuristic"]
+    assert [float(label.rpartition(", ")[2].rstrip("%")) for label in labels] == [
+        round(level(levels, name)["win"], 1) for name in names
+    ]
+    assert labels[-1].startswith("level: filtered heuristic (heuristic), ")
+
+
 def test_untrained_learners_do_not_pass_the_gate_and_their_claims_are_not_testable(stored):
     results = stored["results"]
     levels = read_levels(results, "smoke")

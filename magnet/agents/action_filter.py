@@ -360,7 +360,11 @@ class FilteredAgent(Agent):
 
     def act(self, obs: Observations, seats: np.ndarray, acting: np.ndarray, streams: GameStreams) -> np.ndarray:
         actions = np.asarray(self.agent.act(obs, seats, acting, streams), dtype=np.int64)
-        out = np.where(acting, replace_unsafe(actions, safe_actions(obs, seats)), actions)
+        out = actions.copy()
+        g, j = np.nonzero(acting)  # only the acting seats are searched: finished games and the dead cost nothing
+        if g.size:
+            safe = safe_actions(obs, np.asarray(seats)[g, j][:, None], games=g)
+            out[g, j] = replace_unsafe(actions[g, j][:, None], safe)[:, 0]
         self.replaced += int((out != actions).sum())
         return out
 

@@ -17,11 +17,10 @@ from collections.abc import Callable
 
 import numpy as np
 
-from .. import agents as registry
 from ..agents import Agent, Learner
+from .evaluation import named
 from .seeding import POOL, TRAINING
-
-SELF = "self"  # the pool entry that stands for the learner's own past greedy players
+from .settings import SELF
 
 
 def pool_generator(run_seed: int, first_episode: int) -> np.random.Generator:
@@ -66,11 +65,10 @@ class OpponentPool:
 
     def agent(self, name: str) -> Agent:
         """The agent that plays `name` (made on first use and kept while it can be drawn)."""
+        if not name.startswith(f"{SELF}@"):
+            return named(self.agents, name)
         if name not in self.agents:
-            if name.startswith(f"{SELF}@"):
-                learner = self.rebuild(self.snapshots[int(name.partition("@")[2])])
-                learner.eval()
-                self.agents[name] = learner.greedy_agent()
-            else:
-                self.agents[name] = registry.build(name)
+            learner = self.rebuild(self.snapshots[int(name.partition("@")[2])])
+            learner.eval()
+            self.agents[name] = learner.greedy_agent()
         return self.agents[name]

@@ -75,7 +75,7 @@ def round_teams(
         if isinstance(agent, Learner):
             agent.start_round(first, n)
             name = agent.behaviour()
-            actor = agent if name is None else behaviours.setdefault(f"{t}:{name}", registry.make(name))
+            actor = agent if name is None else behaviours.setdefault(f"{t}:{name}", registry.build(name))
             teams.append(TrainingTeam(agent, actor))
         else:
             teams.append(TrainingTeam(None, agent))

@@ -55,6 +55,24 @@ def _names(text: str) -> tuple[str, ...]:
     return tuple(text.split(","))
 
 
+SELF = "self"  # the pool entry that stands for the learner's own past greedy players (magnet.harness.pool)
+
+
+def check_teams(teams: list[str] | tuple[str, ...], where: str, also: str = "") -> None:
+    """Refuse the team specs of a list (`where` names it) whose agent is not registered or whose config items
+    are malformed; `also` is a name the list may hold besides team specs."""
+    from .. import agents as registry
+
+    known = registry.names()
+    unknown = [team for team in teams if team != also and (not team or team.partition(":")[0] not in known)]
+    if unknown:
+        raise ValueError(f"unknown agent(s) in {where}: {', '.join(map(repr, unknown))}; known agents: "
+                         f"{', '.join(known)}{f', and {also}' if also else ''}")  # fmt: skip
+    for team in teams:
+        if team != also:
+            registry.parse_team(team)
+
+
 @dataclass(frozen=True)
 class TrainSettings:
     """One training run: the learner, its budget by stage, its opponents, its evaluation and its seeds."""
@@ -132,8 +150,6 @@ class TrainSettings:
                                                                     self.task)[0]  # fmt: skip
 
     def check(self) -> TrainSettings:
-        from .. import agents as registry
-
         if self.profile not in PROFILES:
             raise ValueError(f"unknown profile {self.profile!r}; use one of {', '.join(PROFILES)}")
         for name in ("batch_games", "eval_games", "eval_batch"):
@@ -155,30 +171,21 @@ class TrainSettings:
             if self.opponent_learns:
                 raise ValueError("a curriculum is a list of fixed teams; it cannot train against a learning opponent")
             stages = [stage_parts(name, self.task) for name in self.curriculum]  # unknown tasks raise here
-            unknown = [team for team, _ in stages if team.partition(":")[0] not in registry.names()]
-            if unknown:
-                raise ValueError(f"unknown agent(s) in the curriculum: {', '.join(map(repr, unknown))}; known "
-                                 f"agents: {', '.join(registry.names())}")  # fmt: skip
+            check_teams([team for team, _ in stages], "the curriculum")
             for team, task in stages:
-                registry.parse_team(team)  # its config items are well formed
                 if (task in OWN_OUTCOME) != (self.task in OWN_OUTCOME):
                     raise ValueError(f"the curriculum's stage {team}@{task}: a learner's reward rule is set once per "
                                      "run, so the escape task cannot share a curriculum with other tasks")  # fmt: skip
-        also = [team for team in self.eval_also if not team or team.partition(":")[0] not in registry.names()]
-        if also:
-            raise ValueError(f"unknown agent(s) in eval_also: {', '.join(map(repr, also))}; known agents: "
-                             f"{', '.join(registry.names())}")  # fmt: skip
-        for team in self.eval_also:
-            registry.parse_team(team)
+        check_teams(self.eval_also, "eval_also")
         if len({column_slug(team) for team in self.eval_also}) < len(self.eval_also):
             raise ValueError(f"eval_also names a team twice: {', '.join(self.eval_also)}")
-        self._check_pool(registry.names())
+        self._check_pool()
         if not float(self.promote_at) >= 0:
             raise ValueError(f"promote_at must be a win rate of at least 0 (above 1: never promote), got "
                              f"{self.promote_at}")  # fmt: skip
         return self
 
-    def _check_pool(self, known: list[str]) -> None:
+    def _check_pool(self) -> None:
         if self.pool is None:
             return
         if not self.pool:
@@ -186,10 +193,7 @@ class TrainSettings:
         if self.curriculum is not None or self.opponent_learns:
             raise ValueError("a pool replaces the training opponent: it cannot go with a curriculum or a learning "
                              "opponent")  # fmt: skip
-        unknown = [team for team in self.pool if team != "self" and team.partition(":")[0] not in known]
-        if unknown:
-            raise ValueError(f"unknown agent(s) in the pool: {', '.join(map(repr, unknown))}; known agents: "
-                             f"{', '.join(known)}, and self")  # fmt: skip
+        check_teams(self.pool, "the pool", also=SELF)
         if isinstance(self.pool_snapshots, bool) or int(self.pool_snapshots) < 1:
             raise ValueError(f"pool_snapshots must be at least 1, got {self.pool_snapshots}")
 

@@ -38,6 +38,8 @@ LABELS = {
 
 
 LEVELS_DRAWN = ("static", "dodger")  # the reference levels drawn beside the Default line
+# with the filter, the heuristic's filtered level is drawn too (the unfiltered heuristic's is the Default line)
+FILTERED_ALSO = "heuristic"
 FINAL_IQM = (
     " Lines: the mean of the runs' win % at each point, inside the band named above; diamonds just right of the "
     "last point (and the legend's figure): the interquartile mean of the runs' final win % (the mean with 3 runs or "
@@ -128,9 +130,11 @@ def default_line(ax, runs: Runs, label: str = "Default") -> None:
 
 def level_lines(ax, levels: pd.DataFrame | None, filtered: bool = False) -> None:
     """The reference levels a learner must clear (always stop, dodger) as labelled horizontal lines; with
-    `filtered`, beside them the same agents through the action filter (what a filtered learner is judged by)."""
+    `filtered`, beside them the same agents and the heuristic through the action filter (what a filtered learner
+    is judged by)."""
     for shown, color in ((False, "dimgrey"), *(((True, "tab:brown"),) if filtered else ())):
-        for name, style in zip(LEVELS_DRAWN, (":", "-."), strict=True):
+        names = (*LEVELS_DRAWN, FILTERED_ALSO) if shown else LEVELS_DRAWN
+        for name, style in zip(names, (":", "-.", "--")[: len(names)], strict=True):
             row = level(levels, level_name(name, shown))
             if row is None:
                 continue
