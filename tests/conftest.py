@@ -54,6 +54,17 @@ batch_games = 2
 """
 
 
+def trained_and_resumed(settings, path: Path, stop_after: int) -> tuple:
+    """The run trained in one go, and the same run stopped after `stop_after` episodes in `path`, then resumed
+    there: a resumed run must be the uninterrupted one bit for bit."""
+    from magnet.harness.training import train
+
+    torch.set_num_threads(1)
+    full = train(settings)
+    train(settings, out=path, stop_after=stop_after)
+    return full, train(settings, out=path, resume=True)
+
+
 def one_group_suite(group: str) -> str:
     """A suite of one [[train]] table (`group`: its lines) at a smoke scale of one 8-episode run, 4 games a round:
     for the tests of a group's keys."""

@@ -10,13 +10,14 @@ import math
 
 import pytest
 import torch
+from conftest import trained_and_resumed
 
 from baselines.heuristic import HeuristicAgent
 from magnet.agents import make
 from magnet.agents.action_filter import FilteredAgent
 from magnet.harness import TRAINING, game_seeds
 from magnet.harness.play import GameSpec, play_games
-from magnet.harness.training import TrainSettings, train
+from magnet.harness.training import TrainSettings
 
 TEACHER = "filtered:agent=heuristic"
 RUN = dict(episodes=24, batch_games=8, eval_every=8, eval_games=4, opponent="heuristic", seed=3,
@@ -28,12 +29,8 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
-    torch.set_num_threads(1)
-    full = train(TrainSettings("ppo", **RUN))
     path = tmp_path_factory.mktemp("imitation") / "run"
-    train(TrainSettings("ppo", **RUN), out=path, stop_after=8)  # stopped inside the imitation
-    resumed = train(TrainSettings("ppo", **RUN), out=path, resume=True)
-    return full, resumed
+    return trained_and_resumed(TrainSettings("ppo", **RUN), path, stop_after=8)  # stopped inside the imitation
 
 
 def test_imitation_rounds_are_the_teachers_games_game_for_game(runs):

@@ -7,13 +7,14 @@ from __future__ import annotations
 
 import pytest
 import torch
+from conftest import trained_and_resumed
 
 from baselines.ppo import PPOLearner
 from magnet.agents import make
 from magnet.agents.encodings import FLAT_SIZE
 from magnet.harness.checkpoint import list_checkpoints
 from magnet.harness.learners import load_learner
-from magnet.harness.training import TrainSettings, train
+from magnet.harness.training import TrainSettings
 
 RUN = dict(episodes=32, batch_games=8, eval_every=16, eval_games=8, opponent="static", task="escape", seed=4,
            overrides={"shared_torso": True, "hidden": [32, 32]})  # fmt: skip
@@ -23,12 +24,8 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
-    torch.set_num_threads(1)
-    full = train(TrainSettings("ppo", **RUN))
     path = tmp_path_factory.mktemp("torso") / "run"
-    train(TrainSettings("ppo", **RUN), out=path, stop_after=16)
-    resumed = train(TrainSettings("ppo", **RUN), out=path, resume=True)
-    return full, resumed, path
+    return *trained_and_resumed(TrainSettings("ppo", **RUN), path, stop_after=16), path
 
 
 def test_one_torso_is_held_by_both_networks_and_learned_once(runs):
