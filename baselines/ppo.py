@@ -537,40 +537,52 @@ class PPOLearner(Learner):
         return self.imitate(batch) if self.imitating else self.learn(batch)
 
     def imitate(self, batch: dict[str, np.ndarray]) -> dict:
-        """An imitation round's update, on the teacher's transitions: `imitate_epochs` x `imitate_minibatches` steps of
-        cross-entropy towards the teacher's actions plus `vf_coef` times the value's squared error to the
+        """An imitation round's update, on the teacher's transitions: `imitate_epochs` x `imitate_minibatches`
+        steps of cross-entropy towards the teacher's actions plus `vf_coef` times the value's squared error to the
         returns, so the critic knows the teacher's returns when PPO takes over. With the action filter, the
         policy's distribution is the masked one it plays, and a teacher action the filter removes (a teacher
         that is not filtered) is left out of the cross-entropy: the learner could never take it."""
-        c, dev = self.config, self.device
-        b = {k: torch.from_numpy(v).to(dev) for k, v in batch.items()}
-        n = len(b["action"])
+        c = self.config
+        b = {k: torch.from_numpy(v).to(self.device) for k, v in batch.items()}
+
+        def step_loss(mb: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+            logits, value = self.heads(flat_rows(b["obs"][mb]))
+            safe = b["safe"][mb] if "safe" in b else None
+            log_probs = torch.log_softmax(masked(logits, safe), -1)
+            teacher = b["action"][mb]
+            logp = log_probs.gather(1, teacher[:, None])[:, 0]
+            allowed = (
+                torch.ones_like(logp, dtype=torch.bool) if safe is None else safe.gather(1, teacher[:, None])[:, 0]
+            )
+            imitation_loss = -logp[allowed].mean() if allowed.any() else logp.new_zeros(())
+            value_loss = 0.5 * ((value[:, 0] - b["return"][mb]) ** 2).mean()
+            with torch.no_grad():
+                accuracy = (log_probs.argmax(-1) == teacher).float().mean()
+                entropy = -(log_probs.exp() * log_probs).sum(-1).mean()
+            figures = {"imitation_loss": imitation_loss, "imitation_accuracy": accuracy, "value_loss": value_loss,
+                       "entropy": entropy}  # fmt: skip
+            return imitation_loss + c.vf_coef * value_loss, figures
+
+        return self.optimise(batch, c.imitate_epochs, c.imitate_minibatches, step_loss)
+
+    def optimise(self, batch: dict[str, np.ndarray], epochs: int, minibatches: int, step_loss) -> dict:
+        """`epochs` passes of `minibatches` shuffled minibatches over the batch's transitions, one clipped Adam step
+        on `step_loss(minibatch indices)`'s loss each (the rate of the round's first episode, when annealed); the
+        update's losses row, with the mean of each figure `step_loss` returns beside its loss."""
+        n = len(batch["action"])
         self.set_learning_rate()
-        sums = {k: 0.0 for k in ("imitation_loss", "imitation_accuracy", "value_loss", "entropy")}
+        sums: dict[str, float] = {}
         steps = 0
-        for _ in range(c.imitate_epochs):
-            order = torch.randperm(n, generator=self.update_gen).to(dev)
-            for mb in torch.tensor_split(order, min(c.imitate_minibatches, n)):
-                logits, value = self.heads(flat_rows(b["obs"][mb]))
-                safe = b["safe"][mb] if "safe" in b else None
-                log_probs = torch.log_softmax(masked(logits, safe), -1)
-                teacher = b["action"][mb]
-                logp = log_probs.gather(1, teacher[:, None])[:, 0]
-                allowed = (
-                    torch.ones_like(logp, dtype=torch.bool) if safe is None else safe.gather(1, teacher[:, None])[:, 0]
-                )
-                imitation_loss = -logp[allowed].mean() if allowed.any() else logp.new_zeros(())
-                value_loss = 0.5 * ((value[:, 0] - b["return"][mb]) ** 2).mean()
-                loss = imitation_loss + c.vf_coef * value_loss
+        for _ in range(epochs):
+            order = torch.randperm(n, generator=self.update_gen).to(self.device)
+            for mb in torch.tensor_split(order, min(minibatches, n)):
+                loss, figures = step_loss(mb)
                 self.optimizer.zero_grad(set_to_none=True)
                 loss.backward()
-                nn.utils.clip_grad_norm_(self.params, c.max_grad_norm)
+                nn.utils.clip_grad_norm_(self.params, self.config.max_grad_norm)
                 self.optimizer.step()
-                with torch.no_grad():
-                    entropy = -(log_probs.exp() * log_probs).sum(-1).mean()
-                    sums["imitation_accuracy"] += float((log_probs.argmax(-1) == teacher).float().mean())
-                for k, v in (("imitation_loss", imitation_loss), ("value_loss", value_loss), ("entropy", entropy)):
-                    sums[k] += float(v.detach())
+                for k, v in figures.items():
+                    sums[k] = sums.get(k, 0.0) + float(v.detach())
                 steps += 1
         return self.record(batch, n, sums, steps)
 
@@ -601,42 +613,32 @@ class PPOLearner(Learner):
 
     def learn(self, batch: dict[str, np.ndarray]) -> dict:
         """PPO's update on one rollout's transitions (`Rollout.batch`); its losses and statistics."""
-        c, dev = self.config, self.device
+        c = self.config
         if c.action_filter and "safe" not in batch:
             raise ValueError("with the action filter on, learn needs each transition's mask (the batch's 'safe')")
-        b = {k: torch.from_numpy(v).to(dev) for k, v in batch.items()}
-        n = len(b["action"])
-        self.set_learning_rate()
-        params = self.params
-        sums = {k: 0.0 for k in ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction")}
-        steps = 0
-        for _ in range(c.epochs):
-            order = torch.randperm(n, generator=self.update_gen).to(dev)
-            for mb in torch.tensor_split(order, min(c.minibatches, n)):
-                logits, value = self.heads(flat_rows(b["obs"][mb]))
-                logits = masked(logits, b["safe"][mb] if "safe" in b else None)
-                log_probs = torch.log_softmax(logits, -1)
-                logp = log_probs.gather(1, b["action"][mb][:, None])[:, 0]
-                entropy = -(log_probs.exp() * log_probs).sum(-1).mean()
-                log_ratio = logp - b["logp"][mb]
-                ratio = log_ratio.exp()
-                adv = b["advantage"][mb]
-                if c.norm_adv and len(mb) > 1:
-                    adv = (adv - adv.mean()) / (adv.std() + 1e-8)
-                policy_loss = torch.max(-adv * ratio, -adv * ratio.clamp(1 - c.clip_coef, 1 + c.clip_coef)).mean()
-                value_loss = 0.5 * ((value[:, 0] - b["return"][mb]) ** 2).mean()
-                loss = policy_loss - c.ent_coef * entropy + c.vf_coef * value_loss
-                self.optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                nn.utils.clip_grad_norm_(params, c.max_grad_norm)
-                self.optimizer.step()
-                with torch.no_grad():
-                    sums["approx_kl"] += float(((ratio - 1) - log_ratio).mean())  # the k3 estimator
-                    sums["clip_fraction"] += float(((ratio - 1).abs() > c.clip_coef).float().mean())
-                for k, v in (("policy_loss", policy_loss), ("value_loss", value_loss), ("entropy", entropy)):
-                    sums[k] += float(v.detach())
-                steps += 1
-        return self.record(batch, n, sums, steps)
+        b = {k: torch.from_numpy(v).to(self.device) for k, v in batch.items()}
+
+        def step_loss(mb: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+            logits, value = self.heads(flat_rows(b["obs"][mb]))
+            logits = masked(logits, b["safe"][mb] if "safe" in b else None)
+            log_probs = torch.log_softmax(logits, -1)
+            logp = log_probs.gather(1, b["action"][mb][:, None])[:, 0]
+            entropy = -(log_probs.exp() * log_probs).sum(-1).mean()
+            log_ratio = logp - b["logp"][mb]
+            ratio = log_ratio.exp()
+            adv = b["advantage"][mb]
+            if c.norm_adv and len(mb) > 1:
+                adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+            policy_loss = torch.max(-adv * ratio, -adv * ratio.clamp(1 - c.clip_coef, 1 + c.clip_coef)).mean()
+            value_loss = 0.5 * ((value[:, 0] - b["return"][mb]) ** 2).mean()
+            with torch.no_grad():
+                approx_kl = ((ratio - 1) - log_ratio).mean()  # the k3 estimator
+                clip_fraction = ((ratio - 1).abs() > c.clip_coef).float().mean()
+            figures = {"policy_loss": policy_loss, "value_loss": value_loss, "entropy": entropy,
+                       "approx_kl": approx_kl, "clip_fraction": clip_fraction}  # fmt: skip
+            return policy_loss - c.ent_coef * entropy + c.vf_coef * value_loss, figures
+
+        return self.optimise(batch, c.epochs, c.minibatches, step_loss)
 
     # -- evaluation, curves and checkpoints ------------------------------------------
 
