@@ -46,6 +46,13 @@ learned from the executed actions: `imitate_epochs` x `imitate_minibatches` step
 towards them (under the filter's mask) plus `vf_coef` times the value's squared error to the rounds' returns.
 PPO's own rounds follow from the same weights and optimiser. Rounds never straddle `imitate_episodes`, and an
 imitation round keeps no more state than a PPO round, so a resumed run is the uninterrupted one.
+
+`kickstart` (off by default, in no suite) keeps a teacher in PPO's loss (docs/PROTOCOL.md#ppo-kickstart): the learner
+plays, and at every state its seats act in, the team spec `kickstart` is asked what it would play there. PPO's
+loss adds `kickstart_coef` times the policy's cross-entropy towards that action (under the filter's mask, an
+action the filter removes left out), the weight falling linearly to 0 at episode `kickstart_episodes` (a round
+takes the weight of its first episode). The teacher draws from a copy of the games' streams, so asking it
+changes no game; its memory is reset with the round's games, so a checkpoint holds none of it.
 """
 
 from __future__ import annotations
@@ -58,7 +65,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from magnet.agents import Agent, GameStreams, Learner, TrainStep, parse_team
+from magnet.agents import Agent, GameStreams, Learner, TrainStep, build, parse_team
 from magnet.agents.encodings import FLAT_DIVISOR, FLAT_SIZE, flat_numerators
 from magnet.agents.learning import (
     acting_rows,
@@ -120,6 +127,12 @@ class PPOConfig:
     imitate_episodes: int = 0
     imitate_epochs: int = 4  # an imitation round's passes over its transitions: supervised steps, smaller and more
     imitate_minibatches: int = 64  # than PPO's, since cross-entropy towards fixed targets is safe to take often
+    # Kickstarting, an addition (module docstring): "" none, else a team spec asked for its action wherever the
+    # learner's seats act; PPO's loss adds `kickstart_coef` (falling linearly to 0 at `kickstart_episodes`) times
+    # the cross-entropy towards it
+    kickstart: str = ""
+    kickstart_coef: float = 1.0
+    kickstart_episodes: int = 0
 
 
 # Not one of the paper's agents, so no `paper` profile: `cpu` is the only one.
@@ -252,10 +265,11 @@ class Rollout:
     where no seat acts (every game over or every learner dead) are not stored: nothing acts after them.
     Observations are kept only for the seats that acted, step by step in the order `np.nonzero` gives, which
     is the order in which the dense mask `valid` selects them. With `shaping`, each transition's shaped reward
-    is kept beside the game's (`shaped`) and the two are summed for GAE.
+    is kept beside the game's (`shaped`) and the two are summed for GAE. With `teacher`, the kickstarting
+    teacher's action at each transition's state is kept beside the learner's (`teacher`).
     """
 
-    def __init__(self, slots: int, games: int, shaping: Shaping | None = None) -> None:
+    def __init__(self, slots: int, games: int, shaping: Shaping | None = None, teacher: bool = False) -> None:
         shape = (MAX_STEPS, slots, 2)
         self.valid = np.zeros(shape, np.bool_)  # the seat acted at this step: a transition starts here
         self.action = np.zeros(shape, np.int64)
@@ -272,11 +286,13 @@ class Rollout:
         self.steps = 0
         self.shaping = shaping
         self.shaped = None if shaping is None else np.zeros(shape, np.float32)  # the shaped part of the reward
+        self.teacher = np.zeros(shape, np.int64) if teacher else None  # the kickstarting teacher's actions
 
     def add(self, acting: np.ndarray, obs: np.ndarray, action: np.ndarray, logp: np.ndarray, value: np.ndarray,
-            safe: np.ndarray | None = None):  # fmt: skip
+            safe: np.ndarray | None = None, teacher: np.ndarray | None = None):  # fmt: skip
         """The transitions that start at the current step (`acting` bool[slots, 2], the others per acting seat;
-        `safe` the action filter's mask they were drawn under, if any)."""
+        `safe` the action filter's mask they were drawn under, `teacher` the kickstarting teacher's actions, if
+        any)."""
         t = self.steps
         if t >= MAX_STEPS:
             raise RuntimeError(f"a round longer than the game's {MAX_STEPS} steps")
@@ -285,6 +301,8 @@ class Rollout:
         if safe is not None:
             self.safe.append(safe)
         self.action[t][acting], self.logp[t][acting], self.value[t][acting] = action, logp, value
+        if teacher is not None:
+            self.teacher[t][acting] = teacher
         self.open[acting] = t
         self.steps += 1
 
@@ -335,6 +353,8 @@ class Rollout:
             out["safe"] = np.concatenate(self.safe)
         if self.shaped is not None:
             out["shaped"] = self.shaped[:T][valid]  # not learned from (it is in `return`): for the curve
+        if self.teacher is not None:
+            out["teacher"] = self.teacher[:T][valid]
         return out
 
 
@@ -363,19 +383,53 @@ def check_episodes(name: str, value: object, minimum: int, zero: str = "") -> No
         raise ValueError(f"{name} must be a whole number of episodes, {allowed}, got {value!r}")
 
 
-def check_imitation(config: PPOConfig) -> None:
-    """Refuse an imitation warm start that cannot mean what it says: a length without a teacher or the reverse,
-    or a teacher that is no team spec of the registry."""
-    check_episodes("imitate_episodes", config.imitate_episodes, 0, "0: no imitation")
-    if not isinstance(config.imitate, str):
-        raise ValueError(f"imitate must be a team spec (a string), got {config.imitate!r}")
-    if bool(config.imitate) != bool(config.imitate_episodes):
+def check_teacher(config: PPOConfig, key: str, length: str, meaning: str) -> None:
+    """Refuse a teacher (`imitate`, `kickstart`) that cannot mean what it says: a length without a teacher or the
+    reverse, or a teacher that is no team spec of the registry (refused now, not at the first round)."""
+    teacher, episodes = getattr(config, key), getattr(config, length)
+    check_episodes(length, episodes, 0, f"0: {key} off")
+    if not isinstance(teacher, str):
+        raise ValueError(f"{key} must be a team spec (a string), got {teacher!r}")
+    if bool(teacher) != bool(episodes):
         raise ValueError(
-            "imitate and imitate_episodes go together (a teacher's team spec and how many episodes it plays), got "
-            f"imitate={config.imitate!r}, imitate_episodes={config.imitate_episodes}"
+            f"{key} and {length} go together (a teacher's team spec and {meaning}), got {key}={teacher!r}, "
+            f"{length}={episodes}"
         )
-    if config.imitate:
-        parse_team(config.imitate)  # an unknown agent or a malformed spec is refused now, not at the first round
+    if teacher:
+        parse_team(teacher)
+
+
+def check_number(name: str, value: object, at_least: float | None = None) -> None:
+    """Refuse a coefficient that is not a finite number (or is under `at_least`)."""
+    bad = isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value)
+    if bad or (at_least is not None and value < at_least):
+        floor = "" if at_least is None else f" of at least {at_least:g}"
+        raise ValueError(f"{name} must be a finite number{floor}, got {value!r}")
+
+
+def kickstart_weight(config: PPOConfig, first_episode: int) -> float:
+    """The teacher's weight in PPO's loss for a round that starts at `first_episode`: `kickstart_coef` at episode
+    0, linearly down to 0 at `kickstart_episodes`, 0 after (and without kickstarting)."""
+    if not config.kickstart:
+        return 0.0
+    return float(config.kickstart_coef) * max(0.0, 1.0 - int(first_episode) / config.kickstart_episodes)
+
+
+def toward(log_probs: torch.Tensor, actions: torch.Tensor, safe: torch.Tensor | None):
+    """The cross-entropy of the (masked) policy `log_probs` towards a teacher's `actions`, leaving out the actions
+    the filter's mask `safe` removes (the learner could never take them), and the argmax's agreement with them."""
+    logp = log_probs.gather(1, actions[:, None])[:, 0]
+    allowed = torch.ones_like(logp, dtype=torch.bool) if safe is None else safe.gather(1, actions[:, None])[:, 0]
+    loss = -logp[allowed].mean() if allowed.any() else logp.new_zeros(())
+    with torch.no_grad():
+        agreement = (log_probs.argmax(-1) == actions).float().mean()
+    return loss, agreement
+
+
+def shadow_streams(streams: GameStreams) -> GameStreams:
+    """A copy of the games' streams for an agent that is only asked (the kickstarting teacher): its draws change
+    no game."""
+    return GameStreams(streams.mt.copy(), streams.pos.copy())
 
 
 def check_shaping(config: PPOConfig) -> None:
@@ -384,9 +438,7 @@ def check_shaping(config: PPOConfig) -> None:
     check_switch("shaping", config.shaping)
     check_episodes("shape_anneal_episodes", config.shape_anneal_episodes, 1)
     for name in ("shape_kill", "shape_powerup", "shape_explore"):
-        value = getattr(config, name)
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
-            raise ValueError(f"{name} must be a finite number, got {value!r}")
+        check_number(name, getattr(config, name))
 
 
 class PPOGreedy(Agent):
@@ -434,7 +486,15 @@ class PPOLearner(Learner):
             self.description = f"{self.description}; with reward shaping (kills, power-ups, exploration)"
         self.seed = int(seed)
         self.device = resolve_device(device)
-        check_imitation(cfg)
+        check_teacher(cfg, "imitate", "imitate_episodes", "how many episodes it plays")
+        check_teacher(cfg, "kickstart", "kickstart_episodes", "the episode its weight falls to 0 at")
+        check_number("kickstart_coef", cfg.kickstart_coef, at_least=0)
+        self.teacher = build(cfg.kickstart) if cfg.kickstart else None
+        if cfg.kickstart:
+            self.description = (
+                f"{self.description}; kickstarted by {cfg.kickstart} (weight {cfg.kickstart_coef} falling to 0 at "
+                f"episode {cfg.kickstart_episodes})"
+            )
         if cfg.imitate:
             self.description = (
                 f"{self.description}; imitating {cfg.imitate} for its first {cfg.imitate_episodes} episodes"
@@ -456,6 +516,7 @@ class PPOLearner(Learner):
         self.rollout: Rollout | None = None
         self.games = None  # games of the round being played (start_round); None: every slot
         self.imitating = False  # this round's seats are played by the teacher, and `update` imitates it
+        self.kick = 0.0  # this round's kickstarting weight: above 0, the teacher is asked wherever a seat acts
 
     # -- Learner hooks ------------------------------------------------------------
 
@@ -470,6 +531,9 @@ class PPOLearner(Learner):
         self.rollout, self.games = None, int(num_episodes)
         self.episodes = int(first_episode) + int(num_episodes)
         self.imitating = int(first_episode) < self.config.imitate_episodes
+        self.kick = 0.0 if self.imitating else kickstart_weight(self.config, first_episode)
+        if self.kick:
+            self.teacher.reset(np.arange(int(num_episodes)))
 
     def behaviour(self) -> str | None:
         """The teacher, in an imitation round."""
@@ -505,9 +569,12 @@ class PPOLearner(Learner):
         if self.rollout is None:
             B = seats.shape[0]
             shaping = Shaping(self.config, B) if self.config.shaping else None
-            self.rollout = Rollout(B, B if self.games is None else self.games, shaping)
+            self.rollout = Rollout(B, B if self.games is None else self.games, shaping, teacher=bool(self.kick))
+        teacher = None
+        if self.kick:
+            teacher = np.asarray(self.teacher.act(obs, seats, acting, shadow_streams(streams)), np.int64)[acting]
         chosen = action.cpu().numpy()
-        self.rollout.add(acting, numerators, chosen, logp.cpu().numpy(), value.cpu().numpy(), safe)
+        self.rollout.add(acting, numerators, chosen, logp.cpu().numpy(), value.cpu().numpy(), safe, teacher)
         if self.rollout.shaping is not None:
             self.rollout.shaping.stand(obs, seats, acting)
         out[acting] = chosen
@@ -549,15 +616,9 @@ class PPOLearner(Learner):
             logits, value = self.heads(flat_rows(b["obs"][mb]))
             safe = b["safe"][mb] if "safe" in b else None
             log_probs = torch.log_softmax(masked(logits, safe), -1)
-            teacher = b["action"][mb]
-            logp = log_probs.gather(1, teacher[:, None])[:, 0]
-            allowed = (
-                torch.ones_like(logp, dtype=torch.bool) if safe is None else safe.gather(1, teacher[:, None])[:, 0]
-            )
-            imitation_loss = -logp[allowed].mean() if allowed.any() else logp.new_zeros(())
+            imitation_loss, accuracy = toward(log_probs, b["action"][mb], safe)
             value_loss = 0.5 * ((value[:, 0] - b["return"][mb]) ** 2).mean()
             with torch.no_grad():
-                accuracy = (log_probs.argmax(-1) == teacher).float().mean()
                 entropy = -(log_probs.exp() * log_probs).sum(-1).mean()
             figures = {"imitation_loss": imitation_loss, "imitation_accuracy": accuracy, "value_loss": value_loss,
                        "entropy": entropy}  # fmt: skip
@@ -606,6 +667,8 @@ class PPOLearner(Learner):
                "explained_variance": None if spread == 0 else 1 - float(np.var(returns - values)) / spread}  # fmt: skip
         if self.config.lr_anneal_episodes:  # the rate this update used (only when annealed: the row is unchanged)
             row["learning_rate"] = self.optimizer.param_groups[0]["lr"]
+        if "teacher" in batch:  # the kickstarting weight this update used (only while above 0)
+            row["kickstart_weight"] = self.kick
         if "shaped" in batch:  # the mean shaped reward per transition (only with shaping on: the row is unchanged)
             row["shaped_reward"] = float(batch["shaped"].astype(np.float64).mean())
         self.history.append(row)
@@ -636,7 +699,12 @@ class PPOLearner(Learner):
                 clip_fraction = ((ratio - 1).abs() > c.clip_coef).float().mean()
             figures = {"policy_loss": policy_loss, "value_loss": value_loss, "entropy": entropy,
                        "approx_kl": approx_kl, "clip_fraction": clip_fraction}  # fmt: skip
-            return policy_loss - c.ent_coef * entropy + c.vf_coef * value_loss, figures
+            loss = policy_loss - c.ent_coef * entropy + c.vf_coef * value_loss
+            if "teacher" in b:  # kickstarting: the teacher's actions at the same states, weighted for this round
+                kick_loss, agreement = toward(log_probs, b["teacher"][mb], b["safe"][mb] if "safe" in b else None)
+                figures |= {"kickstart_loss": kick_loss, "teacher_agreement": agreement}
+                loss = loss + self.kick * kick_loss
+            return loss, figures
 
         return self.optimise(batch, c.epochs, c.minibatches, step_loss)
 

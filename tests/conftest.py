@@ -65,6 +65,14 @@ def trained_and_resumed(settings, path: Path, stop_after: int) -> tuple:
     return full, train(settings, out=path, resume=True)
 
 
+def assert_same_ppo_run(full, resumed) -> None:
+    """Two PPO runs are one: the same weights bit for bit, the same losses history and the same episodes."""
+    for a, b in zip(full.learner.params, resumed.learner.params, strict=True):
+        assert torch.equal(a, b)
+    assert full.learner.history == resumed.learner.history
+    assert full.episodes.equals(resumed.episodes)
+
+
 def one_group_suite(group: str) -> str:
     """A suite of one [[train]] table (`group`: its lines) at a smoke scale of one 8-episode run, 4 games a round:
     for the tests of a group's keys."""

@@ -9,8 +9,7 @@ from __future__ import annotations
 import math
 
 import pytest
-import torch
-from conftest import trained_and_resumed
+from conftest import assert_same_ppo_run, trained_and_resumed
 
 from baselines.heuristic import HeuristicAgent
 from magnet.agents import make
@@ -58,11 +57,7 @@ def test_imitation_updates_learn_the_teachers_actions_then_ppo_takes_over(runs):
 
 
 def test_the_run_resumed_inside_the_imitation_is_the_uninterrupted_one(runs):
-    full, resumed = runs
-    for a, b in zip(full.learner.params, resumed.learner.params, strict=True):
-        assert torch.equal(a, b)
-    assert full.learner.history == resumed.learner.history
-    assert full.episodes.equals(resumed.episodes)
+    assert_same_ppo_run(*runs)
 
 
 @pytest.mark.parametrize(
