@@ -19,6 +19,14 @@ def test_the_measurement_runs_in_a_fresh_process_and_its_parts_add_up():
     assert len(got["digest"]) == 64 and len(got["history"]) == 2  # two rounds, one update each
 
 
+def test_the_chosen_configuration_is_what_the_measured_loop_trains():
+    """The fast configuration the benchmark claims the target for reaches the learner the loop times."""
+    got = ppo_compare.measure(ppo_compare.ROOT, 4, 1, ppo_compare.CHOSEN)
+    assert got["timed"]["overrides"] == {"action_filter": True} | ppo_compare.CHOSEN
+    parts = ppo_compare.per_step(got["timed"])
+    assert sum(v for k, v in parts.items() if k != "total") == pytest.approx(parts["total"], rel=1e-3, abs=0.05)
+
+
 def test_a_base_outside_the_history_is_named_and_nothing_is_measured(monkeypatch):
     monkeypatch.setenv("MAGNET_BENCH_BASE", "no-such-commit-0123")
     figures = ppo_compare.run(quick=True)
