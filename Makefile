@@ -22,6 +22,7 @@ help:
 	@echo "make table1 | figure-baselines | figure-modules | figure-graph-evaluation | figure-graph-loss | figure-graph-vis | paper  [SCALE=...] [WORKERS=N]"
 	@echo "make table1-fight | figure-baselines-fight [SCALE=...]  Table 1 and Fig. 2a on the near fight against always stop, gated by rung (f)"
 	@echo "make figure-ppo [SCALE=...]   PPO against the heuristic team (an addition to the paper's agents)"
+	@echo "make figure-ppo-long [SCALE=...]  PPO's long kickstarted runs against the heuristic team (an addition)"
 	@echo "make update-ratio [SCALE=...] DQN's learning per core-second at four update-to-data ratios"
 	@echo "make levels  reference levels: static, mover, random, dodger, heuristic, filtered and not, vs the heuristic team [SCALE=...]"
 	@echo "make ladder  the learning ladder: which rung each learner reaches (escape, > always stop, > dodger, > 50%) [SCALE=cpu]"
@@ -68,11 +69,11 @@ SCALE ?= cpu
 WORKERS ?=
 SUITE_ARGS = --scale $(SCALE) $(if $(WORKERS),--workers $(WORKERS))
 PAPER_SUITES := table1 figure-baselines figure-modules figure-graph-evaluation figure-graph-loss figure-graph-vis
-.PHONY: table1 table1-fight figure-baselines figure-baselines-fight figure-modules figure-graph-evaluation figure-graph-loss figure-graph-vis levels ladder figure-ppo update-ratio paper smoke smoke-update
-# figure-ppo: PPO, an addition to the paper's agents (docs/PROTOCOL.md#ppo-suite); table1-fight and
+.PHONY: table1 table1-fight figure-baselines figure-baselines-fight figure-modules figure-graph-evaluation figure-graph-loss figure-graph-vis levels ladder figure-ppo figure-ppo-long update-ratio paper smoke smoke-update
+# figure-ppo, figure-ppo-long: PPO, an addition to the paper's agents (docs/PROTOCOL.md#ppo-suite, #ppo-kickstart); table1-fight and
 # figure-baselines-fight: Table 1 and Fig. 2a on the near fight, where the graph reaches the decisions at the cpu
 # scale (docs/PROTOCOL.md#table1-fight)
-table1 table1-fight figure-baselines figure-baselines-fight figure-modules figure-graph-evaluation figure-graph-loss figure-graph-vis levels ladder figure-ppo update-ratio: $(STAMP)
+table1 table1-fight figure-baselines figure-baselines-fight figure-modules figure-graph-evaluation figure-graph-loss figure-graph-vis levels ladder figure-ppo figure-ppo-long update-ratio: $(STAMP)
 	$(PY) -m magnet.cli suite $@ $(SUITE_ARGS)
 
 paper: $(STAMP)

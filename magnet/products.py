@@ -39,6 +39,7 @@ PRODUCTS: dict[str, Product] = {
         Product("levels", ("suite", "runs", "budget", "scale", "out"), listed=False),  # REPORT.md's own section
         Product("ladder", ("suite", "runs", "scale", "out")),
         Product("figure-ppo", ("suite", "runs", "budget", "scale", "out", "results")),
+        Product("figure-ppo-long", ("suite", "runs", "budget", "scale", "out", "results")),
         Product("update-ratio", ("suite", "runs", "budget", "scale", "out")),
     )
 }

@@ -52,9 +52,10 @@ def test_the_ppo_report_judges_each_run_against_its_untrained_self_and_keeps_the
     assert len({u.out for u in units}) == 4  # the groups' runs are apart: a tag from each label in the key
     assert {u.key for u in units} == {f"ppo-vs-mover-{tag}-seed{k}" for tag in ("ppo-action-filter", "ppo")
                                          for k in (0, 1)}  # fmt: skip
-    written = write_products(suite, "smoke", results)["written"]["figure-ppo"]
     out = results / "smoke"
-    assert {p.rsplit("/", 1)[1] for p in written} == {"figure-ppo.png", "figure-ppo.pdf", "ppo.md", "ppo.csv", PPO_BEST}
+    assert (out / PPO_BEST).is_file()  # kept by the suite's run, where none was kept before
+    written = write_products(suite, "smoke", results)["written"]["figure-ppo"]
+    assert {p.rsplit("/", 1)[1] for p in written} == {"figure-ppo.png", "figure-ppo.pdf", "ppo.md", "ppo.csv"}
     rows = pd.read_csv(out / "ppo.csv")
     assert sorted(zip(rows["group"], rows["seed"], strict=True)) == sorted(
         (g, s) for g in ("PPO", "PPO + action filter") for s in (3, 4)
@@ -107,3 +108,47 @@ def test_ppo_best_is_the_kept_file_and_plays_from_any_folder(tmp_path, monkeypat
     monkeypatch.chdir(tmp_path)
     summary = evaluate_agent(make("ppo-best"), make("static"), games=2, batch=2)
     assert summary["games"] == 2
+
+
+LONG = """
+[suite]
+name = "tinylong"
+produces = ["figure-ppo-long"]
+seed = 1
+
+[[train]]
+label = "PPO kickstarted"
+agents = ["ppo"]
+opponent = "mover"
+config = {action_filter = true, hidden = [16, 16], kickstart = "filtered:agent=heuristic", kickstart_episodes = 8}
+eval_also = ["filtered:agent=heuristic"]
+
+[scale.smoke]
+episodes = 8
+seeds = 1
+eval_games = 8
+eval_every = 4
+batch_games = 4
+"""
+
+
+def test_the_long_runs_report_shows_the_filtered_opponent_and_keeps_ppo_best_only_when_beaten(tmp_path):
+    """The long runs' table carries the final win % against the filtered heuristic; the best run is kept as
+    `ppo-best` where none is, and where one is kept already the run must lie wholly above it on the same games."""
+    suite, results = run_suite_file(tmp_path, "tinylong", LONG)  # its products written once, ppo-best kept
+    out = results / "smoke"
+    assert "`ppo-best` (`results/smoke/ppo-best.pt`" in (out / "ppo-long.md").read_text()
+    kept = (out / PPO_BEST).read_bytes()
+    (unit,) = train_units(suite, "smoke", results)
+    last = pd.read_parquet(f"{unit.out}/curve.parquet").sort_values("episodes").iloc[-1]
+    row = pd.read_csv(out / "ppo-long.csv").iloc[0]
+    assert row["final_vs_filtered"] == pytest.approx(100 * last["vs_filtered_agent_heuristic_win_rate"])
+    assert row["opponent_kills"] == pytest.approx(last["opponent_kills"])
+    # again: the kept agent is this very run's checkpoint, measured now on the same 8 games at the same win %
+    written = write_products(suite, "smoke", results)["written"]["figure-ppo-long"]
+    assert {p.rsplit("/", 1)[1] for p in written} == {"figure-ppo-long.png", "figure-ppo-long.pdf", "ppo-long.md",
+                                                     "ppo-long.csv"}  # fmt: skip
+    assert (out / PPO_BEST).read_bytes() == kept
+    table = (out / "ppo-long.md").read_text()
+    assert f"is kept as it was, {100 * last['wins'] / last['games']:.1f}% [" in table
+    assert "does not lie wholly above it" in table
