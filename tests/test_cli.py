@@ -115,3 +115,18 @@ def test_train_says_how_often_each_entry_of_its_pool_and_each_further_team_playe
     r = _cli("train", "ppo", "--episodes", "8", "--pool", "static,heuristc", "--out", str(tmp_path / "bad"))
     assert r.returncode != 0 and "unknown agent(s) in the pool: 'heuristc'" in r.stderr
     assert not (tmp_path / "bad").exists()
+
+
+def test_team_lists_on_the_command_line_keep_each_specs_config_items_together():
+    """A comma inside a team spec's config (`name:key=value,key=value`) does not start another team."""
+    import argparse
+
+    from magnet.harness.settings import add_arguments, from_arguments
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    two = "checkpoint:path=results/cpu/ppo-best.pt,device=cpu,filtered:agent=dodger"
+    args = parser.parse_args(["ppo", "--episodes", "8", "--eval-also", two, "--pool", f"{two},self,heuristic"])
+    settings = from_arguments(args)
+    assert settings.eval_also == ("checkpoint:path=results/cpu/ppo-best.pt,device=cpu", "filtered:agent=dodger")
+    assert settings.pool == (*settings.eval_also, "self", "heuristic")

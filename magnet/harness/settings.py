@@ -52,7 +52,15 @@ def _key_values(pairs: list[str]) -> dict:
 
 
 def _names(text: str) -> tuple[str, ...]:
-    return tuple(text.split(","))
+    """Comma-separated team specs. A piece `key=value` with no `name:` in it is one more config item of the spec
+    before it, since no agent's name holds `=`: `checkpoint:path=a.pt,device=cpu,heuristic` is two teams."""
+    teams: list[str] = []
+    for piece in text.split(","):
+        if teams and "=" in piece and ":" not in piece:
+            teams[-1] = f"{teams[-1]},{piece}"
+        else:
+            teams.append(piece)
+    return tuple(teams)
 
 
 SELF = "self"  # the pool entry that stands for the learner's own past greedy players (magnet.harness.pool)
