@@ -15,6 +15,7 @@ from magnet.harness.training import evaluate_agent
 from magnet.report import write_products
 from magnet.report.figures import ppo_lines
 from magnet.report.kept import KEPT_AGENTS, kept_path
+from magnet.report.ppo import fight_panel, versus_filtered
 from magnet.stats import wilson
 from magnet.suite import SuiteError, load_suite, train_units
 
@@ -152,3 +153,15 @@ def test_the_long_runs_report_shows_the_filtered_opponent_and_keeps_ppo_best_onl
     table = (out / "ppo-long.md").read_text()
     assert f"is kept as it was, {100 * last['wins'] / last['games']:.1f}% [" in table
     assert "does not lie wholly above it" in table
+    # the figure's second row: how the run fights at each point, and its win % against the filtered heuristic
+    curve = pd.read_parquet(f"{unit.out}/curve.parquet").sort_values("episodes").assign(seed=1)
+    fig, (top, bottom) = plt.subplots(2)
+    fight_panel(bottom, curve)
+    versus_filtered(top, curve)
+    drawn = {line.get_label(): list(line.get_ydata()) for ax in (top, bottom) for line in ax.get_lines()}
+    assert drawn["kills per game"] == pytest.approx(list(curve["opponent_kills"]))
+    assert drawn["own-bomb deaths per game"] == pytest.approx(list(curve["own_bomb_deaths"]))
+    assert drawn["bombs laid per agent"] == pytest.approx(list(curve["bombs_per_agent"]))
+    versus = drawn["win % against the filtered heuristic team, same games"]
+    assert versus == pytest.approx(list(100 * curve["vs_filtered_agent_heuristic_win_rate"]))
+    plt.close(fig)

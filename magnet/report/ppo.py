@@ -92,6 +92,45 @@ def _panel(ax, curves: pd.DataFrame, title: str) -> None:
     ax.grid(alpha=0.3)
 
 
+FIGHTING = (("bombs_per_agent", "bombs laid per agent", "tab:orange"), ("opponent_kills", "kills per game", "tab:blue"),
+            ("own_bomb_deaths", "own-bomb deaths per game", "tab:brown"))  # fmt: skip
+
+
+def mean_over_runs(curves: pd.DataFrame, column: str) -> pd.Series:
+    """The mean of `column` over the runs at each evaluation point that every run has reached."""
+    runs = curves["seed"].nunique()
+    reached = curves.groupby("episodes")["seed"].transform("nunique") == runs
+    return curves[reached].groupby("episodes")[column].mean()
+
+
+def versus_filtered(ax, curves: pd.DataFrame) -> None:
+    """Each run's win % against the filtered heuristic team on the same games (its eval_also), and their mean."""
+    column = f"{column_slug(FILTERED_HEURISTIC)}_win_rate"
+    if column not in curves or curves[column].isna().all():
+        return
+    for _, curve in curves.groupby("seed"):
+        curve = curve.sort_values("episodes")
+        ax.plot(curve["episodes"], 100 * curve[column], color="darkgreen", linestyle="--", linewidth=0.6, alpha=0.6)
+    mean = 100 * mean_over_runs(curves, column)
+    ax.plot(mean.index, mean.values, color="darkgreen", linestyle="--", linewidth=1.6,
+            label="win % against the filtered heuristic team, same games")  # fmt: skip
+
+
+def fight_panel(ax, curves: pd.DataFrame) -> None:
+    """How the greedy team fights at each point: bombs laid per agent, opponents killed and own-bomb deaths per
+    game, each run thin and the mean over runs thick."""
+    for column, label, color in FIGHTING:
+        for _, curve in curves.groupby("seed"):
+            curve = curve.sort_values("episodes")
+            ax.plot(curve["episodes"], curve[column], color=color, linewidth=0.6, alpha=0.6)
+        mean = mean_over_runs(curves, column)
+        ax.plot(mean.index, mean.values, color=color, linewidth=1.8, marker="o", markersize=3, label=label)
+    ax.set_xlabel("Number of training episodes")
+    ax.set_ylabel("per agent / per game, evaluation games")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+
+
 def write_table(rows: pd.DataFrame, levels: pd.DataFrame | None, budget: Budget, scale: str, out: Path,
                 best: str, stem: str = "ppo") -> Path:  # fmt: skip
     def shown(name: str) -> str:
@@ -187,17 +226,25 @@ def keep_best(suite: Suite, rows: pd.DataFrame, scale: str, results: Path, out: 
             f"{run}{before}."), out / name  # fmt: skip
 
 
-def ppo_report(inputs: Inputs, stem: str, what: str) -> list[Path]:
-    """figure-<stem>.png/pdf (one panel per [[train]] group), <stem>.md, <stem>.csv and the kept best agent."""
+def ppo_report(inputs: Inputs, stem: str, what: str, fighting: bool = False) -> list[Path]:
+    """figure-<stem>.png/pdf (one panel per [[train]] group; with `fighting`, the win % against the filtered
+    heuristic team in it and a second row of how each group fights), <stem>.md, <stem>.csv and the kept best
+    agent."""
     suite, runs, budget, scale, out = inputs.suite, inputs.runs, inputs.budget, inputs.scale, inputs.out
     results = Path(inputs.results)
     levels = read_levels(Path(out).parent, scale)
     groups = [g.label for g in suite.train]
-    fig, axes = plt.subplots(1, len(groups), figsize=(6.5 * len(groups), 4.5), squeeze=False)
-    for ax, group in zip(axes[0], groups, strict=True):
+    rows_of_panels = 2 if fighting else 1
+    fig, axes = plt.subplots(rows_of_panels, len(groups), figsize=(6.5 * len(groups), 4.5 * rows_of_panels),
+                             squeeze=False)  # fmt: skip
+    for k, group in enumerate(groups):
+        ax = axes[0][k]
         curves = runs.curves[runs.curves["group"] == group] if not runs.curves.empty else runs.curves
         if not curves.empty:
             _panel(ax, curves, group)
+            if fighting:
+                versus_filtered(ax, curves)
+                fight_panel(axes[1][k], curves)
         default_line(ax, runs)
         level_lines(ax, levels, filtered=not curves.empty and bool(curves["filtered"].any()))
     handles, labels = max((ax.get_legend_handles_labels() for ax in axes[0]), key=lambda hl: len(hl[1]))
@@ -223,4 +270,4 @@ def figure_ppo(inputs: Inputs) -> list[Path]:
 def figure_ppo_long(inputs: Inputs) -> list[Path]:
     """figure-ppo-long.png/pdf, ppo-long.md, ppo-long.csv and the kept best agent, for PPO's long runs."""
     what = "PPO's long runs (an addition) against the heuristic team: win, tie and loss %"
-    return ppo_report(inputs, "ppo-long", what)
+    return ppo_report(inputs, "ppo-long", what, fighting=True)
