@@ -73,8 +73,15 @@ PAPER_SUITES := table1 figure-baselines figure-modules figure-graph-evaluation f
 # figure-ppo, figure-ppo-long: PPO, an addition to the paper's agents (docs/PROTOCOL.md#ppo-suite, #ppo-kickstart); table1-fight and
 # figure-baselines-fight: Table 1 and Fig. 2a on the near fight, where the graph reaches the decisions at the cpu
 # scale (docs/PROTOCOL.md#table1-fight)
-table1 table1-fight figure-baselines figure-baselines-fight figure-modules figure-graph-evaluation figure-graph-loss figure-graph-vis levels ladder figure-ppo figure-ppo-long update-ratio: $(STAMP)
+table1 table1-fight figure-baselines figure-baselines-fight figure-modules figure-graph-evaluation figure-graph-loss figure-graph-vis levels ladder update-ratio: $(STAMP)
 	$(PY) -m magnet.cli suite $@ $(SUITE_ARGS)
+
+# PPO's suites are named for what they train (suites/ppo.toml, suites/ppo-long.toml), their targets for the figure
+figure-ppo: $(STAMP)
+	$(PY) -m magnet.cli suite ppo $(SUITE_ARGS)
+
+figure-ppo-long: $(STAMP)
+	$(PY) -m magnet.cli suite ppo-long $(SUITE_ARGS)
 
 paper: $(STAMP)
 	for s in $(PAPER_SUITES); do $(PY) -m magnet.cli suite $$s $(SUITE_ARGS) || exit 1; done
