@@ -101,6 +101,11 @@ class PPOConfig:
     # value's own (CleanRL's Atari PPO), which halves the networks' cost per transition
     # (docs/PROTOCOL.md#ppo-throughput)
     shared_torso: bool = False
+    # How the first layer reads E_flat: "flat" (the 372 values as numbers) or "cells" (its 363 map entries, board
+    # codes, blast strengths and bomb lives, as categories: one learned vector per cell, map and value, summed, plus
+    # a linear layer over the 9 scalars), the first layer a one-hot encoding of the maps would give
+    # (docs/PROTOCOL.md#ppo-cells)
+    encoder: str = "flat"
     learning_rate: float = 3e-4  # Adam (eps 1e-5), one optimiser for both networks
     # 0: constant; else the rate falls linearly from learning_rate at episode 0 to 0 at this episode, as CleanRL's
     # anneal_lr does over its run (a round's update uses the rate at the round's first episode)
@@ -154,12 +159,48 @@ def mlp(sizes: tuple[int, ...], out_std: float) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
-def networks(hidden: tuple[int, ...], shared: bool) -> tuple[nn.Sequential, nn.Sequential]:
-    """The policy (E_flat -> logits) and the value network (E_flat -> V): two MLPs, or with `shared` one torso of
-    tanh layers that both Sequentials hold as their first module, each with its own output layer after it."""
+MAP_ENTRIES = 3 * NUM_CELLS  # E_flat's board, blast-strength and bomb-life maps, before its 9 scalars
+CELL_VALUES = 16  # the values a map entry can take (board codes 0-13, strengths and lives 0-10), the rest clipped
+ENCODERS = ("flat", "cells")
+
+
+class CellLayer(nn.Module):
+    """A first layer that reads E_flat's map entries as categories: out = sum over the 363 entries of a learned
+    vector for (entry, value) + a linear layer over the 9 scalars. The same function as a linear layer over a
+    one-hot encoding of the maps, computed as 363 lookups and a sum per row (on a CPU about 14 times the dense
+    layer's cost, forward and backward: docs/PROTOCOL.md#ppo-cells). It takes E_flat rows, as the flat network
+    does, and recovers each entry's integer value exactly (numerator = E_flat x divisor, rounded)."""
+
+    def __init__(self, width: int) -> None:
+        super().__init__()
+        self.table = nn.EmbeddingBag(MAP_ENTRIES * CELL_VALUES, width, mode="sum")
+        nn.init.normal_(self.table.weight, std=1.0 / np.sqrt(MAP_ENTRIES))  # the sum's spread about 1, as tanh wants
+        self.scalars = nn.Linear(FLAT_SIZE - MAP_ENTRIES, width)
+        nn.init.orthogonal_(self.scalars.weight, np.sqrt(2))
+        nn.init.zeros_(self.scalars.bias)
+        self.register_buffer("divisor", torch.from_numpy(FLAT_DIVISOR[:MAP_ENTRIES].copy()), persistent=False)
+        self.register_buffer("offset", torch.arange(MAP_ENTRIES) * CELL_VALUES, persistent=False)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        values = torch.round(x[:, :MAP_ENTRIES] * self.divisor).long().clamp_(0, CELL_VALUES - 1)
+        return self.table(values + self.offset) + self.scalars(x[:, MAP_ENTRIES:])
+
+
+def layers(sizes: tuple[int, ...], out_std: float, encoder: str) -> nn.Sequential:
+    """E_flat through layers of `sizes` (tanh between them, the last with `out_std`): an MLP (`flat`), or with
+    `cells` a `CellLayer` of width sizes[0] and the MLP after it."""
+    if encoder == "flat":
+        return mlp((FLAT_SIZE, *sizes), out_std)
+    rest = [nn.Tanh(), *mlp(sizes, out_std)] if len(sizes) > 1 else []
+    return nn.Sequential(CellLayer(sizes[0]), *rest)
+
+
+def networks(hidden: tuple[int, ...], shared: bool, encoder: str = "flat") -> tuple[nn.Sequential, nn.Sequential]:
+    """The policy (E_flat -> logits) and the value network (E_flat -> V): two networks, or with `shared` one torso
+    of tanh layers that both Sequentials hold as their first module, each with its own output layer after it."""
     if not shared:
-        return mlp((FLAT_SIZE, *hidden, NUM_ACTIONS), out_std=0.01), mlp((FLAT_SIZE, *hidden, 1), out_std=1.0)
-    torso = nn.Sequential(*mlp((FLAT_SIZE, *hidden), out_std=np.sqrt(2)), nn.Tanh())
+        return layers((*hidden, NUM_ACTIONS), 0.01, encoder), layers((*hidden, 1), 1.0, encoder)
+    torso = nn.Sequential(*layers(tuple(hidden), np.sqrt(2), encoder), nn.Tanh())
     return nn.Sequential(torso, mlp((hidden[-1], NUM_ACTIONS), 0.01)), nn.Sequential(torso, mlp((hidden[-1], 1), 1.0))
 
 
@@ -499,11 +540,16 @@ class PPOLearner(Learner):
             self.description = (
                 f"{self.description}; imitating {cfg.imitate} for its first {cfg.imitate_episodes} episodes"
             )
+        if cfg.encoder not in ENCODERS:
+            raise ValueError(f"encoder must be one of {', '.join(ENCODERS)}, got {cfg.encoder!r}")
+        if cfg.encoder == "cells":
+            self.description = f"{self.description}; E_flat's maps read as categories"
         check_switch("shared_torso", cfg.shared_torso)
         if cfg.shared_torso:
             self.description = f"{self.description}; one torso for policy and value"
         with seeded_init(self.seed, INIT_KEY):
-            self.policy, self.critic = (net.to(self.device) for net in networks(tuple(cfg.hidden), cfg.shared_torso))
+            nets = networks(tuple(cfg.hidden), cfg.shared_torso, cfg.encoder)
+            self.policy, self.critic = (net.to(self.device) for net in nets)
         self.params = list(dict.fromkeys([*self.policy.parameters(), *self.critic.parameters()]))  # a torso once
         self.optimizer = torch.optim.Adam(self.params, lr=cfg.learning_rate, eps=1e-5)
         self.act_gen = torch_generator(self.seed, ACT_KEY, device=self.device)
