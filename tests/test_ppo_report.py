@@ -8,7 +8,7 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import pandas as pd
 import pytest
-from conftest import run_suite_file
+from conftest import one_group_suite, run_suite_file
 
 from magnet.agents import make
 from magnet.harness.training import evaluate_agent
@@ -111,32 +111,16 @@ def test_ppo_best_is_the_kept_file_and_plays_from_any_folder(tmp_path, monkeypat
     assert summary["games"] == 2
 
 
-LONG = """
-[suite]
-name = "tinylong"
-produces = ["figure-ppo-long"]
-seed = 1
-
-[[train]]
-label = "PPO kickstarted"
-agents = ["ppo"]
-opponent = "mover"
-config = {action_filter = true, hidden = [16, 16], kickstart = "filtered:agent=heuristic", kickstart_episodes = 8}
-eval_also = ["filtered:agent=heuristic"]
-
-[scale.smoke]
-episodes = 8
-seeds = 1
-eval_games = 8
-eval_every = 4
-batch_games = 4
-"""
+LONG = one_group_suite(
+    'label = "PPO kickstarted"\nagents = ["ppo"]\nopponent = "mover"\neval_also = ["filtered:agent=heuristic"]\n'
+    'config = {action_filter = true, hidden = [16, 16], kickstart = "filtered:agent=heuristic", kickstart_episodes = 8}'
+).replace('name = "one-group"', 'name = "one-group"\nproduces = ["figure-ppo-long"]')
 
 
 def test_the_long_runs_report_shows_the_filtered_opponent_and_keeps_ppo_best_only_when_beaten(tmp_path):
     """The long runs' table carries the final win % against the filtered heuristic; the best run is kept as
     `ppo-best` where none is, and where one is kept already the run must lie wholly above it on the same games."""
-    suite, results = run_suite_file(tmp_path, "tinylong", LONG)  # its products written once, ppo-best kept
+    suite, results = run_suite_file(tmp_path, "one-group", LONG)  # its products written once, ppo-best kept
     out = results / "smoke"
     assert "`ppo-best` (`results/smoke/ppo-best.pt`" in (out / "ppo-long.md").read_text()
     kept = (out / PPO_BEST).read_bytes()
@@ -145,7 +129,7 @@ def test_the_long_runs_report_shows_the_filtered_opponent_and_keeps_ppo_best_onl
     row = pd.read_csv(out / "ppo-long.csv").iloc[0]
     assert row["final_vs_filtered"] == pytest.approx(100 * last["vs_filtered_agent_heuristic_win_rate"])
     assert row["opponent_kills"] == pytest.approx(last["opponent_kills"])
-    # again: the kept agent is this very run's checkpoint, measured now on the same 8 games at the same win %
+    # again: the kept agent is this very run's checkpoint, measured now on the same 4 games at the same win %
     written = write_products(suite, "smoke", results)["written"]["figure-ppo-long"]
     assert {p.rsplit("/", 1)[1] for p in written} == {"figure-ppo-long.png", "figure-ppo-long.pdf", "ppo-long.md",
                                                      "ppo-long.csv"}  # fmt: skip
