@@ -226,12 +226,12 @@ def keep_best(suite: Suite, rows: pd.DataFrame, scale: str, results: Path, out: 
             f"{run}{before}."), out / name  # fmt: skip
 
 
-def ppo_report(inputs: Inputs, stem: str, what: str, fighting: bool = False) -> list[Path]:
+def ppo_report(suite: Suite, runs: Runs, budget: Budget, scale: str, out: Path, results: Path, stem: str, what: str,
+               fighting: bool = False) -> list[Path]:  # fmt: skip
     """figure-<stem>.png/pdf (one panel per [[train]] group; with `fighting`, the win % against the filtered
     heuristic team in it and a second row of how each group fights), <stem>.md, <stem>.csv and the kept best
     agent."""
-    suite, runs, budget, scale, out = inputs.suite, inputs.runs, inputs.budget, inputs.scale, inputs.out
-    results = Path(inputs.results)
+    results = Path(results)
     levels = read_levels(Path(out).parent, scale)
     groups = [g.label for g in suite.train]
     rows_of_panels = 2 if fighting else 1
@@ -263,11 +263,22 @@ def ppo_report(inputs: Inputs, stem: str, what: str, fighting: bool = False) -> 
 @makes("figure-ppo")
 def figure_ppo(inputs: Inputs) -> list[Path]:
     """figure-ppo.png/pdf, ppo.md, ppo.csv and the kept best agent."""
-    return ppo_report(inputs, "ppo", "PPO (an addition) against the heuristic team: win, tie and loss %")
+    what = "PPO (an addition) against the heuristic team: win, tie and loss %"
+    return ppo_report(inputs.suite, inputs.runs, inputs.budget, inputs.scale, inputs.out, inputs.results, "ppo", what)
 
 
 @makes("figure-ppo-long")
 def figure_ppo_long(inputs: Inputs) -> list[Path]:
     """figure-ppo-long.png/pdf, ppo-long.md, ppo-long.csv and the kept best agent, for PPO's long runs."""
     what = "PPO's long runs (an addition) against the heuristic team: win, tie and loss %"
-    return ppo_report(inputs, "ppo-long", what, fighting=True)
+    return ppo_report(
+        inputs.suite,
+        inputs.runs,
+        inputs.budget,
+        inputs.scale,
+        inputs.out,
+        inputs.results,
+        "ppo-long",
+        what,
+        fighting=True,
+    )
