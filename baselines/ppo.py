@@ -47,12 +47,14 @@ towards them (under the filter's mask) plus `vf_coef` times the value's squared 
 PPO's own rounds follow from the same weights and optimiser. Rounds never straddle `imitate_episodes`, and an
 imitation round keeps no more state than a PPO round, so a resumed run is the uninterrupted one.
 
-`kickstart` (off by default, in no suite) keeps a teacher in PPO's loss (docs/PROTOCOL.md#ppo-kickstart): the learner
-plays, and at every state its seats act in, the team spec `kickstart` is asked what it would play there. PPO's
-loss adds `kickstart_coef` times the policy's cross-entropy towards that action (under the filter's mask, an
-action the filter removes left out), the weight falling linearly to 0 at episode `kickstart_episodes` (a round
-takes the weight of its first episode). The teacher draws from a copy of the games' streams, so asking it
-changes no game; its memory is reset with the round's games, so a checkpoint holds none of it.
+`kickstart` (off by default; the long runs' suite uses it) keeps a teacher in PPO's loss
+(docs/PROTOCOL.md#ppo-kickstart): the learner plays, and at every state its seats act in, the team spec
+`kickstart` is asked what it would play there. PPO's loss adds `kickstart_coef` times the policy's cross-entropy
+towards that action (under the filter's mask, an action the filter removes left out), the weight falling linearly
+to 0 at episode `kickstart_episodes` (a round takes the weight of its first episode). The teacher draws from a copy
+of the games' streams, so asking it changes no game; its memory is reset with the round's games, so a checkpoint
+holds none of it. With `kickstart_states = "decisive"` only the states where the teacher lays a bomb or the filter
+removes an action are in that cross-entropy (docs/PROTOCOL.md#ppo-kickstart-decisive).
 """
 
 from __future__ import annotations
@@ -85,6 +87,7 @@ from magnet.pommerman.constants import (
     EV_PICKED_EXTRA_BOMB,
     EV_PICKED_INCR_RANGE,
     EV_PICKED_KICK,
+    LAY_BOMB,
     MAX_STEPS,
     NUM_ACTIONS,
     NUM_CELLS,
@@ -138,6 +141,9 @@ class PPOConfig:
     kickstart: str = ""
     kickstart_coef: float = 1.0
     kickstart_episodes: int = 0
+    # the states whose teacher action is in that loss: "all", or "decisive" (the teacher lays a bomb, or the filter
+    # removes an action: a blast or flames are near; needs the action filter's mask)
+    kickstart_states: str = "all"
 
 
 # Not one of the paper's agents, so no `paper` profile: `cpu` is the only one.
@@ -456,15 +462,27 @@ def kickstart_weight(config: PPOConfig, first_episode: int) -> float:
     return float(config.kickstart_coef) * max(0.0, 1.0 - int(first_episode) / config.kickstart_episodes)
 
 
-def toward(log_probs: torch.Tensor, actions: torch.Tensor, safe: torch.Tensor | None):
+def toward(log_probs: torch.Tensor, actions: torch.Tensor, safe: torch.Tensor | None, rows: torch.Tensor | None = None):
     """The cross-entropy of the (masked) policy `log_probs` towards a teacher's `actions`, leaving out the actions
-    the filter's mask `safe` removes (the learner could never take them), and the argmax's agreement with them."""
+    the filter's mask `safe` removes (the learner could never take them) and the states `rows` leaves out (if
+    given), and the argmax's agreement with them at every state."""
     logp = log_probs.gather(1, actions[:, None])[:, 0]
     allowed = torch.ones_like(logp, dtype=torch.bool) if safe is None else safe.gather(1, actions[:, None])[:, 0]
+    if rows is not None:
+        allowed = allowed & rows
     loss = -logp[allowed].mean() if allowed.any() else logp.new_zeros(())
     with torch.no_grad():
         agreement = (log_probs.argmax(-1) == actions).float().mean()
     return loss, agreement
+
+
+KICKSTART_STATES = ("all", "decisive")
+
+
+def decisive(teacher: torch.Tensor, safe: torch.Tensor) -> torch.Tensor:
+    """bool[n]: the states where the teacher lays a bomb or the filter removes an action (a blast or flames are
+    near): where the teacher attacks or escapes, not where it wanders."""
+    return (teacher == LAY_BOMB) | ~safe.all(-1)
 
 
 def shadow_streams(streams: GameStreams) -> GameStreams:
@@ -530,11 +548,19 @@ class PPOLearner(Learner):
         check_teacher(cfg, "imitate", "imitate_episodes", "how many episodes it plays")
         check_teacher(cfg, "kickstart", "kickstart_episodes", "the episode its weight falls to 0 at")
         check_number("kickstart_coef", cfg.kickstart_coef, at_least=0)
+        if cfg.kickstart_states not in KICKSTART_STATES:
+            raise ValueError(
+                f"kickstart_states must be one of {', '.join(KICKSTART_STATES)}, got {cfg.kickstart_states!r}"
+            )
+        if cfg.kickstart_states == "decisive" and not cfg.action_filter:
+            raise ValueError("kickstart_states 'decisive' reads the action filter's mask: set action_filter=true")
         self.teacher = build(cfg.kickstart) if cfg.kickstart else None
         if cfg.kickstart:
             self.description = (
                 f"{self.description}; kickstarted by {cfg.kickstart} (weight {cfg.kickstart_coef} falling to 0 at "
-                f"episode {cfg.kickstart_episodes})"
+                f"episode {cfg.kickstart_episodes}"
+                + ("" if cfg.kickstart_states == "all" else f", on its {cfg.kickstart_states} states only")
+                + ")"
             )
         if cfg.imitate:
             self.description = (
@@ -747,8 +773,12 @@ class PPOLearner(Learner):
                        "approx_kl": approx_kl, "clip_fraction": clip_fraction}  # fmt: skip
             loss = policy_loss - c.ent_coef * entropy + c.vf_coef * value_loss
             if "teacher" in b:  # kickstarting: the teacher's actions at the same states, weighted for this round
-                kick_loss, agreement = toward(log_probs, b["teacher"][mb], b["safe"][mb] if "safe" in b else None)
+                teacher, safe = b["teacher"][mb], b["safe"][mb] if "safe" in b else None
+                rows = decisive(teacher, safe) if c.kickstart_states == "decisive" else None
+                kick_loss, agreement = toward(log_probs, teacher, safe, rows)
                 figures |= {"kickstart_loss": kick_loss, "teacher_agreement": agreement}
+                if rows is not None:
+                    figures["kickstart_share"] = rows.float().mean()
                 loss = loss + self.kick * kick_loss
             return loss, figures
 

@@ -7,10 +7,13 @@ Real runs through the harness against the heuristic team.
 from __future__ import annotations
 
 import pytest
+import torch
 from conftest import assert_same_ppo_run, trained_and_resumed
 
+from baselines.ppo import decisive, toward
 from magnet.agents import make
 from magnet.harness.training import TrainSettings, train
+from magnet.pommerman.constants import LAY_BOMB
 
 TEACHER = "filtered:agent=heuristic"
 BASE = dict(episodes=24, batch_games=8, eval_every=8, eval_games=4, opponent="heuristic", seed=5)
@@ -71,8 +74,38 @@ def test_the_loss_pulls_the_policy_towards_the_teachers_actions():
         ({"kickstart": TEACHER, "kickstart_episodes": 2.5}, "kickstart_episodes must be a whole number of episodes"),
         ({"kickstart": TEACHER, "kickstart_episodes": 64, "kickstart_coef": -1}, "kickstart_coef must be a finite"),
         ({"kickstart": TEACHER, "kickstart_episodes": 64, "kickstart_coef": "1"}, "kickstart_coef must be a finite"),
+        ({"kickstart": TEACHER, "kickstart_episodes": 64, "kickstart_states": "bombs"}, "kickstart_states must be one"),
+        ({"kickstart": TEACHER, "kickstart_episodes": 64, "kickstart_states": "decisive"}, "reads the action filter"),
     ],
 )
 def test_bad_kickstart_settings_are_refused_by_name(overrides, message):
     with pytest.raises(ValueError, match=message):
         make("ppo", **overrides)
+
+
+def test_a_decisive_kickstart_learns_only_where_the_teacher_bombs_or_the_filter_removes_an_action():
+    """The same first round as the plain kickstart (the same weights and games), but its cross-entropy is taken
+    over the decisive states only: a share of the transitions strictly between 0 and 1, and another loss."""
+    first = BASE | {"episodes": 8}
+    every = train(TrainSettings("ppo", **first, overrides=NETWORK | KICK))
+    decisive_only = train(TrainSettings("ppo", **first, overrides=NETWORK | KICK | {"kickstart_states": "decisive"}))
+    plays = [run.episodes.sort_values("episode")[["length", "result"]] for run in (every, decisive_only)]
+    assert plays[0].equals(plays[1])
+    rows = every.learner.history[0], decisive_only.learner.history[0]
+    assert "kickstart_share" not in rows[0]
+    assert 0 < rows[1]["kickstart_share"] < 1
+    assert rows[1]["kickstart_loss"] != rows[0]["kickstart_loss"]
+    assert "on its decisive states only" in decisive_only.learner.description
+
+
+def test_the_kickstart_loss_over_some_states_is_the_loss_of_those_states_alone():
+    gen = torch.Generator().manual_seed(0)
+    log_probs = torch.log_softmax(torch.randn(40, 6, generator=gen), -1)
+    teacher = torch.randint(0, 6, (40,), generator=gen)
+    safe = torch.rand(40, 6, generator=gen) > 0.2
+    rows = decisive(teacher, safe)
+    assert torch.equal(rows, (teacher == LAY_BOMB) | ~safe.all(-1)) and 0 < int(rows.sum()) < 40
+    some, _ = toward(log_probs, teacher, safe, rows)
+    alone, _ = toward(log_probs[rows], teacher[rows], safe[rows])
+    assert torch.equal(some, alone)
+    assert not torch.equal(some, toward(log_probs, teacher, safe)[0])
