@@ -40,7 +40,7 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 test: $(STAMP)
-	$(PY) -m pytest -n auto --dist loadgroup -q --durations=15  # the slowest tests, to keep CI's time in view
+	$(PY) -m pytest -n auto --dist loadgroup -q --durations=40  # the slowest tests, to keep CI's time in view
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
