@@ -72,6 +72,7 @@ from magnet.agents.encodings import FLAT_DIVISOR, FLAT_SIZE, flat_numerators
 from magnet.agents.learning import (
     acting_rows,
     acting_safe,
+    check_choice,
     check_switch,
     checkpoint_parts,
     make_config,
@@ -548,10 +549,7 @@ class PPOLearner(Learner):
         check_teacher(cfg, "imitate", "imitate_episodes", "how many episodes it plays")
         check_teacher(cfg, "kickstart", "kickstart_episodes", "the episode its weight falls to 0 at")
         check_number("kickstart_coef", cfg.kickstart_coef, at_least=0)
-        if cfg.kickstart_states not in KICKSTART_STATES:
-            raise ValueError(
-                f"kickstart_states must be one of {', '.join(KICKSTART_STATES)}, got {cfg.kickstart_states!r}"
-            )
+        check_choice("kickstart_states", cfg.kickstart_states, KICKSTART_STATES)
         if cfg.kickstart_states == "decisive" and not cfg.action_filter:
             raise ValueError("kickstart_states 'decisive' reads the action filter's mask: set action_filter=true")
         self.teacher = build(cfg.kickstart) if cfg.kickstart else None
@@ -566,8 +564,7 @@ class PPOLearner(Learner):
             self.description = (
                 f"{self.description}; imitating {cfg.imitate} for its first {cfg.imitate_episodes} episodes"
             )
-        if cfg.encoder not in ENCODERS:
-            raise ValueError(f"encoder must be one of {', '.join(ENCODERS)}, got {cfg.encoder!r}")
+        check_choice("encoder", cfg.encoder, ENCODERS)
         if cfg.encoder == "cells":
             self.description = f"{self.description}; E_flat's maps read as categories"
         check_switch("shared_torso", cfg.shared_torso)

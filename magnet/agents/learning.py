@@ -43,6 +43,12 @@ def make_config(profiles: Mapping[str, Any], profile: str, overrides: Mapping[st
     return dataclasses.replace(base, **dict(overrides))
 
 
+def check_choice(name: str, value: Any, choices: tuple[str, ...]) -> None:
+    """Refuse a config value that is none of its named choices, naming them."""
+    if value not in choices:
+        raise ValueError(f"{name} must be one of {', '.join(choices)}, got {value!r}")
+
+
 def check_switch(name: str, value: Any) -> None:
     """Refuse a config switch that is not a real bool: "false" from a command line is a true string, and 0 or 1
     would pass as the switch's value while the run's records said a number."""

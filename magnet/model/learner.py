@@ -43,6 +43,7 @@ from torch import nn
 from ..agents.base import Agent, Learner, TrainStep
 from ..agents.learning import (
     ReplayBuffer,
+    check_choice,
     check_switch,
     checkpoint_parts,
     frozen,
@@ -120,8 +121,7 @@ class MAGnetLearner(TeamActing, Learner):
         self.config = c = make_config(PROFILES, profile, overrides)
         if c.kill_target_sign not in (1, -1):
             raise ValueError(f"kill_target_sign must be 1 or -1, got {c.kill_target_sign}")
-        if c.event_label not in EVENT_LABELS:
-            raise ValueError(f"event_label must be one of {', '.join(EVENT_LABELS)}, got {c.event_label!r}")
+        check_choice("event_label", c.event_label, EVENT_LABELS)
         share = c.graph_event_share
         if isinstance(share, bool) or not isinstance(share, int | float) or not 0 <= share <= 1:
             raise ValueError(f"graph_event_share must be a number in [0, 1], got {share!r}")
